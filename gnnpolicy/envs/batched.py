@@ -1,0 +1,169 @@
+"""A batch of MuJoCo robots stepped on worker threads, as one TorchRL environment."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import torch
+from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
+from gymnasium.utils import seeding
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+__all__ = ["BatchedMujocoEnv"]
+
+
+class BatchedMujocoEnv(EnvBase):
+    """``num_envs`` copies of a Gymnasium MuJoCo env, stepped together on worker threads.
+
+    MuJoCo releases the GIL while it integrates, so the copies step in parallel on
+    ``num_threads`` threads in one process: no pipes, no shared memory, no copies of the
+    policy. When the Gymnasium env class provides ``batch_step(envs, actions, run_chunks)``
+    (gnnpolicy's Centipede does), only the physics runs on the threads and the observation,
+    reward and termination are computed for the whole batch at once in numpy; otherwise
+    each copy's own ``step`` runs on the threads.
+
+    The time limit is a truncation (``truncated=True``, ``terminated=False``), so GAE and
+    TD losses bootstrap through it. Sub-envs are reset by TorchRL's partial ``_reset`` mask.
+
+    Args:
+        make_env: a callable that returns a new (unwrapped) Gymnasium ``MujocoEnv``.
+        num_envs: number of copies; the env's batch size is ``[num_envs]``.
+        max_episode_steps: steps after which an episode is truncated (``None``: never).
+        num_threads: worker threads; default ``min(os.cpu_count(), num_envs)``.
+        device: device of the output tensors (the physics runs on the CPU).
+
+    Example:
+        >>> import gymnasium as gym
+        >>> import gnnpolicy
+        >>> env = BatchedMujocoEnv(
+        ...     lambda: gym.make("gnnpolicy/Centipede-6-v0").unwrapped, num_envs=4,
+        ...     max_episode_steps=1000)
+        >>> env.rollout(3).shape
+        torch.Size([4, 3])
+    """
+
+    def __init__(
+        self,
+        make_env: Callable[[], MujocoEnv],
+        num_envs: int,
+        *,
+        max_episode_steps: int | None = None,
+        num_threads: int | None = None,
+        device: torch.device | str | None = None,
+    ):
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        super().__init__(device=device, batch_size=torch.Size([num_envs]))
+        self.envs: list[MujocoEnv] = [make_env() for _ in range(num_envs)]
+        first = self.envs[0]
+        if not isinstance(first, MujocoEnv):
+            raise TypeError(
+                f"make_env must return an unwrapped Gymnasium MujocoEnv, got {type(first).__name__}"
+            )
+        self.num_envs = num_envs
+        self.max_episode_steps = max_episode_steps
+        self.num_threads = max(1, min(num_threads or os.cpu_count() or 1, num_envs))
+        # The calling thread steps the first chunk itself; the pool takes the others.
+        self._pool = ThreadPoolExecutor(self.num_threads - 1) if self.num_threads > 1 else None
+        bounds = np.linspace(0, num_envs, self.num_threads + 1).round().astype(int)
+        self._chunks = list(zip(bounds[:-1].tolist(), bounds[1:].tolist()))
+        self._batch_step = getattr(type(first), "batch_step", None)
+
+        obs_size = int(np.prod(first.observation_space.shape))
+        self._obs = np.zeros((num_envs, obs_size))
+        self._elapsed = np.zeros(num_envs, dtype=np.int64)
+        low, high = first.action_space.low, first.action_space.high
+        self.observation_spec = Composite(
+            observation=Unbounded(shape=(num_envs, obs_size), dtype=torch.float32, device=self.device),
+            shape=(num_envs,),
+        )
+        self.action_spec = Bounded(
+            low=torch.as_tensor(low).expand(num_envs, -1),
+            high=torch.as_tensor(high).expand(num_envs, -1),
+            shape=(num_envs, len(low)),
+            dtype=torch.float32,
+            device=self.device,
+        )
+        self.reward_spec = Unbounded(shape=(num_envs, 1), dtype=torch.float32, device=self.device)
+        flag = Categorical(2, shape=(num_envs, 1), dtype=torch.bool, device=self.device)
+        self.done_spec = Composite(
+            done=flag.clone(), terminated=flag.clone(), truncated=flag.clone(), shape=(num_envs,)
+        )
+
+    @property
+    def model(self):
+        """The MuJoCo model (shared by all copies)."""
+        return self.envs[0].model
+
+    def run_chunks(self, fn: Callable[[int, int], object]) -> list:
+        """Call ``fn(start, stop)`` on each thread's contiguous slice of the envs."""
+        if self._pool is None:
+            return [fn(start, stop) for start, stop in self._chunks]
+        futures = [self._pool.submit(fn, start, stop) for start, stop in self._chunks[1:]]
+        first = fn(*self._chunks[0])
+        return [first] + [future.result() for future in futures]
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        actions = tensordict.get("action").detach().to("cpu", torch.float64).numpy()
+        if self._batch_step is not None:
+            obs, reward, terminated = self._batch_step(self.envs, actions, self.run_chunks)
+        else:
+            def step(start: int, stop: int):
+                return [self.envs[i].step(actions[i])[:3] for i in range(start, stop)]
+
+            results = [r for chunk in self.run_chunks(step) for r in chunk]
+            obs = np.stack([r[0] for r in results])
+            reward = np.array([r[1] for r in results], dtype=np.float64)
+            terminated = np.array([r[2] for r in results], dtype=bool)
+        self._obs = obs
+        self._elapsed += 1
+        truncated = np.zeros(self.num_envs, dtype=bool)
+        if self.max_episode_steps is not None:
+            truncated = (self._elapsed >= self.max_episode_steps) & ~terminated
+        return self._output(obs, reward=reward, terminated=terminated, truncated=truncated)
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        mask = None if tensordict is None else tensordict.get("_reset", None)
+        indices = (
+            range(self.num_envs) if mask is None else mask.reshape(-1).nonzero().reshape(-1).tolist()
+        )
+        for i in indices:
+            self._obs[i] = self.envs[i].reset()[0]
+            self._elapsed[i] = 0
+        flags = np.zeros(self.num_envs, dtype=bool)
+        return self._output(self._obs, terminated=flags, truncated=flags)
+
+    def _output(self, obs, *, terminated, truncated, reward=None) -> TensorDictBase:
+        def flag(x):
+            return torch.from_numpy(np.ascontiguousarray(x)).reshape(self.num_envs, 1)
+
+        out = {
+            "observation": torch.from_numpy(np.asarray(obs, dtype=np.float32)),
+            "terminated": flag(terminated),
+            "truncated": flag(truncated),
+            "done": flag(terminated | truncated),
+        }
+        if reward is not None:
+            out["reward"] = torch.from_numpy(np.asarray(reward, dtype=np.float32)).reshape(-1, 1)
+        return TensorDict(out, batch_size=self.batch_size, device=self.device)
+
+    def _set_seed(self, seed: int | None) -> None:
+        if seed is None:
+            return
+        for i, env in enumerate(self.envs):
+            # The same generator that env.reset(seed=seed + i) makes, without resetting.
+            env.np_random, _ = seeding.np_random(seed + i)
+            env.action_space.seed(seed + i)
+
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+        for env in self.envs:
+            env.close()
+        super().close(raise_if_closed=raise_if_closed)

@@ -1,0 +1,165 @@
+"""The batched TorchRL env, graph observations, normalisation and bad input."""
+
+import numpy as np
+import pytest
+import torch
+from torchrl.envs.utils import check_env_specs
+
+import gnnpolicy
+from gnnpolicy.envs import CentipedeEnv
+from gnnpolicy.transforms import GraphObservationNorm
+
+
+@pytest.mark.parametrize(
+    "env_id,normalize",
+    [("gnnpolicy/Centipede-6-v0", "element"), ("gnnpolicy/CpCentipede-6-v0", "node_type"),
+     ("Ant-v5", None), ("HalfCheetah-v5", "element"), ("Hopper-v5", "node_type")],
+)
+def test_check_env_specs(env_id, normalize):
+    env = gnnpolicy.make_env(env_id, num_envs=3, normalize=normalize, seed=0)
+    check_env_specs(env)
+    td = env.rollout(4)
+    n, f = env.obs_map.index.shape
+    assert td["next", "node_obs"].shape == (3, 4, n, f)
+    assert td["next", "node_type"].dtype == torch.int64
+    assert td["action"].shape == (3, 4, env.graph.num_actions)
+    env.close()
+
+
+def test_node_obs_values_match_hand_picked_entries():
+    env = gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", num_envs=2, normalize=None, seed=0)
+    td = env.reset()
+    obs, node_obs = td["observation"], td["node_obs"]
+    names = env.graph.node_names
+    # root row starts with qpos[2] (z), the quaternion, then the free joint's qvel
+    assert torch.equal(node_obs[:, 0, :5], obs[:, :5])
+    assert torch.equal(node_obs[:, 0, 5:11], obs[:, 21:27])
+    ankle = names.index("ankle_4")
+    model = env.model
+    assert torch.equal(node_obs[:, ankle, 0], obs[:, model.joint("ankle_4").qposadr[0] - 2])
+    assert torch.equal(node_obs[:, ankle, 1], obs[:, 21 + model.joint("ankle_4").dofadr[0]])
+    assert (node_obs[:, ankle, 8:] == 0).all()
+    assert td["node_actuated"][0].tolist() == [False] + [True] * 16
+    assert td["node_type"][0, names.index("bodyupdown_2")] == 5
+
+
+def test_batched_env_matches_gymnasium_env():
+    env = gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", num_envs=2, normalize=None, num_threads=2)
+    env.set_seed(5)
+    td = env.reset()
+    twin = CentipedeEnv(6)
+    obs, _ = twin.reset(seed=6)  # the second copy is seeded with seed + 1
+    np.testing.assert_allclose(td["observation"][1].numpy(), obs, rtol=1e-6, atol=1e-6)
+    action = torch.linspace(-1, 1, 16).expand(2, -1)
+    out = env.step(td.set("action", action))
+    obs, reward, *_ = twin.step(action[1].numpy())
+    np.testing.assert_allclose(out["next", "observation"][1].numpy(), obs, rtol=1e-5, atol=1e-5)
+    assert out["next", "reward"][1].item() == pytest.approx(reward, rel=1e-5)
+
+
+def test_time_limit_is_a_truncation_and_partial_reset():
+    env = gnnpolicy.make_env("HalfCheetah-v5", num_envs=2, normalize=None, max_episode_steps=5, seed=0)
+    td = env.rollout(7, break_when_any_done=False)
+    truncated, terminated = td["next", "truncated"][..., 0], td["next", "terminated"][..., 0]
+    assert truncated[:, 4].all() and not truncated[:, :4].any()
+    assert not terminated.any()
+    assert td["next", "done"][:, 4].all()
+    assert not td["next", "done"][:, 5].any()  # reset after the limit, a new episode runs
+
+
+def test_threads_give_the_same_result_as_one_thread():
+    outs = []
+    action = torch.rand(4, 16) * 2 - 1
+    for threads in (1, 2):
+        env = gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", num_envs=4, normalize=None, num_threads=threads)
+        env.set_seed(0)
+        td = env.reset()
+        outs.append(env.step(td.set("action", action))["next", "observation"])
+    torch.testing.assert_close(outs[0], outs[1])
+
+
+def _norm_pair(mode):
+    env = gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", num_envs=4, normalize=None, seed=0)
+    raw = env.rollout(50, break_when_any_done=False)["next", "node_obs"]
+    return env, raw, GraphObservationNorm(env.obs_map, mode)
+
+
+def test_element_normalisation_matches_batch_statistics():
+    env, raw, norm = _norm_pair("element")
+    for chunk in raw.unbind(1):  # many small updates == one big batch
+        norm.update(chunk)
+    flat = raw.reshape(-1, *raw.shape[-2:]).double()
+    torch.testing.assert_close(norm.mean, flat.mean(0).expand_as(norm.mean))
+    torch.testing.assert_close(norm.var, flat.var(0, unbiased=False), rtol=1e-6, atol=1e-9)
+    out = norm.normalize(raw[:, 0])
+    expected = ((raw[:, 0] - norm.mean.float()) / (norm.var.float() + norm.eps).sqrt()).clamp(-5, 5)
+    torch.testing.assert_close(out, expected * env.obs_map.mask)
+    assert (out[..., ~env.obs_map.mask] == 0).all()
+
+
+def test_node_type_normalisation_shares_statistics():
+    env, raw, norm = _norm_pair("node_type")
+    norm.update(raw)
+    graph = env.graph
+    hips = [i for i, t in enumerate(graph.node_types) if t == "lefthip"]
+    pooled = raw[..., hips, :8].reshape(-1, 8).double()
+    row = graph.type_vocabulary.index("lefthip")
+    torch.testing.assert_close(norm.mean[row, :8], pooled.mean(0))
+    torch.testing.assert_close(norm.var[row, :8], pooled.var(0, unbiased=False), rtol=1e-6, atol=1e-9)
+    assert norm.mean.shape == (6, 17)
+
+
+def test_normaliser_state_dict_round_trip_and_freeze():
+    env = gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", num_envs=2, normalize="element", seed=0)
+    env.rollout(10)
+    norm = env.transform[1]
+    assert norm.count[0, 0] == 2 * 11  # reset + 10 steps, each env counted once
+    fresh = GraphObservationNorm(env.obs_map, "element")
+    fresh.load_state_dict(norm.state_dict())
+    torch.testing.assert_close(fresh.mean, norm.mean)
+    norm.freeze()
+    before = norm.mean.clone()
+    env.rollout(5)
+    torch.testing.assert_close(norm.mean, before)
+
+
+def test_partial_reset_counts_only_reset_envs():
+    env = gnnpolicy.make_env("HalfCheetah-v5", num_envs=3, normalize="element", max_episode_steps=4, seed=0)
+    env.rollout(6, break_when_any_done=False)
+    # 1 reset + 6 steps per env + 1 auto-reset each after step 4, all for every env
+    assert env.transform[1].count[0, 0] == 3 * (1 + 6 + 1)
+
+
+def test_normaliser_transfer_to_a_larger_robot():
+    env6, raw, norm = _norm_pair("element")
+    norm.update(raw)
+    g8 = gnnpolicy.make_env("gnnpolicy/Centipede-8-v0", num_envs=1, normalize=None).obs_map
+    moved = norm.transfer_to(g8)
+    names6, names8 = env6.graph.node_names, g8.graph.node_names
+    same = names8.index("ankle_3")
+    torch.testing.assert_close(moved.mean[same], norm.mean[names6.index("ankle_3")])
+    new = names8.index("lefthip_6")  # Centipede-6 has no leg 6: the lefthip average
+    hips = [i for i, t in enumerate(env6.graph.node_types) if t == "lefthip"]
+    torch.testing.assert_close(moved.mean[new], norm.mean[hips].mean(0))
+    by_type = GraphObservationNorm(env6.obs_map, "node_type")
+    by_type.update(raw)
+    torch.testing.assert_close(by_type.transfer_to(g8).mean, by_type.mean)
+
+
+def test_bad_input_errors():
+    with pytest.raises(ValueError, match="num_legs must be an integer >= 4, got 3"):
+        CentipedeEnv(3)
+    with pytest.raises(ValueError, match="num_legs must be an integer >= 4, got 4.5"):
+        CentipedeEnv(4.5)
+    with pytest.raises(ValueError, match="cannot disable leg 6: a Centipede-6 has legs 0..5"):
+        CentipedeEnv(6, disabled_legs=(6,))
+    with pytest.raises(ValueError, match="unknown env id 'gnnpolicy/Centipod-6-v0'"):
+        gnnpolicy.make_env("gnnpolicy/Centipod-6-v0")
+    with pytest.raises(ValueError, match="unknown normalisation mode 'batch'"):
+        gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", normalize="batch")
+    with pytest.raises(ValueError, match="num_envs must be a positive integer"):
+        gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", num_envs=0)
+    from gnnpolicy.graph import Segment
+
+    with pytest.raises(ValueError, match="observations have 139 values but the layout describes 141"):
+        gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", layout=(Segment("qpos"), Segment("qvel"), Segment("cfrc_ext")))
