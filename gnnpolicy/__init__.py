@@ -1,24 +1,53 @@
 """gnnpolicy: graph neural network policies for robots, on TorchRL."""
 
-from gnnpolicy.envs import CentipedeEnv, centipede_xml, register_envs
-from gnnpolicy.envs.batched import BatchedMujocoEnv
-from gnnpolicy.graph import ObservationMap, RobotGraph, Segment
-from gnnpolicy.make import CENTIPEDE_NODE_TYPES, make_env, make_graph
-from gnnpolicy.transforms import GraphObservation, GraphObservationNorm
+import importlib
+import os
+
+# Spinning OpenMP workers (torch's intra-op threads) take the cores from the MuJoCo threads of
+# BatchedMujocoEnv and cost 40% of its speed. OpenMP reads this when torch is first imported,
+# so it only helps where gnnpolicy is imported before torch; set it in the shell otherwise.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 __version__ = "0.1.0"
 
-__all__ = [
-    "BatchedMujocoEnv",
-    "CENTIPEDE_NODE_TYPES",
-    "CentipedeEnv",
-    "GraphObservation",
-    "GraphObservationNorm",
-    "ObservationMap",
-    "RobotGraph",
-    "Segment",
-    "centipede_xml",
-    "make_env",
-    "make_graph",
-    "register_envs",
-]
+# Names are imported on first use, so that `gnnpolicy.envs.centipede` (Gymnasium's entry point,
+# loaded by every worker of a Gymnasium vector env) does not pull in torch and TorchRL.
+_EXPORTS = {
+    "BatchedMujocoEnv": "gnnpolicy.envs.batched",
+    "CentipedeEnv": "gnnpolicy.envs.centipede",
+    "centipede_xml": "gnnpolicy.envs.centipede_xml",
+    "register_envs": "gnnpolicy.envs",
+    "ObservationMap": "gnnpolicy.graph",
+    "RobotGraph": "gnnpolicy.graph",
+    "Segment": "gnnpolicy.graph",
+    "CENTIPEDE_NODE_TYPES": "gnnpolicy.make",
+    "make_env": "gnnpolicy.make",
+    "make_graph": "gnnpolicy.make",
+    "GraphObservation": "gnnpolicy.transforms",
+    "GraphObservationNorm": "gnnpolicy.transforms",
+    "make_actor_critic": "gnnpolicy.modules",
+    "make_ggnn_actor": "gnnpolicy.modules",
+    "make_ggnn_critic": "gnnpolicy.modules",
+    "make_mlp_actor": "gnnpolicy.modules",
+    "make_mlp_critic": "gnnpolicy.modules",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        value = getattr(importlib.import_module(_EXPORTS[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'gnnpolicy' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(list(globals()) + __all__)
+
+
+# Registering the Gymnasium ids is cheap (no torch) and expected on `import gnnpolicy`.
+from gnnpolicy.envs import register_envs as _register  # noqa: E402
+
+_register()

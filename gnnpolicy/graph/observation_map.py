@@ -165,8 +165,9 @@ class ObservationMap:
                 f"observation has {observation.shape[-1]} values but the graph's map expects "
                 f"{self.obs_size}; was the env built with other keyword arguments than the layout?"
             )
-        padded = torch.cat([observation, observation.new_zeros(*observation.shape[:-1], 1)], dim=-1)
-        return padded[..., self.index.to(observation.device)]
+        padded = torch.nn.functional.pad(observation, (0, 1))
+        flat = padded.index_select(-1, self.index.view(-1).to(observation.device))
+        return flat.view(*observation.shape[:-1], *self.index.shape)
 
 
 def _qpos_joint(model: mujoco.MjModel) -> list[int]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from torchrl.envs import Transform
@@ -72,6 +73,8 @@ class GraphObservationNorm(Transform):
         self.register_buffer("count", torch.zeros(num_groups, 1, dtype=torch.float64))
         self.register_buffer("mean", torch.zeros(num_groups, width, dtype=torch.float64))
         self.register_buffer("m2", torch.zeros(num_groups, width, dtype=torch.float64))
+        self._cache = None
+        self._group_np = group.numpy().copy()
 
     # ------------------------------------------------------------- statistics
     def freeze(self) -> GraphObservationNorm:
@@ -87,41 +90,72 @@ class GraphObservationNorm(Transform):
     def var(self) -> torch.Tensor:
         return torch.where(self.count > 1, self.m2 / self.count.clamp(min=1), torch.ones_like(self.m2))
 
-    @torch.no_grad()
     def update(self, node_obs: torch.Tensor) -> None:
-        """Merge a batch ``[*B, N, F]`` into the running statistics (Chan et al.)."""
-        x = node_obs.reshape(-1, *node_obs.shape[-2:])
+        """Merge a batch ``[*B, N, F]`` into the running statistics (Chan et al.).
+
+        The arithmetic runs in numpy on views of the float64 buffers: on tensors this small
+        torch's per-op dispatch would cost more than the env step's whole transform budget.
+        """
+        x = node_obs.detach().reshape(-1, *node_obs.shape[-2:]).cpu().numpy().astype(np.float64)
         if x.shape[0] == 0:
             return
-        if self.mode == "element":
-            batch_count = torch.full_like(self.count, float(x.shape[0]))
-            batch_mean32 = x.mean(0)
-            batch_m2 = ((x - batch_mean32) ** 2).sum(0).to(torch.float64)
-            batch_mean = batch_mean32.to(torch.float64)
-        else:
-            x = x.to(torch.float64)
-            group = self.group.to(x.device)
-            ones = torch.full((len(group), 1), float(x.shape[0]), dtype=x.dtype, device=x.device)
-            batch_count = torch.zeros_like(self.count).index_add_(0, group, ones)
-            batch_mean = torch.zeros_like(self.mean).index_add_(0, group, x.sum(0))
-            batch_mean /= batch_count.clamp(min=1)
-            batch_m2 = torch.zeros_like(self.m2).index_add_(
-                0, group, ((x - batch_mean[group]) ** 2).sum(0)
-            )
-        total = self.count + batch_count
-        weight = batch_count / total.clamp(min=1)  # 0 for groups absent from the batch
-        delta = batch_mean - self.mean
-        self.mean += delta * weight
-        self.m2 += batch_m2 + delta**2 * self.count * weight
-        self.count.copy_(total)
+        n = float(x.shape[0])
+        total_sum = x.sum(0)
+        mean = total_sum / n
+        m2 = np.maximum(np.einsum("bnf,bnf->nf", x, x) - total_sum * mean, 0.0)
+        count = np.full((x.shape[1], 1), n)
+        if self.mode == "node_type":  # pool the nodes of each type
+            group = self._group_np
+            node_mean, node_m2 = mean, m2
+            count = np.zeros((len(self.type_vocabulary), 1))
+            np.add.at(count, group, n)
+            mean = np.zeros_like(self._np_mean)
+            np.add.at(mean, group, node_mean * n)
+            mean /= np.maximum(count, 1.0)
+            m2 = np.zeros_like(mean)
+            np.add.at(m2, group, node_m2 + (node_mean - mean[group]) ** 2 * n)
+        old_count, old_mean, old_m2 = self._np_count, self._np_mean, self._np_m2
+        total = old_count + count
+        weight = count / np.maximum(total, 1.0)  # 0 for groups absent from the batch
+        delta = mean - old_mean
+        old_m2 += m2 + delta**2 * old_count * weight
+        old_mean += delta * weight
+        old_count[:] = total
+        self._cache = None
+
+    @property
+    def _np_count(self) -> np.ndarray:
+        return self.count.numpy()
+
+    @property
+    def _np_mean(self) -> np.ndarray:
+        return self.mean.numpy()
+
+    @property
+    def _np_m2(self) -> np.ndarray:
+        return self.m2.numpy()
+
+    def _loc_scale(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-node float32 ``(mean, mask / std)``, cached until the statistics change."""
+        if self._cache is None:
+            count, m2 = self._np_count, self._np_m2
+            var = np.where(count > 1, m2 / np.maximum(count, 1.0), 1.0)
+            mean, inv_std = self._np_mean, 1.0 / np.sqrt(var + self.eps)
+            if self.mode == "node_type":
+                mean, inv_std = mean[self._group_np], inv_std[self._group_np]
+            loc = torch.from_numpy(mean.astype(np.float32))
+            inv_scale = torch.from_numpy(inv_std.astype(np.float32)) * self.mask.cpu()
+            self._cache = (loc, inv_scale)
+        return self._cache
 
     def normalize(self, node_obs: torch.Tensor) -> torch.Tensor:
-        mean, std = self.mean, (self.var + self.eps).sqrt()
-        if self.mode == "node_type":
-            mean, std = mean[self.group], std[self.group]
-        mean, std = mean.to(node_obs.dtype), std.to(node_obs.dtype)
-        out = ((node_obs - mean) / std).clamp(-self.clip, self.clip)
-        return out * self.mask
+        loc, inv_scale = self._loc_scale()
+        out = (node_obs - loc.to(node_obs)) * inv_scale.to(node_obs)
+        return out.clamp(-self.clip, self.clip)
+
+    def _load_from_state_dict(self, *args, **kwargs):
+        self._cache = None
+        return super()._load_from_state_dict(*args, **kwargs)
 
     # -------------------------------------------------------------- transform
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
@@ -182,6 +216,7 @@ class GraphObservationNorm(Transform):
         new.count[row] = count
         new.mean[row] = self.mean[rows].mean(0)
         new.m2[row] = self.var[rows].mean(0) * count
+        new._cache = None
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(mode={self.mode!r}, groups={self.mean.shape[0]}, frozen={self.frozen})"

@@ -1,0 +1,88 @@
+"""Dense gated graph convolution (Li et al., 2016) over a fixed robot graph."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+
+class DenseGatedGraphConv(nn.Module):
+    r"""T steps of typed message passing with a GRU update, on dense batched node states.
+
+    .. math::
+        m_i^{(t)} = \sum_{e} \sum_j A_{e,ij} \left(W_e h_j^{(t)} + b_e\right), \qquad
+        h_i^{(t+1)} = \mathrm{GRU}\left(m_i^{(t)}, h_i^{(t)}\right)
+
+    ``A`` is ``[num_edge_types, N, N]`` (``RobotGraph.message_adjacency()``: mean over the
+    incoming edges of a node), so each edge type has its own message function. The weights are
+    shared by all propagation steps and all nodes and do not depend on ``N``.
+
+    Args:
+        channels: size of the node states ``H``.
+        num_edge_types: number of edge types ``E``.
+        num_steps: propagation steps ``T``.
+
+    Shapes:
+        - **x**: ``[*batch, N, H]``
+        - **adjacency**: ``[E, N, N]``
+        - **output**: ``[*batch, N, H]``
+
+    Example:
+        >>> import torch
+        >>> conv = DenseGatedGraphConv(8, num_edge_types=4, num_steps=2)
+        >>> adjacency = torch.rand(4, 5, 5)
+        >>> conv(torch.randn(3, 5, 8), adjacency).shape
+        torch.Size([3, 5, 8])
+    """
+
+    def __init__(self, channels: int, num_edge_types: int, num_steps: int = 4):
+        super().__init__()
+        if num_steps < 1:
+            raise ValueError(f"num_steps must be >= 1, got {num_steps}")
+        self.channels = channels
+        self.num_edge_types = num_edge_types
+        self.num_steps = num_steps
+        self.message_weight = nn.Parameter(torch.empty(num_edge_types * channels, channels))
+        self.message_bias = nn.Parameter(torch.empty(num_edge_types, channels))
+        self.gru = nn.GRUCell(channels, channels)
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        bound = 1.0 / math.sqrt(self.channels)
+        nn.init.uniform_(self.message_weight, -bound, bound)
+        nn.init.uniform_(self.message_bias, -bound, bound)
+        self.gru.reset_parameters()
+
+    def forward(self, x: torch.Tensor, adjacency: torch.Tensor) -> torch.Tensor:
+        *batch, n, h = x.shape
+        e = self.num_edge_types
+        if adjacency.shape != (e, n, n):
+            raise ValueError(
+                f"adjacency must be [{e}, {n}, {n}] (edge types, nodes, nodes), got {tuple(adjacency.shape)}"
+            )
+        # sum_e A_e (h W_e + b_e) = [A_1 h, ..., A_E h] @ [W_1; ...; W_E] + sum_e rowsum(A_e) b_e
+        flat_adjacency = adjacency.permute(1, 0, 2).reshape(n * e, n)
+        bias = adjacency.sum(-1).T @ self.message_bias  # [N, H]
+        state = x.reshape(-1, n, h)
+        for _ in range(self.num_steps):
+            gathered = (flat_adjacency @ state).reshape(-1, n, e * h)  # [B, N, E*H]
+            message = gathered @ self.message_weight + bias
+            state = self.gru_update(message, state)
+        return state.reshape(*batch, n, h)
+
+    def gru_update(self, message: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """``nn.GRUCell`` on ``[..., H]``, written out: ``aten::gru_cell`` has no vmap batching
+        rule, and TorchRL's GAE runs the critic under vmap."""
+        gru = self.gru
+        input_r, input_z, input_n = F.linear(message, gru.weight_ih, gru.bias_ih).chunk(3, dim=-1)
+        hidden_r, hidden_z, hidden_n = F.linear(state, gru.weight_hh, gru.bias_hh).chunk(3, dim=-1)
+        reset = torch.sigmoid(input_r + hidden_r)
+        update = torch.sigmoid(input_z + hidden_z)
+        candidate = torch.tanh(input_n + reset * hidden_n)
+        return candidate + update * (state - candidate)
+
+    def extra_repr(self) -> str:
+        return f"{self.channels}, num_edge_types={self.num_edge_types}, num_steps={self.num_steps}"

@@ -1,0 +1,123 @@
+"""The GGNN network of NerveNet and the first seed: encode, propagate, decode per node."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from gnnpolicy.graph.robot_graph import EDGE_TYPES, RobotGraph
+from gnnpolicy.nn.gated_graph_conv import DenseGatedGraphConv
+
+READOUTS = ("node", "mean")
+
+
+def mlp(in_features: int, hidden: tuple[int, ...], out_features: int, activation=nn.Tanh) -> nn.Sequential:
+    """``Linear -> activation`` for each hidden size, then a final ``Linear``."""
+    layers: list[nn.Module] = []
+    for size in hidden:
+        layers += [nn.Linear(in_features, size), activation()]
+        in_features = size
+    layers.append(nn.Linear(in_features, out_features))
+    return nn.Sequential(*layers)
+
+
+class GGNN(nn.Module):
+    """Gated graph neural network over a robot's graph.
+
+    1. Input models: node features ``[*B, N, F]`` go through ``Linear + tanh`` to
+       ``obs_embedding`` features, one input model for the root and one shared by the joints
+       (NerveNet's two node kinds).
+    2. Annotation: a learned ``type_embedding``-sized vector per node type (nodes with the
+       same function share it) is concatenated; a linear map takes the result to ``hidden``
+       when the sizes differ.
+    3. Propagation: :class:`DenseGatedGraphConv`, ``num_steps`` steps, a message function per
+       edge type, mean aggregation, GRU update.
+    4. Output: a two-layer tanh MLP (``output_hidden``) shared by all nodes gives
+       ``out_features`` per node (``readout="node"``), or, after mean pooling over the nodes,
+       per graph (``readout="mean"``).
+
+    No parameter depends on the number of nodes: the graph lives in non-persistent buffers,
+    so ``other.load_state_dict(net.state_dict())`` moves the weights to a robot of another
+    size (same type vocabulary). :meth:`set_graph` swaps the graph in place.
+
+    Args:
+        graph: the robot graph.
+        in_features: node feature width ``F``.
+        out_features: outputs per node (or per graph).
+        obs_embedding, type_embedding, hidden: sizes (32, 32, 64 in the seed).
+        num_steps: propagation steps (NerveNet: 4).
+        output_hidden: hidden sizes of the output MLP.
+        readout: ``"node"`` or ``"mean"``.
+
+    Shapes:
+        - **node_obs**: ``[*B, N, F]``
+        - **output**: ``[*B, N, out_features]`` (node) or ``[*B, out_features]`` (mean)
+
+    Example:
+        >>> import gnnpolicy, torch
+        >>> graph = gnnpolicy.make_graph("gnnpolicy/Centipede-6-v0")
+        >>> net = GGNN(graph, in_features=17, out_features=1)
+        >>> net(torch.randn(5, 17, 17)).shape
+        torch.Size([5, 17, 1])
+    """
+
+    def __init__(
+        self,
+        graph: RobotGraph,
+        in_features: int,
+        out_features: int,
+        *,
+        obs_embedding: int = 32,
+        type_embedding: int = 32,
+        hidden: int = 64,
+        num_steps: int = 4,
+        output_hidden: tuple[int, ...] = (64, 64),
+        readout: str = "node",
+    ):
+        super().__init__()
+        if readout not in READOUTS:
+            raise ValueError(f"unknown readout {readout!r}; allowed: {READOUTS}")
+        self.readout = readout
+        self.type_vocabulary = graph.type_vocabulary
+        self.root_encoder = nn.Linear(in_features, obs_embedding)
+        self.joint_encoder = nn.Linear(in_features, obs_embedding)
+        self.type_annotation = nn.Embedding(len(graph.type_vocabulary), type_embedding)
+        width = obs_embedding + type_embedding
+        self.input_projection = nn.Identity() if width == hidden else nn.Linear(width, hidden)
+        self.propagation = DenseGatedGraphConv(hidden, len(EDGE_TYPES), num_steps)
+        self.output = mlp(hidden, tuple(output_hidden), out_features)
+        self.set_graph(graph)
+
+    def set_graph(self, graph: RobotGraph) -> None:
+        """Run on another robot's graph (same type vocabulary)."""
+        if graph.type_vocabulary != self.type_vocabulary:
+            raise ValueError(
+                f"the graph's node types {list(graph.type_vocabulary)} differ from the network's "
+                f"{list(self.type_vocabulary)}; build both graphs with the same type_vocabulary"
+            )
+        device = self.root_encoder.weight.device
+        self.register_buffer("adjacency", graph.message_adjacency().to(device), persistent=False)
+        self.register_buffer("node_type", graph.node_type.to(device), persistent=False)
+        is_root = torch.zeros(graph.num_nodes, 1, dtype=torch.bool)
+        is_root[0] = True
+        self.register_buffer("is_root", is_root.to(device), persistent=False)
+        self.num_nodes = graph.num_nodes
+
+    def node_states(self, node_obs: torch.Tensor) -> torch.Tensor:
+        """The propagated node states ``[*B, N, hidden]``."""
+        if node_obs.shape[-2] != self.num_nodes:
+            raise ValueError(
+                f"node_obs has {node_obs.shape[-2]} nodes but the network's graph has {self.num_nodes}"
+            )
+        encoded = torch.tanh(
+            torch.where(self.is_root, self.root_encoder(node_obs), self.joint_encoder(node_obs))
+        )
+        annotation = self.type_annotation(self.node_type).expand(*node_obs.shape[:-1], -1)
+        state = self.input_projection(torch.cat([encoded, annotation], dim=-1))
+        return self.propagation(state, self.adjacency)
+
+    def forward(self, node_obs: torch.Tensor) -> torch.Tensor:
+        states = self.node_states(node_obs)
+        if self.readout == "mean":
+            states = states.mean(dim=-2)
+        return self.output(states)

@@ -1,0 +1,17 @@
+"""Run utilities: key=value configs, atomic checkpoints, evaluation, reward curves."""
+
+from gnnpolicy.utils.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from gnnpolicy.utils.config import flat_keys, parse_overrides
+from gnnpolicy.utils.evaluation import evaluate
+from gnnpolicy.utils.plotting import plot_reward_curves
+
+__all__ = [
+    "evaluate",
+    "flat_keys",
+    "load_checkpoint",
+    "parse_overrides",
+    "plot_reward_curves",
+    "rng_state",
+    "save_checkpoint",
+    "set_rng_state",
+]
