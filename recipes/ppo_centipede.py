@@ -54,7 +54,7 @@ from gnnpolicy.utils import (  # noqa: E402
 class EnvConfig:
     legs: int = 6
     disabled: bool = False  # CpCentipede: the two back legs' motors removed
-    num_envs: int = 8
+    num_envs: int = 16
     normalize: str = "element"  # element | node_type
     eval_envs: int = 5  # one deterministic episode each
 
@@ -62,7 +62,8 @@ class EnvConfig:
 @dataclass
 class GGNNConfig:
     hidden: int = 64
-    num_steps: int = 4
+    num_steps: int = 4  # the actor's propagation steps (NerveNet: 4)
+    critic_steps: int = 2  # the value needs mostly global state; 2 steps halve the critic's cost
 
 
 @dataclass
@@ -85,7 +86,7 @@ class OptimConfig:
     lr: float = 3e-4  # linearly decayed to 0
     anneal_lr: bool = True
     max_grad_norm: float = 5.0
-    epochs: int = 10
+    epochs: int = 4  # NerveNet: 10; 4 (the second seed's) measured 2.5x faster, see docs/results.md
     minibatch_size: int = 64
     target_kl: float = 0.01  # stop the epochs of an iteration when the approx. KL passes it; 0: off
 

@@ -169,10 +169,13 @@ def make_mlp_critic(
     return ValueOperator(nn.Sequential(flat, net), in_keys=list(in_keys), out_keys=[out_key])
 
 
-def make_actor_critic(model: str, env, **kwargs) -> tuple[ProbabilisticActor, ValueOperator]:
+def make_actor_critic(
+    model: str, env, *, critic_steps: int | None = None, **kwargs
+) -> tuple[ProbabilisticActor, ValueOperator]:
     """Actor and critic of ``model`` (``"ggnn"`` or ``"mlp"``) for a :func:`gnnpolicy.make_env` env.
 
-    ``kwargs`` go to the GGNN (``hidden``, ``num_steps``, ...) or to the MLP (``hidden``).
+    ``kwargs`` go to the GGNN (``hidden``, ``num_steps``, ...) or to the MLP (``hidden``);
+    ``critic_steps`` gives the GGNN critic its own number of propagation steps.
 
     Example:
         >>> import gnnpolicy
@@ -185,7 +188,10 @@ def make_actor_critic(model: str, env, **kwargs) -> tuple[ProbabilisticActor, Va
     in_features = env.obs_map.num_features
     if model == "ggnn":
         actor = make_ggnn_actor(env.graph, in_features, action_spec=env.action_spec, **kwargs)
-        critic = make_ggnn_critic(env.graph, in_features, **{k: v for k, v in kwargs.items() if k != "init_log_std"})
+        critic_kwargs = {k: v for k, v in kwargs.items() if k != "init_log_std"}
+        if critic_steps is not None:
+            critic_kwargs["num_steps"] = critic_steps
+        critic = make_ggnn_critic(env.graph, in_features, **critic_kwargs)
     elif model == "mlp":
         hidden = kwargs.pop("hidden", (64, 64))
         if kwargs:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import torch
 from torch import nn
@@ -56,20 +57,27 @@ class DenseGatedGraphConv(nn.Module):
         nn.init.uniform_(self.message_bias, -bound, bound)
         self.gru.reset_parameters()
 
-    def forward(self, x: torch.Tensor, adjacency: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, x: torch.Tensor, adjacency: torch.Tensor, edge_types: Sequence[int] | None = None
+    ) -> torch.Tensor:
+        """``edge_types``: the types that ``adjacency``'s rows stand for, when it holds only some
+        (a plain tree uses 2 of the 4: leaving out the empty ones saves their matmuls)."""
         *batch, n, h = x.shape
         e = self.num_edge_types
-        if adjacency.shape != (e, n, n):
+        used = list(range(e)) if edge_types is None else list(edge_types)
+        k = len(used)
+        if adjacency.shape != (k, n, n):
             raise ValueError(
-                f"adjacency must be [{e}, {n}, {n}] (edge types, nodes, nodes), got {tuple(adjacency.shape)}"
+                f"adjacency must be [{k}, {n}, {n}] (edge types, nodes, nodes), got {tuple(adjacency.shape)}"
             )
         # sum_e A_e (h W_e + b_e) = [A_1 h, ..., A_E h] @ [W_1; ...; W_E] + sum_e rowsum(A_e) b_e
-        flat_adjacency = adjacency.permute(1, 0, 2).reshape(n * e, n)
-        bias = adjacency.sum(-1).T @ self.message_bias  # [N, H]
+        weight = self.message_weight.view(e, h, h)[used].reshape(k * h, h)
+        flat_adjacency = adjacency.permute(1, 0, 2).reshape(n * k, n)
+        bias = adjacency.sum(-1).T @ self.message_bias[used]  # [N, H]
         state = x.reshape(-1, n, h)
         for _ in range(self.num_steps):
-            gathered = (flat_adjacency @ state).reshape(-1, n, e * h)  # [B, N, E*H]
-            message = gathered @ self.message_weight + bias
+            gathered = (flat_adjacency @ state).reshape(-1, n, k * h)  # [B, N, K*H]
+            message = gathered @ weight + bias
             state = self.gru_update(message, state)
         return state.reshape(*batch, n, h)
 

@@ -96,7 +96,9 @@ class GGNN(nn.Module):
                 f"{list(self.type_vocabulary)}; build both graphs with the same type_vocabulary"
             )
         device = self.root_encoder.weight.device
-        self.register_buffer("adjacency", graph.message_adjacency().to(device), persistent=False)
+        adjacency = graph.message_adjacency()
+        self.edge_types = [t for t in range(len(EDGE_TYPES)) if bool(adjacency[t].any())]
+        self.register_buffer("adjacency", adjacency[self.edge_types].to(device), persistent=False)
         self.register_buffer("node_type", graph.node_type.to(device), persistent=False)
         is_root = torch.zeros(graph.num_nodes, 1, dtype=torch.bool)
         is_root[0] = True
@@ -114,7 +116,7 @@ class GGNN(nn.Module):
         )
         annotation = self.type_annotation(self.node_type).expand(*node_obs.shape[:-1], -1)
         state = self.input_projection(torch.cat([encoded, annotation], dim=-1))
-        return self.propagation(state, self.adjacency)
+        return self.propagation(state, self.adjacency, self.edge_types)
 
     def forward(self, node_obs: torch.Tensor) -> torch.Tensor:
         states = self.node_states(node_obs)
