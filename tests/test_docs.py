@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
-PAGES = ["api.md"]
+PAGES = ["api.md", "modules.md"]
 
 
 def python_blocks(page: str) -> str:

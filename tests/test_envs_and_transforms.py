@@ -163,3 +163,16 @@ def test_bad_input_errors():
 
     with pytest.raises(ValueError, match="observations have 139 values but the layout describes 141"):
         gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", layout=(Segment("qpos"), Segment("qvel"), Segment("cfrc_ext")))
+
+
+def test_actions_are_clipped_to_the_bounds():
+    env = gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", num_envs=2, normalize=None, num_threads=1)
+    env.set_seed(0)
+    td = env.reset()
+    big = torch.full((2, 16), 3.0)
+    out = env.step(td.clone().set("action", big))
+    twin = CentipedeEnv(6)
+    twin.reset(seed=0)
+    _, reward, *_ = twin.step(np.ones(16))
+    assert out["next", "reward"][0].item() == pytest.approx(reward, rel=1e-5)
+    assert torch.equal(out["action"], big)  # the sample itself is kept

@@ -27,6 +27,9 @@ class BatchedMujocoEnv(EnvBase):
     reward and termination are computed for the whole batch at once in numpy; otherwise
     each copy's own ``step`` runs on the threads.
 
+    Actions are clipped to the action space's bounds before they reach the robots (a Gaussian
+    policy's samples leave them); the tensordict keeps the unclipped sample.
+
     The time limit is a truncation (``truncated=True``, ``terminated=False``), so GAE and
     TD losses bootstrap through it. Sub-envs are reset by TorchRL's partial ``_reset`` mask.
 
@@ -78,6 +81,7 @@ class BatchedMujocoEnv(EnvBase):
         self._obs = np.zeros((num_envs, obs_size))
         self._elapsed = np.zeros(num_envs, dtype=np.int64)
         low, high = first.action_space.low, first.action_space.high
+        self._action_low, self._action_high = low.astype(np.float64), high.astype(np.float64)
         self.observation_spec = Composite(
             observation=Unbounded(shape=(num_envs, obs_size), dtype=torch.float32, device=self.device),
             shape=(num_envs,),
@@ -110,6 +114,9 @@ class BatchedMujocoEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         actions = tensordict.get("action").detach().to("cpu", torch.float64).numpy()
+        # A Gaussian policy's samples leave the bounds; the robot gets (and is charged for)
+        # the clipped command, while the tensordict keeps the sample for its log-prob.
+        actions = np.clip(actions, self._action_low, self._action_high)
         if self._batch_step is not None:
             obs, reward, terminated = self._batch_step(self.envs, actions, self.run_chunks)
         else:

@@ -1,0 +1,87 @@
+"""Forward+backward time of gnnpolicy's dense GNN layers beside PyTorch Geometric's, on the same
+batch of Centipede-6 graphs (benchmark-only dependency: ``pip install -e ".[bench]"``).
+
+    python benchmarks/gnn_layers.py                  # 5120 graphs, hidden 64, 4 GGNN steps
+
+- GGNN: gnnpolicy's DenseGatedGraphConv (a message function per edge type, as NerveNet) beside
+  PyG's GatedGraphConv (one message function for all edges: less work), 4 steps, GRU update.
+- GCN: gnnpolicy's DenseGCNConv beside PyG's GCNConv (normalisation cached, as it is for a
+  fixed graph), 64 -> 64.
+PyG sees the batch as one disjoint union graph (edge_index of all 5120 copies), as a PyG user
+would build it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import time
+
+import torch
+
+import gnnpolicy
+from gnnpolicy.graph import EDGE_TYPES
+from gnnpolicy.nn import DenseGatedGraphConv, DenseGCNConv
+
+
+def timed(fn, repeats: int) -> float:
+    """Median seconds of ``fn()`` over ``repeats`` runs, after two warm-ups."""
+    fn()
+    fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def forward_backward(layer, *inputs):
+    def run():
+        layer.zero_grad(set_to_none=True)
+        out = layer(*inputs)
+        out.sum().backward()
+    return run
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--graphs", type=int, default=5120)
+    parser.add_argument("--hidden", type=int, default=64)
+    parser.add_argument("--steps", type=int, default=4)
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args()
+    from torch_geometric.nn import GatedGraphConv, GCNConv
+
+    graph = gnnpolicy.make_graph("gnnpolicy/Centipede-6-v0")
+    n, b, h = graph.num_nodes, args.graphs, args.hidden
+    x = torch.randn(b, n, h, requires_grad=False)
+    offsets = (torch.arange(b) * n).repeat_interleave(graph.num_edges)
+    edge_index = graph.edge_index.repeat(1, b) + offsets  # the disjoint union
+    flat = x.reshape(b * n, h)
+
+    message = graph.message_adjacency()
+    used = [t for t in range(len(EDGE_TYPES)) if bool(message[t].any())]
+    rows = []
+    ours = DenseGatedGraphConv(h, len(EDGE_TYPES), args.steps)
+    pyg = GatedGraphConv(h, num_layers=args.steps, aggr="mean")
+    rows.append(("GGNN", timed(forward_backward(ours, x, message[used], used), args.repeats),
+                 timed(forward_backward(pyg, flat, edge_index), args.repeats)))
+    ours = DenseGCNConv(h, h)
+    pyg = GCNConv(h, h, cached=True)
+    rows.append(("GCN", timed(forward_backward(ours, x, graph.adjacency()), args.repeats),
+                 timed(forward_backward(pyg, flat, edge_index), args.repeats)))
+
+    print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
+          f"{torch.get_num_threads()} threads; {b} graphs of Centipede-6 ({n} nodes), hidden {h}, "
+          f"GGNN steps {args.steps}; forward+backward, median of {args.repeats}")
+    print("| layer | gnnpolicy (dense) ms | PyG ms | PyG / gnnpolicy |")
+    print("|---|---|---|---|")
+    for name, mine, theirs in rows:
+        print(f"| {name} | {mine * 1e3:.1f} | {theirs * 1e3:.1f} | {theirs / mine:.1f}x |")
+
+
+if __name__ == "__main__":
+    main()
