@@ -268,9 +268,8 @@ def main(argv=None) -> dict:
     collector.shutdown()
 
     # ---------------------------------------------------------------------- final eval
-    returns = run_eval() if not curve or curve[-1][0] != frames else None
-    if returns is None:
-        returns = torch.tensor([curve[-1][1]])
+    if not curve or curve[-1][0] != frames:
+        run_eval()
     checkpoint_now()
     plot_reward_curves({f"{cfg.model} (eval, deterministic)": curve}, run_dir / "reward_curve.png",
                        title=f"PPO {cfg.model} on {env_name}")

@@ -50,6 +50,9 @@ class RobotGraph:
         edge_type: ``[E]`` int64 ids into :data:`EDGE_TYPES`.
         node_joints: MuJoCo joint ids of each node.
         actuator_nodes: ``[nu]`` int64 node of each actuator, in actuator order.
+        body_nodes: the nodes that read each MuJoCo body's quantities (contact forces, ...):
+            the body's joint nodes, the root for the root body, the nearest ancestor's for a
+            body without joints, none for the world.
 
     Example:
         >>> import mujoco
@@ -166,7 +169,8 @@ class RobotGraph:
             body_nodes.append(tuple(dict.fromkeys(joints_by_body[b])) if b else (0,))
 
         types = [_node_type(name, node_types) for name in names]
-        types[0] = ROOT if node_types is None or not _has_override(node_types, ROOT) else types[0]
+        if node_types is None or not _has_override(node_types, ROOT):
+            types[0] = ROOT
         if type_vocabulary is None:
             vocabulary = tuple(dict.fromkeys(types))
         else:
