@@ -76,10 +76,12 @@ def test_sigkill_loses_at_most_one_checkpoint_interval(tmp_path):
     run = tmp_path / "killed"
     args = tiny(run, 100_000) + ["eval.interval=1000000"]
     proc = subprocess.Popen([sys.executable, str(RECIPE), *args], cwd=ROOT,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     checkpoint = run / "checkpoint.pt"
     deadline = time.time() + 240
     while time.time() < deadline:
+        if proc.poll() is not None:
+            pytest.fail(f"the recipe exited early ({proc.returncode}): {proc.stderr.read()[-2000:]}")
         if checkpoint.exists() and torch.load(checkpoint, weights_only=False)["frames"] >= 256:
             break
         time.sleep(0.5)

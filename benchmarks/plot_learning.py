@@ -1,0 +1,41 @@
+"""One figure of the evaluation curves of several recipe runs (their summary.json files).
+
+    python benchmarks/plot_learning.py runs/learning/ggnn-s0 runs/learning/mlp-s0 \
+        --out docs/learning_centipede6.png --title "PPO on Centipede-6"
+
+Runs of the same model (several seeds) are labelled by folder; the table printed below the
+figure is the text version of it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from gnnpolicy.utils import plot_reward_curves
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("runs", nargs="+", help="run folders holding summary.json")
+    parser.add_argument("--out", required=True)
+    parser.add_argument("--title", default="")
+    args = parser.parse_args()
+    curves, rows = {}, []
+    for run in args.runs:
+        summary = json.loads((Path(run) / "summary.json").read_text())
+        label = f"{summary['model']} ({Path(run).name})"
+        curves[label] = [tuple(point) for point in summary["curve"]]
+        rows.append((label, summary))
+    plot_reward_curves(curves, args.out, title=args.title)
+    print("| run | frames | final eval return (mean +- std over episodes) | best eval mean | train fps |")
+    print("|---|---|---|---|---|")
+    for label, s in rows:
+        best = max(point[1] for point in s["curve"])
+        print(f"| {label} | {s['frames']} | {s['eval_return_mean']:.1f} +- {s['eval_return_std']:.1f} "
+              f"| {best:.1f} | {s['fps']:.0f} |")
+
+
+if __name__ == "__main__":
+    main()
