@@ -92,6 +92,9 @@ GYM_ROBOTS = {
     "Humanoid-v5": (18, 17, ["root"]),
     "Reacher-v5": (3, 2, ["target_x", "target_y"]),
     "InvertedPendulum-v5": (3, 1, []),
+    "InvertedDoublePendulum-v5": (4, 1, []),
+    "Pusher-v5": (8, 7, ["obj_slidey", "obj_slidex", "goal_slidey", "goal_slidex"]),
+    "HumanoidStandup-v5": (18, 17, ["root"]),
 }
 
 
