@@ -67,8 +67,13 @@ def main() -> None:
     rows = []
     ours = DenseGatedGraphConv(h, len(EDGE_TYPES), args.steps)
     pyg = GatedGraphConv(h, num_layers=args.steps, aggr="mean")
-    rows.append(("GGNN", timed(forward_backward(ours, x, message[used], used), args.repeats),
-                 timed(forward_backward(pyg, flat, edge_index), args.repeats)))
+    pyg_ggnn = timed(forward_backward(pyg, flat, edge_index), args.repeats)
+    rows.append(("GGNN, a message function per edge type (NerveNet's)",
+                 timed(forward_backward(ours, x, message[used], used), args.repeats), pyg_ggnn))
+    # PyG's model: one message function for all edges, mean over all incoming edges.
+    merged = message.sum(0, keepdim=True)
+    rows.append(("GGNN, one message function (PyG's model)",
+                 timed(forward_backward(ours, x, merged, [0]), args.repeats), pyg_ggnn))
     ours = DenseGCNConv(h, h)
     pyg = GCNConv(h, h, cached=True)
     rows.append(("GCN", timed(forward_backward(ours, x, graph.adjacency()), args.repeats),

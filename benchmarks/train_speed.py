@@ -59,9 +59,11 @@ def main() -> None:
         ("SB3 PPO, MlpPolicy (its defaults)", sb3_fps(args.frames)),
         ("gnnpolicy recipe, model=ggnn (defaults)", recipe_fps(args.frames, "model=ggnn")),
         ("gnnpolicy recipe, model=mlp (defaults)", recipe_fps(args.frames, "model=mlp")),
-        ("gnnpolicy recipe, model=ggnn, NerveNet's 10 epochs, 2-step critic",
+        ("gnnpolicy recipe, model=ggnn, optim.epochs=10 (NerveNet's, target KL on)",
          recipe_fps(args.frames, "model=ggnn", "optim.epochs=10")),
-        ("gnnpolicy recipe, model=ggnn, 4-step critic",
+        ("gnnpolicy recipe, model=ggnn, optim.epochs=10 optim.target_kl=0 (all 10 epochs)",
+         recipe_fps(args.frames, "model=ggnn", "optim.epochs=10", "optim.target_kl=0")),
+        ("gnnpolicy recipe, model=ggnn, ggnn.critic_steps=4",
          recipe_fps(args.frames, "model=ggnn", "ggnn.critic_steps=4")),
     ]
     print(f"\n# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}; "

@@ -86,7 +86,7 @@ class OptimConfig:
     lr: float = 3e-4  # linearly decayed to 0
     anneal_lr: bool = True
     max_grad_norm: float = 5.0
-    epochs: int = 4  # NerveNet: 10; 4 (the second seed's) measured 2.5x faster, see docs/results.md
+    epochs: int = 4  # NerveNet: 10; 4 (the second seed's) trained 2.2x faster here: docs/results.md
     minibatch_size: int = 64
     target_kl: float = 0.01  # stop the epochs of an iteration when the approx. KL passes it; 0: off
 
