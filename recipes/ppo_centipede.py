@@ -204,7 +204,6 @@ def main(argv=None) -> dict:
         curve.append((frames, returns.mean().item(), returns.std().item()))
         logger.log_scalar("eval/return_mean", curve[-1][1], step=frames)
         logger.log_scalar("eval/return_std", curve[-1][2], step=frames)
-        return returns
 
     # ------------------------------------------------------------------------ training
     progress = tqdm.tqdm(total=total_frames, initial=frames, unit="frames", dynamic_ncols=True)
