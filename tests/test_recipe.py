@@ -103,3 +103,11 @@ def test_bad_overrides_are_clear(tmp_path):
         r.main(["collector.total_frames=lots"])
     with pytest.raises(ValueError, match="overrides are key=value"):
         r.main(["--legs"])
+
+
+def test_recipe_on_a_disabled_centipede_8(tmp_path):
+    summary = recipe().main(tiny(tmp_path, 128, "env.legs=8", "env.disabled=true", "env.normalize=node_type"))
+    assert summary["env"] == "gnnpolicy/CpCentipede-8-v0" and summary["frames"] == 128
+    checkpoint = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    assert checkpoint["normalizer"]["mean"].shape[0] == 6  # one row per node type
+    assert checkpoint["actor"]["module.0.module.log_std"].shape == (6,)
