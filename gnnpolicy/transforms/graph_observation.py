@@ -45,7 +45,6 @@ class GraphObservation(Transform):
     ):
         super().__init__(in_keys=[in_key], out_keys=[node_obs_key, node_type_key, actuated_key])
         self.obs_map = obs_map
-        self.register_buffer("index", obs_map.index.clone(), persistent=False)
         self.register_buffer("node_type", obs_map.graph.node_type.clone(), persistent=False)
         self.register_buffer("actuated", obs_map.graph.actuated_mask, persistent=False)
 
@@ -71,7 +70,7 @@ class GraphObservation(Transform):
                 f"the env's {self.in_keys[0]!r} has {obs_spec.shape[-1]} values but the graph's "
                 f"map expects {self.obs_map.obs_size}"
             )
-        n, f = self.index.shape
+        n, f = self.obs_map.index.shape
         node_obs_key, node_type_key, actuated_key = self.out_keys
         device = obs_spec.device
         observation_spec[node_obs_key] = Unbounded(shape=(*batch, n, f), dtype=obs_spec.dtype, device=device)

@@ -88,7 +88,12 @@ class GraphObservationNorm(Transform):
 
     @property
     def var(self) -> torch.Tensor:
-        return torch.where(self.count > 1, self.m2 / self.count.clamp(min=1), torch.ones_like(self.m2))
+        return torch.from_numpy(self._np_var())
+
+    def _np_var(self) -> np.ndarray:
+        """Population variance per group; 1 where fewer than two samples came."""
+        count = self._np_count
+        return np.where(count > 1, self._np_m2 / np.maximum(count, 1.0), 1.0)
 
     def update(self, node_obs: torch.Tensor) -> None:
         """Merge a batch ``[*B, N, F]`` into the running statistics (Chan et al.).
@@ -138,9 +143,7 @@ class GraphObservationNorm(Transform):
     def _loc_scale(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Per-node float32 ``(mean, mask / std)``, cached until the statistics change."""
         if self._cache is None:
-            count, m2 = self._np_count, self._np_m2
-            var = np.where(count > 1, m2 / np.maximum(count, 1.0), 1.0)
-            mean, inv_std = self._np_mean, 1.0 / np.sqrt(var + self.eps)
+            mean, inv_std = self._np_mean, 1.0 / np.sqrt(self._np_var() + self.eps)
             if self.mode == "node_type":
                 mean, inv_std = mean[self._group_np], inv_std[self._group_np]
             loc = torch.from_numpy(mean.astype(np.float32))
