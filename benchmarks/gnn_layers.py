@@ -5,8 +5,10 @@ batch of Centipede-6 graphs (benchmark-only dependency: ``pip install -e ".[benc
 
 - GGNN: gnnpolicy's DenseGatedGraphConv (a message function per edge type, as NerveNet) beside
   PyG's GatedGraphConv (one message function for all edges: less work), 4 steps, GRU update.
-- GCN: gnnpolicy's DenseGCNConv beside PyG's GCNConv (normalisation cached, as it is for a
-  fixed graph), 64 -> 64.
+- GCN: gnnpolicy's DenseGCNConv beside PyG's GCNConv, 64 -> 64: with its normalisation cached
+  (possible only while the batch of graphs stays the same) and with PyG's default (normalised
+  on every call, as an RL loop whose batch size changes between collection and update needs);
+  as a first layer (input without gradient) and as an inner layer.
 PyG sees the batch as one disjoint union graph (edge_index of all 5120 copies), as a PyG user
 would build it.
 """
@@ -75,9 +77,17 @@ def main() -> None:
     rows.append(("GGNN, one message function (PyG's model)",
                  timed(forward_backward(ours, x, merged, [0]), args.repeats), pyg_ggnn))
     ours = DenseGCNConv(h, h)
-    pyg = GCNConv(h, h, cached=True)
-    rows.append(("GCN", timed(forward_backward(ours, x, graph.adjacency()), args.repeats),
-                 timed(forward_backward(pyg, flat, edge_index), args.repeats)))
+    adjacency = graph.adjacency()
+    gcn = timed(forward_backward(ours, x, adjacency), args.repeats)
+    pyg_cached = GCNConv(h, h, cached=True)
+    rows.append(("GCN, first layer (input without gradient); PyG GCNConv(cached=True)",
+                 gcn, timed(forward_backward(pyg_cached, flat, edge_index), args.repeats)))
+    rows.append(("GCN, first layer; PyG GCNConv() (its default: normalisation each call)",
+                 gcn, timed(forward_backward(GCNConv(h, h), flat, edge_index), args.repeats)))
+    x_grad, flat_grad = x.clone().requires_grad_(), flat.clone().requires_grad_()
+    rows.append(("GCN, inner layer (input needs its gradient); PyG GCNConv(cached=True)",
+                 timed(forward_backward(ours, x_grad, adjacency), args.repeats),
+                 timed(forward_backward(pyg_cached, flat_grad, edge_index), args.repeats)))
 
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
           f"{torch.get_num_threads()} threads; {b} graphs of Centipede-6 ({n} nodes), hidden {h}, "

@@ -12,14 +12,23 @@ def graph(n=6, **kwargs):
     return gnnpolicy.make_graph(f"gnnpolicy/Centipede-{n}-v0", **kwargs)
 
 
-def test_gcn_matches_the_formula():
+@pytest.mark.parametrize("sizes", [(5, 7), (7, 5), (6, 6)])  # propagate first / transform first
+@pytest.mark.parametrize("bias", [True, False])
+def test_gcn_matches_the_formula(sizes, bias):
     g = graph()
-    conv = DenseGCNConv(5, 7)
-    x = torch.randn(3, g.num_nodes, 5)
+    conv = DenseGCNConv(*sizes, bias=bias)
+    if bias:
+        torch.nn.init.normal_(conv.bias)
+    x = torch.randn(2, 3, g.num_nodes, sizes[0], requires_grad=True)
     a = g.adjacency()
-    expected = a @ (x @ conv.lin.weight.T) + conv.bias
-    torch.testing.assert_close(conv(x, a), expected)
-    assert conv(x, a).dtype == torch.float32
+    expected = a @ (x @ conv.lin.weight.T) + (conv.bias if bias else 0)
+    out = conv(x, a)
+    torch.testing.assert_close(out, expected)
+    assert out.shape == (2, 3, g.num_nodes, sizes[1]) and out.dtype == torch.float32
+    grad, = torch.autograd.grad(out.square().sum(), x)
+    expected_grad, = torch.autograd.grad(expected.square().sum(), x)
+    torch.testing.assert_close(grad, expected_grad)
+    assert conv(x[0, 0], a).shape == (g.num_nodes, sizes[1])  # no batch dimension
 
 
 def test_gated_conv_matches_a_loop_over_edges():

@@ -43,12 +43,22 @@ class DenseGCNConv(nn.Module):
             nn.init.zeros_(self.bias)
 
     def forward(self, x: torch.Tensor, adjacency: torch.Tensor) -> torch.Tensor:
-        n = x.shape[-2]
+        *batch, n, f = x.shape
         if adjacency.shape != (n, n):
             raise ValueError(f"adjacency must be [{n}, {n}], got {tuple(adjacency.shape)}")
-        # einsum contracts the graph dimension in one GEMM over the whole batch: `adjacency @ h`
-        # would run one tiny [N, N] @ [N, F] product per graph (1.8x slower on 5120 graphs).
-        out = torch.einsum("ij,...jf->...if", adjacency, self.lin(x))
+        flat = x.reshape(-1, n, f)
+        if self.in_channels <= self.out_channels:
+            # Propagate the narrower features first, then one GEMM (bias fused) over all nodes.
+            # A batched [N, N] @ [N, F] product reads the batch in place; `einsum` would copy it
+            # to [N, B*F] and back (1.2x slower on 5120 graphs, docs/results.md).
+            propagated = torch.bmm(adjacency.expand(flat.shape[0], n, n), flat)
+            weight, bias = self.lin.weight, self.bias
+            out = (torch.addmm(bias, propagated.reshape(-1, f), weight.T) if bias is not None
+                   else propagated.reshape(-1, f) @ weight.T)
+            return out.reshape(*batch, n, self.out_channels)
+        # Fewer output features: transform first, then contract the graph dimension with einsum
+        # (one GEMM over the batch; `bmm` after the transform measured 3x slower here).
+        out = torch.einsum("ij,bjf->bif", adjacency, self.lin(flat)).reshape(*batch, n, self.out_channels)
         return out if self.bias is None else out + self.bias
 
     def extra_repr(self) -> str:
