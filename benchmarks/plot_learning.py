@@ -3,7 +3,7 @@
     python benchmarks/plot_learning.py runs/learning/ggnn-s0 runs/learning/mlp-s0 \
         --out docs/learning_centipede6.png --title "PPO on Centipede-6"
 
-Runs of the same model (several seeds) are labelled by folder; the table printed below the
+Runs are labelled by model, critic and folder; the table printed below the
 figure is the text version of it.
 """
 
@@ -25,7 +25,8 @@ def main() -> None:
     curves, rows = {}, []
     for run in args.runs:
         summary = json.loads((Path(run) / "summary.json").read_text())
-        label = f"{summary['model']} ({Path(run).name})"
+        critic = summary.get("critic", summary["model"])  # runs before the critic option had the actor's kind
+        label = f"{summary['model']}, {critic} critic ({Path(run).name})"
         curves[label] = [tuple(point) for point in summary["curve"]]
         rows.append((label, summary))
     plot_reward_curves(curves, args.out, title=args.title)

@@ -1,12 +1,14 @@
 """Training frames per second of the PPO recipe (GGNN and MLP) beside Stable-Baselines3's PPO with
 its MLP policy, on the same Gymnasium Centipede-6, in one run (``pip install -e ".[bench]"``).
 
-    python benchmarks/train_speed.py                  # 20480 frames each
-    python benchmarks/train_speed.py --frames 40960
+    python benchmarks/train_speed.py                  # 51200 frames (25 iterations) each
+    python benchmarks/train_speed.py --frames 20480 --row "model=ggnn optim.epochs=10"
 
-SB3 runs its defaults (n_steps 2048, batch 64, 10 epochs, one env, MlpPolicy 64-64), which are
-NerveNet's PPO settings too. The recipe runs its defaults with evaluation switched off; its
-fps counts collection and updates, as SB3's does.
+SB3 runs its defaults (n_steps 2048, batch 64, 10 epochs, one env, MlpPolicy 64-64: NerveNet's
+PPO settings but for the target KL), and once more with the recipe's 4 epochs and target KL. The
+recipe runs its defaults with evaluation switched off; its fps counts collection and updates,
+as SB3's does. The target-KL stop shortens iterations as training goes on, so a short run
+understates the recipe's average speed over a whole run (see summary.json's fps of a run).
 """
 
 from __future__ import annotations
@@ -31,10 +33,10 @@ import gnnpolicy  # noqa: E402, F401
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "ppo_centipede.py"
 
 
-def sb3_fps(frames: int) -> float:
+def sb3_fps(frames: int, **ppo_kwargs) -> float:
     from stable_baselines3 import PPO
 
-    model = PPO("MlpPolicy", gym.make("gnnpolicy/Centipede-6-v0"), seed=0, device="cpu", verbose=0)
+    model = PPO("MlpPolicy", gym.make("gnnpolicy/Centipede-6-v0"), seed=0, device="cpu", verbose=0, **ppo_kwargs)
     start = time.perf_counter()
     model.learn(total_timesteps=frames)
     return frames / (time.perf_counter() - start)
@@ -53,19 +55,22 @@ def recipe_fps(frames: int, *overrides: str) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--frames", type=int, default=20480)
+    parser.add_argument("--frames", type=int, default=51200)
+    parser.add_argument("--row", action="append", default=[], metavar="OVERRIDES",
+                        help='an extra recipe row, e.g. --row "model=ggnn optim.epochs=10"')
     args = parser.parse_args()
-    rows = [
-        ("SB3 PPO, MlpPolicy (its defaults)", sb3_fps(args.frames)),
-        ("gnnpolicy recipe, model=ggnn (defaults)", recipe_fps(args.frames, "model=ggnn")),
-        ("gnnpolicy recipe, model=mlp (defaults)", recipe_fps(args.frames, "model=mlp")),
-        ("gnnpolicy recipe, model=ggnn, optim.epochs=10 (NerveNet's, target KL on)",
-         recipe_fps(args.frames, "model=ggnn", "optim.epochs=10")),
-        ("gnnpolicy recipe, model=ggnn, optim.epochs=10 optim.target_kl=0 (all 10 epochs)",
-         recipe_fps(args.frames, "model=ggnn", "optim.epochs=10", "optim.target_kl=0")),
-        ("gnnpolicy recipe, model=ggnn, ggnn.critic_steps=4",
-         recipe_fps(args.frames, "model=ggnn", "ggnn.critic_steps=4")),
+    trainers = [
+        ("SB3 PPO, MlpPolicy (its defaults: 10 epochs)", lambda: sb3_fps(args.frames)),
+        ("SB3 PPO, MlpPolicy, n_epochs=4 target_kl=0.01 (the recipe's schedule)",
+         lambda: sb3_fps(args.frames, n_epochs=4, target_kl=0.01)),
+        ("gnnpolicy recipe, model=ggnn (defaults: MLP critic, 32 envs)", lambda: recipe_fps(args.frames, "model=ggnn")),
+        ("gnnpolicy recipe, model=mlp (defaults)", lambda: recipe_fps(args.frames, "model=mlp")),
+        ("gnnpolicy recipe, model=ggnn critic=ggnn (a 2-step GGNN critic)",
+         lambda: recipe_fps(args.frames, "model=ggnn", "critic=ggnn")),
+        ("gnnpolicy recipe, model=ggnn env.num_envs=16", lambda: recipe_fps(args.frames, "model=ggnn", "env.num_envs=16")),
     ]
+    trainers += [(f"gnnpolicy recipe, {row}", lambda row=row: recipe_fps(args.frames, *row.split())) for row in args.row]
+    rows = [(name, run()) for name, run in trainers]
     print(f"\n# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}; "
           f"Centipede-6, {args.frames} frames each")
     print("| trainer | frames/s |")

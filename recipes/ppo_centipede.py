@@ -4,7 +4,9 @@ The first seed's experiments 1 and 2: train on Centipede-6 (or -8, or a disabled
 evaluate deterministically. Every key of `Config` below is a `key=value` override:
 
     python recipes/ppo_centipede.py                                   # GGNN, Centipede-6, 1M frames
+                                                                      # (MLP critic, as NerveNet)
     python recipes/ppo_centipede.py model=mlp seed=1
+    python recipes/ppo_centipede.py critic=ggnn ggnn.critic_steps=4   # a GGNN value network
     python recipes/ppo_centipede.py env.legs=8 env.disabled=true collector.total_frames=2000000
     python recipes/ppo_centipede.py logger.dir=runs/mine logger.backend=tensorboard
     python recipes/ppo_centipede.py resume=runs/mine                  # continue from its checkpoint
@@ -39,6 +41,7 @@ import gnnpolicy  # noqa: E402
 from gnnpolicy.modules import MODELS, make_actor_critic  # noqa: E402
 from gnnpolicy.transforms import NORM_MODES  # noqa: E402
 from gnnpolicy.utils import (  # noqa: E402
+    drop_scalars_after,
     evaluate,
     load_checkpoint,
     parse_overrides,
@@ -54,7 +57,7 @@ from gnnpolicy.utils import (  # noqa: E402
 class EnvConfig:
     legs: int = 6
     disabled: bool = False  # CpCentipede: the two back legs' motors removed
-    num_envs: int = 16
+    num_envs: int = 32  # 64 steps each per batch; 32 collect 1.4x faster than 16: docs/results.md
     normalize: str = "element"  # element | node_type
     eval_envs: int = 5  # one deterministic episode each
 
@@ -63,7 +66,7 @@ class EnvConfig:
 class GGNNConfig:
     hidden: int = 64
     num_steps: int = 4  # the actor's propagation steps (NerveNet: 4)
-    critic_steps: int = 2  # the value needs mostly global state; 2 steps halve the critic's cost
+    critic_steps: int = 2  # propagation steps of a GGNN critic (critic=ggnn)
 
 
 @dataclass
@@ -106,7 +109,8 @@ class LoggerConfig:
 
 @dataclass
 class Config:
-    model: str = "ggnn"  # ggnn | mlp
+    model: str = "ggnn"  # ggnn | mlp: the policy
+    critic: str = "mlp"  # mlp | ggnn: the value network; NerveNet's default is an MLP (use_gnn_as_value=0)
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda
     resume: str = ""  # a run folder (or checkpoint file) to continue
@@ -127,8 +131,9 @@ def load_config(argv):
         # The run goes on with its own config; overrides given now (e.g. more frames) win.
         cfg = parse_overrides(Config, [])
         cfg = OmegaConf.merge(cfg, checkpoint["config"], OmegaConf.from_dotlist(list(argv)))
-    if cfg.model not in MODELS:
-        raise ValueError(f"model={cfg.model!r} is not a model; allowed: {', '.join(MODELS)}")
+    for key in ("model", "critic"):
+        if cfg[key] not in MODELS:
+            raise ValueError(f"{key}={cfg[key]!r} is not a model; allowed: {', '.join(MODELS)}")
     if cfg.env.normalize not in NORM_MODES:
         raise ValueError(f"env.normalize={cfg.env.normalize!r}; allowed: {', '.join(NORM_MODES)}")
     if cfg.collector.frames_per_batch % cfg.env.num_envs:
@@ -157,7 +162,9 @@ def main(argv=None) -> dict:
     eval_env = gnnpolicy.make_env(env_id, cfg.env.eval_envs, normalize=cfg.env.normalize, seed=cfg.seed + 10_000)
     train_norm, eval_norm = env.transform[1], eval_env.transform[1].freeze()
     model_kwargs = dict(cfg.ggnn) if cfg.model == "ggnn" else {}
-    actor, critic = make_actor_critic(cfg.model, env, **model_kwargs)
+    if cfg.model == "mlp" and cfg.critic == "ggnn":
+        model_kwargs = {"critic_steps": cfg.ggnn.critic_steps}
+    actor, critic = make_actor_critic(cfg.model, env, critic=cfg.critic, **model_kwargs)
     actor, critic = actor.to(device), critic.to(device)
 
     advantage = GAE(gamma=cfg.loss.gamma, lmbda=cfg.loss.gae_lambda, value_network=critic, average_gae=False)
@@ -165,7 +172,8 @@ def main(argv=None) -> dict:
         actor, critic, clip_epsilon=cfg.loss.clip_epsilon, entropy_coeff=cfg.loss.entropy_coeff,
         critic_coeff=cfg.loss.critic_coeff, loss_critic_type="l2", normalize_advantage=True,
     )
-    optimizer = torch.optim.Adam(loss_module.parameters(), lr=cfg.optim.lr, eps=1e-5)
+    # fused: one kernel for all parameters; 2x faster steps than the per-tensor loop here.
+    optimizer = torch.optim.Adam(loss_module.parameters(), lr=cfg.optim.lr, eps=1e-5, fused=True)
     buffer = ReplayBuffer(
         storage=LazyTensorStorage(cfg.collector.frames_per_batch, device=device),
         sampler=SamplerWithoutReplacement(),
@@ -189,6 +197,8 @@ def main(argv=None) -> dict:
         policy_device=device, storing_device=device, env_device="cpu",
         auto_register_policy_transforms=False,  # the GGNN's GRU runs within a step: no recurrent state
     )
+    if checkpoint is not None and cfg.logger.backend == "csv":
+        drop_scalars_after(run_dir / "logs", frames)  # rows logged after the checkpoint come again
     logger = get_logger(cfg.logger.backend, logger_name=str(run_dir), experiment_name="logs")
 
     def checkpoint_now():
@@ -274,7 +284,7 @@ def main(argv=None) -> dict:
                        title=f"PPO {cfg.model} on {env_name}")
     summary = {
         "eval_return_mean": curve[-1][1], "eval_return_std": curve[-1][2], "eval_episodes": cfg.env.eval_envs,
-        "frames": frames, "fps": fps, "model": cfg.model, "env": env_id, "seed": cfg.seed,
+        "frames": frames, "fps": fps, "model": cfg.model, "critic": cfg.critic, "env": env_id, "seed": cfg.seed,
         "device": str(device), "first_losses": first_losses, "curve": curve,
     }
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))

@@ -61,10 +61,10 @@ def test_log_std_is_shared_by_node_type():
         assert scale[i].item() == pytest.approx(torch.e if name.startswith("ankle") else 1.0)
 
 
-@pytest.mark.parametrize("model", ["ggnn", "mlp"])
-def test_ppo_iteration_is_finite_and_changes_weights(model):
+@pytest.mark.parametrize("model,critic_kind", [("ggnn", "ggnn"), ("ggnn", "mlp"), ("mlp", "mlp"), ("mlp", "ggnn")])
+def test_ppo_iteration_is_finite_and_changes_weights(model, critic_kind):
     e = env(num_envs=4)
-    actor, critic = make_actor_critic(model, e)
+    actor, critic = make_actor_critic(model, e, critic=critic_kind)
     with torch.no_grad():
         data = e.rollout(16, actor, break_when_any_done=False)
         GAE(gamma=0.99, lmbda=0.95, value_network=critic)(data)
@@ -83,6 +83,22 @@ def test_ppo_iteration_is_finite_and_changes_weights(model):
 def test_unknown_model():
     with pytest.raises(ValueError, match="unknown model 'gcn'; allowed"):
         make_actor_critic("gcn", env())
+    with pytest.raises(ValueError, match="unknown critic 'gcn'; allowed"):
+        make_actor_critic("ggnn", env(), critic="gcn")
+
+
+def test_critic_kind_defaults_to_the_actor_kind():
+    from gnnpolicy.nn import GGNN
+
+    e = env()
+    for model, expected in (("ggnn", GGNN), ("mlp", torch.nn.Sequential)):
+        critic = make_actor_critic(model, e)[1]
+        assert isinstance(critic.module, expected)
+    mlp_critic = make_actor_critic("ggnn", e, critic="mlp")[1]
+    assert isinstance(mlp_critic.module, torch.nn.Sequential)
+    assert mlp_critic(e.reset())["state_value"].shape == (3, 1)
+    ggnn_critic = make_actor_critic("ggnn", e, critic="ggnn", critic_steps=2)[1]
+    assert ggnn_critic.module.propagation.num_steps == 2
 
 
 def test_actor_explores_in_rollouts_and_not_in_deterministic_mode():

@@ -40,10 +40,10 @@ def scalars(run_dir, name):
         return [(int(float(r[0])), float(r[1])) for r in csv.reader(f)]
 
 
-@pytest.mark.parametrize("model", ["ggnn", "mlp"])
-def test_recipe_runs_and_writes_its_outputs(tmp_path, model):
-    summary = recipe().main(tiny(tmp_path, 256, f"model={model}"))
-    assert summary["frames"] == 256 and summary["model"] == model
+@pytest.mark.parametrize("model,critic", [("ggnn", "mlp"), ("ggnn", "ggnn"), ("mlp", "mlp")])
+def test_recipe_runs_and_writes_its_outputs(tmp_path, model, critic):
+    summary = recipe().main(tiny(tmp_path, 256, f"model={model}", f"critic={critic}"))
+    assert summary["frames"] == 256 and summary["model"] == model and summary["critic"] == critic
     assert summary["env"] == "gnnpolicy/Centipede-6-v0"
     saved = json.loads((tmp_path / "summary.json").read_text())
     for key in ("eval_return_mean", "eval_return_std", "frames", "fps", "model", "env"):
@@ -91,12 +91,28 @@ def test_sigkill_loses_at_most_one_checkpoint_interval(tmp_path):
     assert saved >= 256
     summary = recipe().main([f"resume={run}", f"collector.total_frames={saved + 128}"])
     assert summary["frames"] == saved + 128
+    steps = [f for f, _ in scalars(run, "train/loss_objective")]
+    assert steps == sorted(set(steps)), "each step is logged once, also across the kill"
+    assert steps[-1] == saved + 128
+
+
+def test_drop_scalars_after(tmp_path):
+    from gnnpolicy.utils import drop_scalars_after
+
+    (tmp_path / "scalars" / "train").mkdir(parents=True)
+    (tmp_path / "scalars" / "train" / "fps.csv").write_text("128,1.0\n256,2.0\n384,3.0\n")
+    (tmp_path / "scalars" / "eval.csv").write_text("128,5.0\n")
+    assert drop_scalars_after(tmp_path, 256) == 1
+    assert (tmp_path / "scalars" / "train" / "fps.csv").read_text() == "128,1.0\n256,2.0\n"
+    assert (tmp_path / "scalars" / "eval.csv").read_text() == "128,5.0\n"
 
 
 def test_bad_overrides_are_clear(tmp_path):
     r = recipe()
     with pytest.raises(ValueError, match="model='gcn' is not a model; allowed: ggnn, mlp"):
         r.main(tiny(tmp_path, 128, "model=gcn"))
+    with pytest.raises(ValueError, match="critic='gcn' is not a model; allowed: ggnn, mlp"):
+        r.main(tiny(tmp_path, 128, "critic=gcn"))
     with pytest.raises(ValueError, match="unknown override key 'env.legz'; allowed keys: .*env.legs"):
         r.main(["env.legz=8"])
     with pytest.raises(ValueError, match="bad override value for 'collector.total_frames'"):

@@ -170,34 +170,44 @@ def make_mlp_critic(
 
 
 def make_actor_critic(
-    model: str, env, *, critic_steps: int | None = None, **kwargs
+    model: str, env, *, critic: str | None = None, critic_steps: int | None = None, **kwargs
 ) -> tuple[ProbabilisticActor, ValueOperator]:
-    """Actor and critic of ``model`` (``"ggnn"`` or ``"mlp"``) for a :func:`gnnpolicy.make_env` env.
+    """Actor of ``model`` and critic of ``critic`` (each ``"ggnn"`` or ``"mlp"``; the critic
+    defaults to the actor's kind) for a :func:`gnnpolicy.make_env` env.
 
     ``kwargs`` go to the GGNN (``hidden``, ``num_steps``, ...) or to the MLP (``hidden``);
-    ``critic_steps`` gives the GGNN critic its own number of propagation steps.
+    ``critic_steps`` gives a GGNN critic its own number of propagation steps. NerveNet's own
+    code pairs the GGNN policy with an MLP value network by default (``use_gnn_as_value=0``);
+    an MLP critic sees the flattened node features, so unlike the GGNN it is tied to one robot.
 
     Example:
         >>> import gnnpolicy
         >>> env = gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", num_envs=2)
-        >>> actor, critic = make_actor_critic("ggnn", env)
+        >>> actor, critic = make_actor_critic("ggnn", env, critic="mlp")
         >>> td = critic(actor(env.reset()))
         >>> td["action"].shape, td["state_value"].shape
         (torch.Size([2, 16]), torch.Size([2, 1]))
     """
+    critic = model if critic is None else critic
+    for role, name in (("model", model), ("critic", critic)):
+        if name not in MODELS:
+            raise ValueError(f"unknown {role} {name!r}; allowed: {MODELS}")
+    if model == "mlp" and set(kwargs) - {"hidden"}:
+        raise ValueError(f"the mlp model takes only `hidden`, got {sorted(set(kwargs) - {'hidden'})}")
     in_features = env.obs_map.num_features
     if model == "ggnn":
         actor = make_ggnn_actor(env.graph, in_features, action_spec=env.action_spec, **kwargs)
+    else:
+        actor = make_mlp_actor(env.obs_map, env.graph.num_actions, action_spec=env.action_spec,
+                               hidden=kwargs.get("hidden", (64, 64)))
+    if critic == "ggnn":
         critic_kwargs = {k: v for k, v in kwargs.items() if k != "init_log_std"}
+        if model == "mlp":
+            critic_kwargs.pop("hidden", None)  # the MLP's hidden sizes are not a GGNN width
         if critic_steps is not None:
             critic_kwargs["num_steps"] = critic_steps
-        critic = make_ggnn_critic(env.graph, in_features, **critic_kwargs)
-    elif model == "mlp":
-        hidden = kwargs.pop("hidden", (64, 64))
-        if kwargs:
-            raise ValueError(f"the mlp model takes only `hidden`, got {sorted(kwargs)}")
-        actor = make_mlp_actor(env.obs_map, env.graph.num_actions, action_spec=env.action_spec, hidden=hidden)
-        critic = make_mlp_critic(env.obs_map, hidden=hidden)
+        value = make_ggnn_critic(env.graph, in_features, **critic_kwargs)
     else:
-        raise ValueError(f"unknown model {model!r}; allowed: {MODELS}")
-    return actor, critic
+        hidden = kwargs.get("hidden", (64, 64)) if model == "mlp" else (64, 64)
+        value = make_mlp_critic(env.obs_map, hidden=hidden)
+    return actor, value

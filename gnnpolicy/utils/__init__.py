@@ -1,11 +1,13 @@
-"""Run utilities: key=value configs, atomic checkpoints, evaluation, reward curves."""
+"""Run utilities: key=value configs, atomic checkpoints, evaluation, logs, reward curves."""
 
 from gnnpolicy.utils.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from gnnpolicy.utils.config import flat_keys, parse_overrides
 from gnnpolicy.utils.evaluation import evaluate
+from gnnpolicy.utils.logs import drop_scalars_after
 from gnnpolicy.utils.plotting import plot_reward_curves
 
 __all__ = [
+    "drop_scalars_after",
     "evaluate",
     "flat_keys",
     "load_checkpoint",
