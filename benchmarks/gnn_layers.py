@@ -40,10 +40,10 @@ def timed(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
-def forward_backward(layer, *inputs):
+def forward_backward(layer, *inputs, forward=None):
     def run():
         layer.zero_grad(set_to_none=True)
-        out = layer(*inputs)
+        out = layer(*inputs) if forward is None else forward(inputs[0])
         out.sum().backward()
     return run
 
@@ -85,6 +85,13 @@ def main() -> None:
     rows.append(("GCN, first layer; PyG GCNConv() (its default: normalisation each call)",
                  gcn, timed(forward_backward(GCNConv(h, h), flat, edge_index), args.repeats)))
     x_grad, flat_grad = x.clone().requires_grad_(), flat.clone().requires_grad_()
+    # The same layer with the graph product as an einsum after the transform (the earlier code).
+    def einsum_gcn(inputs):
+        return torch.einsum("ij,bjf->bif", adjacency, ours.lin(inputs)) + ours.bias
+
+    variants = [(label, timed(forward_backward(ours, inputs, adjacency), args.repeats),
+                 timed(forward_backward(ours, inputs, adjacency, forward=einsum_gcn), args.repeats))
+                for label, inputs in (("first layer", x), ("inner layer", x_grad))]
     rows.append(("GCN, inner layer (input needs its gradient); PyG GCNConv(cached=True)",
                  timed(forward_backward(ours, x_grad, adjacency), args.repeats),
                  timed(forward_backward(pyg_cached, flat_grad, edge_index), args.repeats)))
@@ -95,6 +102,10 @@ def main() -> None:
     print("| layer | gnnpolicy (dense) ms | PyG ms | PyG / gnnpolicy |")
     print("|---|---|---|---|")
     for name, mine, theirs in rows:
+        print(f"| {name} | {mine * 1e3:.1f} | {theirs * 1e3:.1f} | {theirs / mine:.1f}x |")
+    print("\n| DenseGCNConv, 64 -> 64 | graph product first, bmm (the layer) ms | einsum after the transform ms | einsum / bmm |")
+    print("|---|---|---|---|")
+    for name, mine, theirs in variants:
         print(f"| {name} | {mine * 1e3:.1f} | {theirs * 1e3:.1f} | {theirs / mine:.1f}x |")
 
 

@@ -2,6 +2,7 @@
 
     python benchmarks/plot_learning.py runs/learning/ggnn-s0 runs/learning/mlp-s0 \
         --out docs/learning_centipede6.png --title "PPO on Centipede-6"
+    python benchmarks/plot_learning.py docs/learning/*.summary.json --out /tmp/curves.png
 
 Runs are labelled by model, critic and folder; the table printed below the
 figure is the text version of it.
@@ -18,15 +19,17 @@ from gnnpolicy.utils import plot_reward_curves
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("runs", nargs="+", help="run folders holding summary.json")
+    parser.add_argument("runs", nargs="+", help="run folders holding summary.json, or summary files")
     parser.add_argument("--out", required=True)
     parser.add_argument("--title", default="")
     args = parser.parse_args()
     curves, rows = {}, []
     for run in args.runs:
-        summary = json.loads((Path(run) / "summary.json").read_text())
+        path = Path(run) / "summary.json" if Path(run).is_dir() else Path(run)
+        summary = json.loads(path.read_text())
+        name = Path(run).name if Path(run).is_dir() else path.name.removesuffix(".json").removesuffix(".summary")
         critic = summary.get("critic", summary["model"])  # runs before the critic option had the actor's kind
-        label = f"{summary['model']}, {critic} critic ({Path(run).name})"
+        label = f"{summary['model']}, {critic} critic ({name})"
         curves[label] = [tuple(point) for point in summary["curve"]]
         rows.append((label, summary))
     plot_reward_curves(curves, args.out, title=args.title)
