@@ -38,10 +38,8 @@ def main() -> None:
     env = gnnpolicy.make_env(env_id, args.episodes, normalize=cfg["env"]["normalize"], seed=args.seed)
     env.transform[1].load_state_dict(checkpoint["normalizer"])
     env.transform[1].freeze()
-    kwargs = dict(cfg["ggnn"]) if cfg["model"] == "ggnn" else {}
-    if cfg["model"] == "mlp" and cfg.get("critic", "mlp") == "ggnn":
-        kwargs = {"critic_steps": cfg["ggnn"]["critic_steps"]}
-    actor, _ = make_actor_critic(cfg["model"], env, critic=cfg.get("critic", cfg["model"]), **kwargs)
+    kwargs = {key: cfg["ggnn"][key] for key in ("hidden", "num_steps")} if cfg["model"] == "ggnn" else {}
+    actor, _ = make_actor_critic(cfg["model"], env, **kwargs)  # the critic is not needed
     actor.load_state_dict(checkpoint["actor"])
 
     robots = env.base_env.envs

@@ -57,7 +57,7 @@ from gnnpolicy.utils import (  # noqa: E402
 class EnvConfig:
     legs: int = 6
     disabled: bool = False  # CpCentipede: the two back legs' motors removed
-    num_envs: int = 32  # 64 steps each per batch; 32 collect 1.4x faster than 16: docs/results.md
+    num_envs: int = 32  # 64 steps each per batch; trains faster than 16 (docs/results.md)
     normalize: str = "element"  # element | node_type
     eval_envs: int = 5  # one deterministic episode each
 
@@ -128,6 +128,7 @@ def load_config(argv):
     checkpoint = None
     if cfg.resume:
         checkpoint = load_checkpoint(cfg.resume)
+        checkpoint["config"].setdefault("critic", checkpoint["config"]["model"])  # runs from before `critic`
         # The run goes on with its own config; overrides given now (e.g. more frames) win.
         cfg = parse_overrides(Config, [])
         cfg = OmegaConf.merge(cfg, checkpoint["config"], OmegaConf.from_dotlist(list(argv)))
@@ -161,10 +162,9 @@ def main(argv=None) -> dict:
     env = gnnpolicy.make_env(env_id, cfg.env.num_envs, normalize=cfg.env.normalize, seed=cfg.seed)
     eval_env = gnnpolicy.make_env(env_id, cfg.env.eval_envs, normalize=cfg.env.normalize, seed=cfg.seed + 10_000)
     train_norm, eval_norm = env.transform[1], eval_env.transform[1].freeze()
-    model_kwargs = dict(cfg.ggnn) if cfg.model == "ggnn" else {}
-    if cfg.model == "mlp" and cfg.critic == "ggnn":
-        model_kwargs = {"critic_steps": cfg.ggnn.critic_steps}
-    actor, critic = make_actor_critic(cfg.model, env, critic=cfg.critic, **model_kwargs)
+    ggnn_kwargs = {"hidden": cfg.ggnn.hidden, "num_steps": cfg.ggnn.num_steps} if cfg.model == "ggnn" else {}
+    actor, critic = make_actor_critic(cfg.model, env, critic=cfg.critic, critic_steps=cfg.ggnn.critic_steps,
+                                      **ggnn_kwargs)
     actor, critic = actor.to(device), critic.to(device)
 
     advantage = GAE(gamma=cfg.loss.gamma, lmbda=cfg.loss.gae_lambda, value_network=critic, average_gae=False)
@@ -172,7 +172,7 @@ def main(argv=None) -> dict:
         actor, critic, clip_epsilon=cfg.loss.clip_epsilon, entropy_coeff=cfg.loss.entropy_coeff,
         critic_coeff=cfg.loss.critic_coeff, loss_critic_type="l2", normalize_advantage=True,
     )
-    # fused: one kernel for all parameters; 2x faster steps than the per-tensor loop here.
+    # fused: one kernel for all parameters instead of a loop over them.
     optimizer = torch.optim.Adam(loss_module.parameters(), lr=cfg.optim.lr, eps=1e-5, fused=True)
     buffer = ReplayBuffer(
         storage=LazyTensorStorage(cfg.collector.frames_per_batch, device=device),

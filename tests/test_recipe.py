@@ -63,6 +63,16 @@ def test_resume_continues_the_frame_count(tmp_path):
     assert torch.load(tmp_path / "checkpoint.pt", weights_only=False)["frames"] == 512
 
 
+def test_resume_a_run_from_before_the_critic_option(tmp_path):
+    r = recipe()
+    r.main(tiny(tmp_path, 128, "critic=ggnn"))
+    checkpoint = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    del checkpoint["config"]["critic"]  # such runs had the actor's kind of critic
+    torch.save(checkpoint, tmp_path / "checkpoint.pt")
+    summary = r.main([f"resume={tmp_path}", "collector.total_frames=256"])
+    assert summary["frames"] == 256 and summary["critic"] == "ggnn"
+
+
 def test_same_seed_same_first_losses(tmp_path):
     r = recipe()
     a = r.main(tiny(tmp_path / "a", 128))
