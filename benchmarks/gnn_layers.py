@@ -90,7 +90,8 @@ def main() -> None:
         return torch.einsum("ij,bjf->bif", adjacency, ours.lin(inputs)) + ours.bias
 
     variants = [(label, timed(forward_backward(ours, inputs, adjacency), args.repeats),
-                 timed(forward_backward(ours, inputs, adjacency, forward=einsum_gcn), args.repeats))
+                 timed(forward_backward(ours, inputs, adjacency, forward=einsum_gcn), args.repeats),
+                 timed(forward_backward(ours.lin, inputs), args.repeats))
                 for label, inputs in (("first layer", x), ("inner layer", x_grad))]
     rows.append(("GCN, inner layer (input needs its gradient); PyG GCNConv(cached=True)",
                  timed(forward_backward(ours, x_grad, adjacency), args.repeats),
@@ -103,10 +104,11 @@ def main() -> None:
     print("|---|---|---|---|")
     for name, mine, theirs in rows:
         print(f"| {name} | {mine * 1e3:.1f} | {theirs * 1e3:.1f} | {theirs / mine:.1f}x |")
-    print("\n| DenseGCNConv, 64 -> 64 | graph product first, bmm (the layer) ms | einsum after the transform ms | einsum / bmm |")
-    print("|---|---|---|---|")
-    for name, mine, theirs in variants:
-        print(f"| {name} | {mine * 1e3:.1f} | {theirs * 1e3:.1f} | {theirs / mine:.1f}x |")
+    print("\n| DenseGCNConv, 64 -> 64 | graph product first, bmm (the layer) ms | einsum after the transform ms "
+          "| einsum / bmm | its Linear alone ms |")
+    print("|---|---|---|---|---|")
+    for name, mine, theirs, linear in variants:
+        print(f"| {name} | {mine * 1e3:.1f} | {theirs * 1e3:.1f} | {theirs / mine:.1f}x | {linear * 1e3:.1f} |")
 
 
 if __name__ == "__main__":
