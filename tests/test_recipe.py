@@ -57,8 +57,14 @@ def test_recipe_runs_and_writes_its_outputs(tmp_path, model, critic):
 def test_resume_continues_the_frame_count(tmp_path):
     r = recipe()
     r.main(tiny(tmp_path, 256))
+    # A row logged after the checkpoint, as by a run killed before its next checkpoint.
+    log = next((tmp_path / "logs" / "scalars").rglob("loss_objective.csv"))
+    with open(log, "a") as f:
+        f.write("384,999.0\n")
     summary = r.main([f"resume={tmp_path}", "collector.total_frames=512"])
     assert summary["frames"] == 512
+    rows = scalars(tmp_path, "train/loss_objective")
+    assert [f for f, _ in rows] == [128, 256, 384, 512] and 999.0 not in [v for _, v in rows]
     assert [f for f, _, _ in summary["curve"]] == [128, 256, 384, 512]
     assert torch.load(tmp_path / "checkpoint.pt", weights_only=False)["frames"] == 512
 
