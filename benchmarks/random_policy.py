@@ -14,18 +14,6 @@ import gnnpolicy
 from gnnpolicy.utils import evaluate
 
 
-class _RandomActor(torch.nn.Module):
-    """RandomPolicy with a parameter, so that ``evaluate`` can find its device."""
-
-    def __init__(self, spec):
-        super().__init__()
-        self.policy = RandomPolicy(spec)
-        self.anchor = torch.nn.Parameter(torch.zeros(()))
-
-    def forward(self, td):
-        return self.policy(td)
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--legs", type=int, default=6)
@@ -34,7 +22,7 @@ def main() -> None:
     args = parser.parse_args()
     env = gnnpolicy.make_env(f"gnnpolicy/Centipede-{args.legs}-v0", args.episodes, normalize=None, seed=args.seed)
     torch.manual_seed(args.seed)
-    returns = evaluate(env, _RandomActor(env.action_spec))
+    returns = evaluate(env, RandomPolicy(env.action_spec))
     print(f"Centipede-{args.legs}, random policy, {args.episodes} episodes: "
           f"{returns.mean():.1f} +- {returns.std():.1f}")
 

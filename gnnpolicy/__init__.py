@@ -1,12 +1,12 @@
 """gnnpolicy: graph neural network policies for robots, on TorchRL."""
 
-import importlib
-import os
+import importlib as _importlib
+import os as _os
 
 # Spinning OpenMP workers (torch's intra-op threads) take the cores from the MuJoCo threads of
 # BatchedMujocoEnv and cost 40% of its speed. OpenMP reads this when torch is first imported,
 # so it only helps where gnnpolicy is imported before torch; set it in the shell otherwise.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+_os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 __version__ = "0.1.0"
 
@@ -20,7 +20,7 @@ _EXPORTS = {
     "ObservationMap": "gnnpolicy.graph",
     "RobotGraph": "gnnpolicy.graph",
     "Segment": "gnnpolicy.graph",
-    "CENTIPEDE_NODE_TYPES": "gnnpolicy.make",
+    "GraphEnv": "gnnpolicy.make",
     "make_env": "gnnpolicy.make",
     "make_graph": "gnnpolicy.make",
     "GraphObservation": "gnnpolicy.transforms",
@@ -30,6 +30,10 @@ _EXPORTS = {
     "make_ggnn_critic": "gnnpolicy.modules",
     "make_mlp_actor": "gnnpolicy.modules",
     "make_mlp_critic": "gnnpolicy.modules",
+    "Run": "gnnpolicy.runs",
+    "load_run": "gnnpolicy.runs",
+    "load_policy": "gnnpolicy.runs",
+    "transfer_policy": "gnnpolicy.runs",
 }
 
 __all__ = sorted(_EXPORTS)
@@ -37,14 +41,14 @@ __all__ = sorted(_EXPORTS)
 
 def __getattr__(name: str):
     if name in _EXPORTS:
-        value = getattr(importlib.import_module(_EXPORTS[name]), name)
+        value = getattr(_importlib.import_module(_EXPORTS[name]), name)
         globals()[name] = value
         return value
     raise AttributeError(f"module 'gnnpolicy' has no attribute {name!r}")
 
 
 def __dir__():
-    return sorted(list(globals()) + __all__)
+    return sorted({name for name in globals() if not name.startswith("_")} | set(__all__))
 
 
 # Registering the Gymnasium ids is cheap (no torch) and expected on `import gnnpolicy`.

@@ -1,18 +1,28 @@
 """PPO with a gated graph network (GGNN) or MLP policy on NerveNet's Centipede-N.
 
-The first seed's experiments 1 and 2: train on Centipede-6 (or -8, or a disabled one), then
-evaluate deterministically. Every key of `Config` below is a `key=value` override:
+Rusinov's experiments 1 and 2 ("Generalization performance of GNNs for Reinforcement Learning
+in Robotics"): train on Centipede-6 (or -8, any size, or one with its back legs disabled), then
+evaluate deterministically. Every key of `Config` below is a `key=value` override; `--help`
+lists them with their defaults:
 
     python recipes/ppo_centipede.py                                   # GGNN, Centipede-6, 1M frames
                                                                       # (MLP critic, as NerveNet)
     python recipes/ppo_centipede.py model=mlp seed=1
     python recipes/ppo_centipede.py critic=ggnn ggnn.critic_steps=4   # a GGNN value network
     python recipes/ppo_centipede.py env.legs=8 env.disabled=true collector.total_frames=2000000
+    python recipes/ppo_centipede.py policy.distribution=tanh_normal   # every sample inside the bounds
     python recipes/ppo_centipede.py logger.dir=runs/mine logger.backend=tensorboard
     python recipes/ppo_centipede.py resume=runs/mine                  # continue from its checkpoint
 
-Writes into logger.dir: TorchRL logger scalars (CSV by default), checkpoint.pt (atomic, every
+Writes into the run folder (logger.dir; default runs/ppo_centipede/<model>-<critic>-critic-
+<robot>-s<seed>): TorchRL logger scalars (CSV by default), checkpoint.pt (atomic, every
 logger.checkpoint_interval frames), reward_curve.png and summary.json.
+
+Resuming (resume=RUN) continues exactly where the checkpoint was taken: the envs' physics and
+generators, the episodes in progress and the learning rate schedule are restored, so a run killed
+and resumed with the same config logs the same losses as one never stopped. With a larger
+collector.total_frames the learning rate goes on from its value at the checkpoint and decays
+linearly to 0 at the new total (it never jumps back up); optim.lr=X sets the rate to go on from.
 """
 
 from __future__ import annotations
@@ -21,11 +31,13 @@ import os
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch: see gnnpolicy/__init__.py
 
+import importlib.util  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402
 from pathlib import Path  # noqa: E402
+from types import SimpleNamespace  # noqa: E402
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
@@ -38,7 +50,16 @@ from torchrl.objectives.value import GAE  # noqa: E402
 from torchrl.record.loggers import get_logger  # noqa: E402
 
 import gnnpolicy  # noqa: E402
-from gnnpolicy.modules import MODELS, make_actor_critic  # noqa: E402
+from gnnpolicy.envs import CP_DISABLED_LEGS  # noqa: E402
+from gnnpolicy.envs.centipede_xml import check_num_legs  # noqa: E402
+from gnnpolicy.modules import ACTION_DISTRIBUTIONS, MODELS, make_actor_critic  # noqa: E402
+from gnnpolicy.runs import (  # noqa: E402
+    agent_spec,
+    collector_state,
+    env_state,
+    load_collector_state,
+    load_env_state,
+)
 from gnnpolicy.transforms import NORM_MODES  # noqa: E402
 from gnnpolicy.utils import (  # noqa: E402
     drop_scalars_after,
@@ -55,67 +76,80 @@ from gnnpolicy.utils import (  # noqa: E402
 # ----------------------------------------------------------------------------- config
 @dataclass
 class EnvConfig:
-    legs: int = 6
+    legs: int = 6  # number of legs, any integer >= 4
     disabled: bool = False  # CpCentipede: the two back legs' motors removed
-    num_envs: int = 32  # 64 steps each per batch; trains faster than 16 (docs/results.md)
-    normalize: str = "element"  # element | node_type
-    eval_envs: int = 5  # one deterministic episode each
+    num_envs: int = 32  # robots stepped together; 64 steps each per batch (docs/results.md)
+    normalize: str = "element"  # observation normalisation: element | node_type
+    eval_envs: int = 5  # evaluation episodes (one deterministic episode per env)
 
 
 @dataclass
 class GGNNConfig:
-    hidden: int = 64
+    hidden_size: int = 64  # GGNN node state size, of the actor and of a GGNN critic
     num_steps: int = 4  # the actor's propagation steps (NerveNet: 4)
     critic_steps: int = 2  # propagation steps of a GGNN critic (critic=ggnn)
 
 
 @dataclass
+class MLPConfig:
+    hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])  # MLP actor's and MLP critic's layers
+
+
+@dataclass
+class PolicyConfig:
+    distribution: str = "normal"  # normal (mean inside the bounds) | tanh_normal (samples too)
+    init_log_std: float = 0.0  # initial log-std; normal: 0 is a std of half the action range
+
+
+@dataclass
 class CollectorConfig:
-    total_frames: int = 1_000_000
-    frames_per_batch: int = 2048  # NerveNet: 2050 steps per batch
+    total_frames: int = 1_000_000  # environment frames to train on
+    frames_per_batch: int = 2048  # frames per PPO iteration (NerveNet: 2050)
 
 
 @dataclass
 class LossConfig:
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_epsilon: float = 0.2
-    critic_coeff: float = 0.5
-    entropy_coeff: float = 0.0
+    gamma: float = 0.99  # discount
+    gae_lambda: float = 0.95  # GAE lambda
+    clip_epsilon: float = 0.2  # PPO clip range
+    critic_coeff: float = 0.5  # weight of the value loss
+    entropy_coeff: float = 0.0  # weight of the entropy bonus
 
 
 @dataclass
 class OptimConfig:
-    lr: float = 3e-4  # linearly decayed to 0
-    anneal_lr: bool = True
-    max_grad_norm: float = 5.0
-    epochs: int = 4  # NerveNet: 10; 4 (the second seed's) trained 2.2x faster here: docs/results.md
-    minibatch_size: int = 64
-    target_kl: float = 0.01  # stop the epochs of an iteration when the approx. KL passes it; 0: off
+    lr: float = 3e-4  # Adam learning rate (decayed linearly to 0 when anneal_lr)
+    anneal_lr: bool = True  # linear decay of the learning rate over collector.total_frames
+    max_grad_norm: float = 5.0  # gradient norm clip
+    epochs: int = 4  # epochs per iteration (NerveNet: 10; 4 trained 2.2x faster here: docs/results.md)
+    minibatch_size: int = 64  # samples per gradient step
+    target_kl: float = 0.01  # stop an iteration's epochs when the approx. KL passes it; 0: off
 
 
 @dataclass
 class EvalConfig:
-    interval: int = 100_000  # frames
-    max_steps: int = 1000
+    interval: int = 100_000  # frames between deterministic evaluations
+    max_steps: int = 1000  # steps per evaluation episode
 
 
 @dataclass
 class LoggerConfig:
     backend: str = "csv"  # csv | tensorboard | wandb
-    dir: str = ""  # default: runs/ppo_centipede/<model>-<env>-s<seed>
-    checkpoint_interval: int = 50_000  # frames
+    dir: str = ""  # the run folder; default: runs/ppo_centipede/<model>-<critic>-critic-<robot>-s<seed>
+    checkpoint_interval: int = 50_000  # frames between checkpoints (a kill loses at most this)
 
 
 @dataclass
 class Config:
-    model: str = "ggnn"  # ggnn | mlp: the policy
-    critic: str = "mlp"  # mlp | ggnn: the value network; NerveNet's default is an MLP (use_gnn_as_value=0)
-    seed: int = 0
-    device: str = "auto"  # auto | cpu | cuda
+    model: str = "ggnn"  # the policy: ggnn | mlp
+    critic: str = "mlp"  # the value network: mlp | ggnn (NerveNet's default is an MLP, use_gnn_as_value=0)
+    seed: int = 0  # seeds torch, numpy and the envs
+    device: str = "auto"  # where the networks run: auto (cuda when present) | cpu | cuda
     resume: str = ""  # a run folder (or checkpoint file) to continue
     env: EnvConfig = field(default_factory=EnvConfig)
     ggnn: GGNNConfig = field(default_factory=GGNNConfig)
+    mlp: MLPConfig = field(default_factory=MLPConfig)
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
     collector: CollectorConfig = field(default_factory=CollectorConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
@@ -123,93 +157,161 @@ class Config:
     logger: LoggerConfig = field(default_factory=LoggerConfig)
 
 
+LOGGERS = {"csv": None, "tensorboard": "tensorboard", "wandb": "wandb"}  # backend: the package it needs
+
+
+def robot(cfg) -> tuple[str, dict, str]:
+    """The env id, its keyword arguments and the robot's name for ``cfg.env``."""
+    kwargs = {"num_legs": check_num_legs(cfg.env.legs)}
+    if cfg.env.disabled:
+        kwargs["disabled_legs"] = CP_DISABLED_LEGS
+    return "gnnpolicy/Centipede-v0", kwargs, f"{'Cp' if cfg.env.disabled else ''}Centipede-{cfg.env.legs}"
+
+
 def load_config(argv):
+    """The config, the checkpoint to resume (or None) and the run folder; every check runs here,
+    before anything is written."""
     cfg = parse_overrides(Config, argv)
     checkpoint = None
     if cfg.resume:
         checkpoint = load_checkpoint(cfg.resume)
-        checkpoint["config"].setdefault("critic", checkpoint["config"]["model"])  # runs from before `critic`
         # The run goes on with its own config; overrides given now (e.g. more frames) win.
-        cfg = parse_overrides(Config, [])
-        cfg = OmegaConf.merge(cfg, checkpoint["config"], OmegaConf.from_dotlist(list(argv)))
+        cfg = OmegaConf.merge(parse_overrides(Config, []), checkpoint["config"], OmegaConf.from_dotlist(list(argv)))
     for key in ("model", "critic"):
         if cfg[key] not in MODELS:
             raise ValueError(f"{key}={cfg[key]!r} is not a model; allowed: {', '.join(MODELS)}")
-    if cfg.env.normalize not in NORM_MODES:
-        raise ValueError(f"env.normalize={cfg.env.normalize!r}; allowed: {', '.join(NORM_MODES)}")
-    if cfg.collector.frames_per_batch % cfg.env.num_envs:
-        raise ValueError("collector.frames_per_batch must be a multiple of env.num_envs")
-    if cfg.collector.frames_per_batch % cfg.optim.minibatch_size:
-        raise ValueError("collector.frames_per_batch must be a multiple of optim.minibatch_size")
-    return cfg, checkpoint
+    checks = [
+        (cfg.env.normalize in NORM_MODES, f"env.normalize={cfg.env.normalize!r}; allowed: {', '.join(NORM_MODES)}"),
+        (cfg.policy.distribution in ACTION_DISTRIBUTIONS,
+         f"policy.distribution={cfg.policy.distribution!r}; allowed: {', '.join(ACTION_DISTRIBUTIONS)}"),
+        (cfg.logger.backend in LOGGERS, f"logger.backend={cfg.logger.backend!r}; allowed: {', '.join(LOGGERS)}"),
+        (cfg.device in ("auto", "cpu") or cfg.device.startswith("cuda"),
+         f"device={cfg.device!r}; allowed: auto, cpu, cuda, cuda:N"),
+        (cfg.collector.frames_per_batch % cfg.env.num_envs == 0,
+         "collector.frames_per_batch must be a multiple of env.num_envs"),
+        (cfg.collector.frames_per_batch % cfg.optim.minibatch_size == 0,
+         "collector.frames_per_batch must be a multiple of optim.minibatch_size"),
+    ]
+    for ok, message in checks:
+        if not ok:
+            raise ValueError(message)
+    package = LOGGERS[cfg.logger.backend]
+    if package and importlib.util.find_spec(package) is None:
+        raise ValueError(f"logger.backend={cfg.logger.backend} needs `pip install {package}`")
+    if cfg.device.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"device={cfg.device} but torch sees no CUDA device; use device=auto or cpu")
+    _, _, robot_name = robot(cfg)
+    if cfg.resume:
+        run_dir = Path(cfg.resume) if Path(cfg.resume).is_dir() else Path(cfg.resume).parent
+        if checkpoint["frames"] >= cfg.collector.total_frames:
+            raise ValueError(f"the run already has {checkpoint['frames']} frames; pass collector.total_frames=N "
+                             f"with N > {checkpoint['frames']}")
+    else:
+        run_dir = Path(cfg.logger.dir or f"runs/ppo_centipede/{cfg.model}-{cfg.critic}-critic-{robot_name}-s{cfg.seed}")
+        if run_dir.exists() and any(run_dir.iterdir()):
+            raise ValueError(f"the run folder {run_dir} is not empty: pass resume={run_dir} to continue that run, "
+                             "or logger.dir=... for a new one")
+    return cfg, checkpoint, run_dir
+
+
+def build(cfg, device: torch.device) -> SimpleNamespace:
+    """The run's parts: envs, actor and critic, GAE, the PPO loss, optimiser and buffer."""
+    env_id, env_kwargs, robot_name = robot(cfg)
+    env = gnnpolicy.make_env(env_id, cfg.env.num_envs, normalize=cfg.env.normalize, seed=cfg.seed, **env_kwargs)
+    eval_env = gnnpolicy.make_env(env_id, cfg.env.eval_envs, normalize=cfg.env.normalize, seed=cfg.seed + 10_000,
+                                  **env_kwargs)
+    eval_env.normalizer.freeze()
+    policy = {"distribution": cfg.policy.distribution, "init_log_std": cfg.policy.init_log_std}
+    ggnn = {"hidden_size": cfg.ggnn.hidden_size}
+    mlp = {"hidden_sizes": tuple(cfg.mlp.hidden_sizes)}
+    actor_kwargs = {**policy, **ggnn, "num_steps": cfg.ggnn.num_steps} if cfg.model == "ggnn" else {**policy, **mlp}
+    critic_kwargs = {**ggnn, "num_steps": cfg.ggnn.critic_steps} if cfg.critic == "ggnn" else mlp
+    actor, critic = make_actor_critic(cfg.model, env, cfg.critic, actor_kwargs=actor_kwargs, critic_kwargs=critic_kwargs)
+    actor, critic = actor.to(device), critic.to(device)
+    loss_module = ClipPPOLoss(
+        actor, critic, clip_epsilon=cfg.loss.clip_epsilon, entropy_bonus=cfg.loss.entropy_coeff > 0,
+        entropy_coeff=cfg.loss.entropy_coeff, critic_coeff=cfg.loss.critic_coeff, loss_critic_type="l2",
+        normalize_advantage=True,
+    )
+    return SimpleNamespace(
+        env=env, eval_env=eval_env, actor=actor, critic=critic, robot=robot_name, loss_module=loss_module,
+        advantage=GAE(gamma=cfg.loss.gamma, lmbda=cfg.loss.gae_lambda, value_network=critic, average_gae=False),
+        # fused: one kernel for all parameters instead of a loop over them.
+        optimizer=torch.optim.Adam(loss_module.parameters(), lr=cfg.optim.lr, eps=1e-5, fused=True),
+        buffer=ReplayBuffer(storage=LazyTensorStorage(cfg.collector.frames_per_batch, device=device),
+                            sampler=SamplerWithoutReplacement(), batch_size=cfg.optim.minibatch_size),
+    )
+
+
+def lr_schedule(cfg, checkpoint, argv) -> tuple[int, float, int]:
+    """``(frames, lr, total)``: the rate decays linearly from ``lr`` at ``frames`` to 0 at ``total``.
+
+    A resumed run keeps its schedule; one resumed with another total goes on from its rate at the
+    checkpoint (or from ``optim.lr`` when given now), so the rate never jumps back up.
+    """
+    total = cfg.collector.total_frames
+    if checkpoint is None:
+        return 0, cfg.optim.lr, total
+    start, lr, old_total = checkpoint["lr_schedule"]
+    lr_given = any(arg.startswith("optim.lr=") for arg in argv)
+    if total == old_total and not lr_given:
+        return start, lr, total
+    frames = checkpoint["frames"]
+    lr_now = cfg.optim.lr if lr_given else lr * (old_total - frames) / (old_total - start)
+    if cfg.optim.anneal_lr and lr_now <= 0:
+        raise ValueError(f"the run's learning rate reached 0 at its {old_total} frames; pass optim.lr=X to "
+                         "continue it from rate X")
+    return frames, lr_now, total
 
 
 def main(argv=None) -> dict:
-    cfg, checkpoint = load_config(sys.argv[1:] if argv is None else argv)
-    prefix = "CpCentipede" if cfg.env.disabled else "Centipede"
-    env_id = f"gnnpolicy/{prefix}-{cfg.env.legs}-v0"
-    env_name = env_id.split("/")[1]
-    run_dir = Path(cfg.logger.dir or f"runs/ppo_centipede/{cfg.model}-{env_name}-s{cfg.seed}")
-    if cfg.resume:
-        run_dir = Path(cfg.resume) if Path(cfg.resume).is_dir() else Path(cfg.resume).parent
-    run_dir.mkdir(parents=True, exist_ok=True)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    cfg, checkpoint, run_dir = load_config(argv)
     device = torch.device("cuda" if cfg.device == "auto" and torch.cuda.is_available() else
                           "cpu" if cfg.device == "auto" else cfg.device)
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
 
-    # -------------------------------------------------------------------- envs, models
-    env = gnnpolicy.make_env(env_id, cfg.env.num_envs, normalize=cfg.env.normalize, seed=cfg.seed)
-    eval_env = gnnpolicy.make_env(env_id, cfg.env.eval_envs, normalize=cfg.env.normalize, seed=cfg.seed + 10_000)
-    train_norm, eval_norm = env.transform[1], eval_env.transform[1].freeze()
-    ggnn_kwargs = {"hidden": cfg.ggnn.hidden, "num_steps": cfg.ggnn.num_steps} if cfg.model == "ggnn" else {}
-    actor, critic = make_actor_critic(cfg.model, env, critic=cfg.critic, critic_steps=cfg.ggnn.critic_steps,
-                                      **ggnn_kwargs)
-    actor, critic = actor.to(device), critic.to(device)
-
-    advantage = GAE(gamma=cfg.loss.gamma, lmbda=cfg.loss.gae_lambda, value_network=critic, average_gae=False)
-    loss_module = ClipPPOLoss(
-        actor, critic, clip_epsilon=cfg.loss.clip_epsilon, entropy_coeff=cfg.loss.entropy_coeff,
-        critic_coeff=cfg.loss.critic_coeff, loss_critic_type="l2", normalize_advantage=True,
-    )
-    # fused: one kernel for all parameters instead of a loop over them.
-    optimizer = torch.optim.Adam(loss_module.parameters(), lr=cfg.optim.lr, eps=1e-5, fused=True)
-    buffer = ReplayBuffer(
-        storage=LazyTensorStorage(cfg.collector.frames_per_batch, device=device),
-        sampler=SamplerWithoutReplacement(),
-        batch_size=cfg.optim.minibatch_size,
-    )
-
-    frames, iteration, curve = 0, 0, []
-    if checkpoint is not None:
-        actor.load_state_dict(checkpoint["actor"])
-        critic.load_state_dict(checkpoint["critic"])
-        optimizer.load_state_dict(checkpoint["optimizer"])
-        train_norm.load_state_dict(checkpoint["normalizer"])
-        set_rng_state(checkpoint["rng"])
-        frames, iteration, curve = checkpoint["frames"], checkpoint["iteration"], checkpoint["curve"]
+    # ----------------------------------------------------------- envs, models, loss
+    run = build(cfg, device)
+    env, eval_env, actor, optimizer, buffer = run.env, run.eval_env, run.actor, run.optimizer, run.buffer
     total_frames = cfg.collector.total_frames
-    if frames >= total_frames:
-        raise ValueError(f"the run already has {frames} frames; pass collector.total_frames=N with N > {frames}")
-
+    frames = 0 if checkpoint is None else checkpoint["frames"]
     collector = Collector(
         env, actor, frames_per_batch=cfg.collector.frames_per_batch, total_frames=total_frames - frames,
         policy_device=device, storing_device=device, env_device="cpu",
         auto_register_policy_transforms=False,  # the GGNN's GRU runs within a step: no recurrent state
     )
-    if checkpoint is not None and cfg.logger.backend == "csv":
-        drop_scalars_after(run_dir / "logs", frames)  # rows logged after the checkpoint come again
+    iteration, curve, train_curve = 0, [], []
+    schedule = lr_schedule(cfg, checkpoint, argv)
+    if checkpoint is not None:  # after the collector's first reset: the saved state replaces it
+        actor.load_state_dict(checkpoint["actor"])
+        run.critic.load_state_dict(checkpoint["critic"])
+        optimizer.load_state_dict(checkpoint["optimizer"])
+        load_env_state(env, checkpoint["env_state"])
+        load_env_state(eval_env, checkpoint["eval_env_state"])
+        load_collector_state(collector, checkpoint["collector_state"])
+        buffer.sampler.load_state_dict(checkpoint["sampler"])  # it draws the next permutation early
+        set_rng_state(checkpoint["rng"])
+        iteration, curve, train_curve = checkpoint["iteration"], checkpoint["curve"], checkpoint["train_curve"]
+        if cfg.logger.backend == "csv":
+            drop_scalars_after(run_dir / "logs", frames)  # rows logged after the checkpoint come again
+    run_dir.mkdir(parents=True, exist_ok=True)
     logger = get_logger(cfg.logger.backend, logger_name=str(run_dir), experiment_name="logs")
 
     def checkpoint_now():
         save_checkpoint({
-            "config": OmegaConf.to_container(cfg), "actor": actor.state_dict(), "critic": critic.state_dict(),
-            "optimizer": optimizer.state_dict(), "normalizer": train_norm.state_dict(), "rng": rng_state(),
-            "frames": frames, "iteration": iteration, "curve": curve,
+            "config": OmegaConf.to_container(cfg), "agent": agent_spec(env, actor, run.critic),
+            "actor": actor.state_dict(), "critic": run.critic.state_dict(), "optimizer": optimizer.state_dict(),
+            "normalizer": env.normalizer.state_dict(), "rng": rng_state(), "env_state": env_state(env),
+            "eval_env_state": env_state(eval_env), "collector_state": collector_state(collector),
+            "sampler": buffer.sampler.state_dict(),
+            "lr_schedule": list(schedule), "frames": frames, "iteration": iteration, "curve": curve,
+            "train_curve": train_curve,
         }, run_dir / "checkpoint.pt")
 
     def run_eval():
-        eval_norm.load_state_dict(train_norm.state_dict())
+        eval_env.normalizer.load_state_dict(env.normalizer.state_dict())
         returns = evaluate(eval_env, actor, max_steps=cfg.eval.max_steps)
         curve.append((frames, returns.mean().item(), returns.std().item()))
         logger.log_scalar("eval/return_mean", curve[-1][1], step=frames)
@@ -220,30 +322,32 @@ def main(argv=None) -> dict:
     start, start_frames = time.perf_counter(), frames
     next_eval = (frames // cfg.eval.interval + 1) * cfg.eval.interval
     next_checkpoint = frames + cfg.logger.checkpoint_interval
-    last_return, first_losses = float("nan"), None
+    first_losses = None
     for data in collector:
-        frames += data.numel()
+        frames_before, frames = frames, frames + data.numel()
         iteration += 1
         done = data["next", "done"].squeeze(-1)
         if done.any():
-            last_return = data["next", "episode_reward"][done].mean().item()
-            logger.log_scalar("train/episode_reward", last_return, step=frames)
+            episode_returns = data["next", "episode_reward"][done]
+            train_curve.append((frames, episode_returns.mean().item(), episode_returns.std(correction=0).item()))
+            logger.log_scalar("train/episode_reward", train_curve[-1][1], step=frames)
 
         if cfg.optim.anneal_lr:
+            schedule_start, schedule_lr, schedule_total = schedule
             for group in optimizer.param_groups:
-                group["lr"] = cfg.optim.lr * max(0.0, 1.0 - (frames - data.numel()) / total_frames)
+                group["lr"] = schedule_lr * max(0.0, (schedule_total - frames_before) / (schedule_total - schedule_start))
         with torch.no_grad():
-            advantage(data)  # once per iteration, as in NerveNet and SB3
+            run.advantage(data)  # once per iteration, as in NerveNet and SB3
         buffer.extend(data.reshape(-1))
         epochs_run, stats = 0, []
         for _ in range(cfg.optim.epochs):
             epoch_kl = []
             for batch in buffer:
-                out = loss_module(batch)
+                out = run.loss_module(batch)
                 loss = out["loss_objective"] + out["loss_critic"] + out.get("loss_entropy", 0.0)
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
-                grad_norm = torch.nn.utils.clip_grad_norm_(loss_module.parameters(), cfg.optim.max_grad_norm)
+                grad_norm = torch.nn.utils.clip_grad_norm_(run.loss_module.parameters(), cfg.optim.max_grad_norm)
                 optimizer.step()
                 epoch_kl.append(out["kl_approx"].detach())
                 stats.append(torch.stack([out["loss_objective"].detach(), out["loss_critic"].detach(),
@@ -271,24 +375,25 @@ def main(argv=None) -> dict:
             checkpoint_now()
             next_checkpoint += cfg.logger.checkpoint_interval
         progress.update(data.numel())
-        progress.set_postfix(fps=f"{fps:.0f}", ret=f"{last_return:.1f}",
+        progress.set_postfix(fps=f"{fps:.0f}", ret=f"{train_curve[-1][1]:.1f}" if train_curve else "-",
                              eval=f"{curve[-1][1]:.1f}" if curve else "-")
     progress.close()
-    collector.shutdown()
 
     # ---------------------------------------------------------------------- final eval
     if not curve or curve[-1][0] != frames:
         run_eval()
     checkpoint_now()
-    plot_reward_curves({f"{cfg.model} (eval, deterministic)": curve}, run_dir / "reward_curve.png",
-                       title=f"PPO {cfg.model} on {env_name}")
+    collector.shutdown()
+    plot_reward_curves({"evaluation (deterministic)": curve, "training episodes": train_curve},
+                       run_dir / "reward_curve.png", title=f"PPO {cfg.model} on {run.robot}", ylabel="return")
     summary = {
         "eval_return_mean": curve[-1][1], "eval_return_std": curve[-1][2], "eval_episodes": cfg.env.eval_envs,
-        "frames": frames, "fps": fps, "model": cfg.model, "critic": cfg.critic, "env": env_id, "seed": cfg.seed,
-        "device": str(device), "first_losses": first_losses, "curve": curve,
+        "frames": frames, "fps": fps, "model": cfg.model, "critic": cfg.critic, "robot": run.robot,
+        "env": env.env_id, "env_kwargs": agent_spec(env, actor, run.critic)["env_kwargs"], "seed": cfg.seed,
+        "device": str(device), "first_losses": first_losses, "curve": curve, "train_curve": train_curve,
     }
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
-    print(json.dumps({k: v for k, v in summary.items() if k != "curve"}), flush=True)
+    print(json.dumps({k: v for k, v in summary.items() if k not in ("curve", "train_curve")}), flush=True)
     env.close()
     eval_env.close()
     return summary

@@ -88,17 +88,17 @@ def test_unknown_model():
 
 
 def test_critic_kind_defaults_to_the_actor_kind():
-    from gnnpolicy.nn import GGNN
+    from gnnpolicy.modules import GGNNValueNet, MLPValueNet
 
     e = env()
-    for model, expected in (("ggnn", GGNN), ("mlp", torch.nn.Sequential)):
+    for model, expected in (("ggnn", GGNNValueNet), ("mlp", MLPValueNet)):
         critic = make_actor_critic(model, e)[1]
         assert isinstance(critic.module, expected)
     mlp_critic = make_actor_critic("ggnn", e, critic="mlp")[1]
-    assert isinstance(mlp_critic.module, torch.nn.Sequential)
+    assert isinstance(mlp_critic.module, MLPValueNet)
     assert mlp_critic(e.reset())["state_value"].shape == (3, 1)
-    ggnn_critic = make_actor_critic("ggnn", e, critic="ggnn", critic_steps=2)[1]
-    assert ggnn_critic.module.propagation.num_steps == 2
+    ggnn_critic = make_actor_critic("ggnn", e, critic="ggnn", critic_kwargs={"num_steps": 2})[1]
+    assert ggnn_critic.module.ggnn.propagation.num_steps == 2
 
 
 def test_actor_explores_in_rollouts_and_not_in_deterministic_mode():

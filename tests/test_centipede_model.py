@@ -1,4 +1,4 @@
-"""Model facts of the generated Centipede robots, against shared/reference/centipede.md."""
+"""Model facts of the generated Centipede robots, against docs/robots.md (NerveNet's Centipede)."""
 
 import math
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import gnnpolicy  # noqa: F401  (registers the envs)
-from gnnpolicy.envs import CENTIPEDE_LEGS, CP_CENTIPEDE_LEGS, CentipedeEnv, centipede_xml
+from gnnpolicy.envs import CENTIPEDE_LEGS, CentipedeEnv, centipede_xml
 
 SIZES = {4: (17, 16, 10, 97), 6: (23, 22, 16, 139), 8: (29, 28, 22, 181), 10: (35, 34, 28, 223)}
 
@@ -136,7 +136,7 @@ def test_termination_on_flip():
 def test_registered_ids_and_time_limit():
     for n in CENTIPEDE_LEGS:
         assert gym.spec(f"gnnpolicy/Centipede-{n}-v0").max_episode_steps == 1000
-    for n in CP_CENTIPEDE_LEGS:
+    for n in CENTIPEDE_LEGS:
         assert gym.spec(f"gnnpolicy/CpCentipede-{n}-v0").kwargs["disabled_legs"] == (0, 1)
     env = gym.make("gnnpolicy/Centipede-v0", num_legs=7)
     assert env.unwrapped.model.nu == 2 * 7 + 6

@@ -5,8 +5,9 @@ from pathlib import Path
 
 import pytest
 
-DOCS = Path(__file__).resolve().parents[1] / "docs"
-PAGES = ["api.md", "modules.md"]
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = ROOT / "docs"
+PAGES = ["api.md", "modules.md", "../README.md"]
 
 
 def python_blocks(page: str) -> str:
@@ -19,3 +20,14 @@ def test_docs_page_runs(page):
     code = python_blocks(page)
     assert code.strip(), f"{page} has no python blocks"
     exec(compile(code, str(DOCS / page), "exec"), {"__name__": "__docs__"})
+
+
+def test_nothing_cites_files_a_user_does_not_have():
+    """The works are cited by name, the Centipede's facts are in docs/robots.md: no file of the
+    repository points at the project's private reference folder or calls a paper "the seed"."""
+    files = [p for pattern in ("gnnpolicy/**/*.py", "recipes/*.py", "benchmarks/*.py", "tests/*.py", "docs/*.md", "*.md")
+             for p in ROOT.glob(pattern)]
+    this = Path(__file__).resolve()
+    words = ("shared/" + "reference", "first " + "seed", "second " + "seed", "the " + "seed's")
+    hits = [f"{p.relative_to(ROOT)}: {w}" for p in files if p.resolve() != this for w in words if w in p.read_text()]
+    assert not hits, hits

@@ -101,7 +101,7 @@ def test_node_type_normalisation_shares_statistics():
     env, raw, norm = _norm_pair("node_type")
     norm.update(raw)
     graph = env.graph
-    hips = [i for i, t in enumerate(graph.node_types) if t == "lefthip"]
+    hips = [i for i, t in enumerate(graph.node_type_names) if t == "lefthip"]
     pooled = raw[..., hips, :8].reshape(-1, 8).double()
     row = graph.type_vocabulary.index("lefthip")
     torch.testing.assert_close(norm.mean[row, :8], pooled.mean(0))
@@ -112,7 +112,7 @@ def test_node_type_normalisation_shares_statistics():
 def test_normaliser_state_dict_round_trip_and_freeze():
     env = gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", num_envs=2, normalize="element", seed=0)
     env.rollout(10)
-    norm = env.transform[1]
+    norm = env.normalizer
     assert norm.count[0, 0] == 2 * 11  # reset + 10 steps, each env counted once
     fresh = GraphObservationNorm(env.obs_map, "element")
     fresh.load_state_dict(norm.state_dict())
@@ -127,7 +127,7 @@ def test_partial_reset_counts_only_reset_envs():
     env = gnnpolicy.make_env("HalfCheetah-v5", num_envs=3, normalize="element", max_episode_steps=4, seed=0)
     env.rollout(6, break_when_any_done=False)
     # 1 reset + 6 steps per env + 1 auto-reset each after step 4, all for every env
-    assert env.transform[1].count[0, 0] == 3 * (1 + 6 + 1)
+    assert env.normalizer.count[0, 0] == 3 * (1 + 6 + 1)
 
 
 def test_normaliser_transfer_to_a_larger_robot():
@@ -139,7 +139,7 @@ def test_normaliser_transfer_to_a_larger_robot():
     same = names8.index("ankle_3")
     torch.testing.assert_close(moved.mean[same], norm.mean[names6.index("ankle_3")])
     new = names8.index("lefthip_6")  # Centipede-6 has no leg 6: the lefthip average
-    hips = [i for i, t in enumerate(env6.graph.node_types) if t == "lefthip"]
+    hips = [i for i, t in enumerate(env6.graph.node_type_names) if t == "lefthip"]
     torch.testing.assert_close(moved.mean[new], norm.mean[hips].mean(0))
     by_type = GraphObservationNorm(env6.obs_map, "node_type")
     by_type.update(raw)
@@ -155,7 +155,7 @@ def test_bad_input_errors():
         CentipedeEnv(6, disabled_legs=(6,))
     with pytest.raises(ValueError, match="unknown env id 'gnnpolicy/Centipod-6-v0'"):
         gnnpolicy.make_env("gnnpolicy/Centipod-6-v0")
-    with pytest.raises(ValueError, match="unknown normalisation mode 'batch'"):
+    with pytest.raises(ValueError, match="normalize='batch'; allowed: element, node_type or None"):
         gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", normalize="batch")
     with pytest.raises(ValueError, match="num_envs must be a positive integer"):
         gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", num_envs=0)

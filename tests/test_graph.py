@@ -6,7 +6,10 @@ import pytest
 import torch
 
 import gnnpolicy
-from gnnpolicy.graph import CENTIPEDE_LAYOUT, EDGE_TYPES, ObservationMap, RobotGraph, observation_layout
+from gnnpolicy.envs import CentipedeEnv, robot_facts
+from gnnpolicy.graph import EDGE_TYPES, ObservationMap, RobotGraph
+
+CENTIPEDE_LAYOUT = CentipedeEnv.OBSERVATION_LAYOUT
 
 
 def centipede_graph(n, **kwargs):
@@ -29,15 +32,15 @@ def test_centipede6_is_nervenets_graph():
         ("body_2", "lefthip_4"), ("body_2", "righthip_5"),
     } | {(f"{'left' if i % 2 == 0 else 'right'}hip_{i}", f"ankle_{i}") for i in range(6)}
     assert undirected(g) == {frozenset(e) for e in expected}
-    assert set(g.node_types) == {"root", "lefthip", "righthip", "ankle", "body", "bodyupdown"}
-    assert g.node_types[g.node_names.index("righthip_3")] == "righthip"
+    assert set(g.node_type_names) == {"root", "lefthip", "righthip", "ankle", "body", "bodyupdown"}
+    assert g.node_type_names[g.node_names.index("righthip_3")] == "righthip"
 
 
 @pytest.mark.parametrize("n,nodes", [(4, 11), (6, 17), (8, 23)])
 def test_centipede_sizes_and_shared_vocabulary(n, nodes):
     g = centipede_graph(n)
     assert g.num_nodes == nodes and g.num_tree_edges == nodes - 1  # a tree
-    assert g.type_vocabulary == gnnpolicy.CENTIPEDE_NODE_TYPES
+    assert g.type_vocabulary == gnnpolicy.CentipedeEnv.NODE_TYPE_VOCABULARY
     assert g.num_actions == 2 * n + 2 * (n // 2 - 1)
 
 
@@ -107,7 +110,7 @@ def test_gymnasium_robot_graphs_and_maps(env_id):
     assert (g.num_nodes, g.num_actions) == (nodes, actions)
     assert [model.joint(j).name for j in g.node_joints[0]] == root_joints
     assert g.num_tree_edges == nodes - 1
-    obs_map = ObservationMap.from_layout(model, g, observation_layout(env_id))
+    obs_map = ObservationMap.from_layout(model, g, robot_facts(env_id).layout)
     assert obs_map.obs_size == env.observation_space.shape[0]
     # every observation entry lands on at least one node
     assert set(obs_map.index[obs_map.mask].tolist()) == set(range(obs_map.obs_size))
@@ -168,6 +171,6 @@ def test_errors():
     with pytest.raises(ValueError, match="broadcast_from='nope' is not a node"):
         RobotGraph.from_mujoco(model, broadcast_from="nope")
     with pytest.raises(ValueError, match="no observation layout is known for 'Foo-v5'"):
-        observation_layout("Foo-v5")
+        robot_facts("Foo-v5")
     with pytest.raises(ValueError, match="expected per-node values with last dimension 17"):
         g.node_values_to_action(torch.zeros(3, 16))

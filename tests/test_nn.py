@@ -79,14 +79,14 @@ def test_ggnn_shapes_and_readouts():
     x = torch.randn(2, 3, g.num_nodes, 17)
     assert GGNN(g, 17, 2)(x).shape == (2, 3, 17, 2)
     assert GGNN(g, 17, 1, readout="mean")(x).shape == (2, 3, 1)
-    assert GGNN(g, 17, 1, hidden=48)(x).shape == (2, 3, 17, 1)
+    assert GGNN(g, 17, 1, hidden_size=48)(x).shape == (2, 3, 17, 1)
     with pytest.raises(ValueError, match="unknown readout 'max'"):
         GGNN(g, 17, 1, readout="max")
 
 
 def test_ggnn_parameters_do_not_depend_on_the_robot():
     nets = {n: GGNN(graph(n), 17, 1) for n in (4, 6, 8, 40)}
-    shapes = {n: {k: v.shape for k, v in net.state_dict().items()} for n, net in nets.items()}
+    shapes = {n: {k: getattr(v, 'shape', v) for k, v in net.state_dict().items()} for n, net in nets.items()}
     assert shapes[4] == shapes[6] == shapes[8] == shapes[40]
     nets[8].load_state_dict(nets[6].state_dict())  # strict: same keys, same shapes
     out6 = nets[6](torch.zeros(1, 17, 17))

@@ -1,5 +1,7 @@
 """recipes/ppo_centipede.py end to end on a tiny budget: outputs, resume, SIGKILL, seeds, errors."""
 
+import re
+
 import csv
 import importlib.util
 import json
@@ -12,6 +14,9 @@ from pathlib import Path
 
 import pytest
 import torch
+
+import gnnpolicy
+from gnnpolicy.utils import load_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "ppo_centipede.py"
@@ -44,7 +49,7 @@ def scalars(run_dir, name):
 def test_recipe_runs_and_writes_its_outputs(tmp_path, model, critic):
     summary = recipe().main(tiny(tmp_path, 256, f"model={model}", f"critic={critic}"))
     assert summary["frames"] == 256 and summary["model"] == model and summary["critic"] == critic
-    assert summary["env"] == "gnnpolicy/Centipede-6-v0"
+    assert summary["robot"] == "Centipede-6" and summary["env_kwargs"] == {"num_legs": 6}
     saved = json.loads((tmp_path / "summary.json").read_text())
     for key in ("eval_return_mean", "eval_return_std", "frames", "fps", "model", "env"):
         assert key in saved
@@ -54,29 +59,129 @@ def test_recipe_runs_and_writes_its_outputs(tmp_path, model, critic):
     assert len(scalars(tmp_path, "train/loss_objective")) == 2
 
 
-def test_resume_continues_the_frame_count(tmp_path):
+def test_resume_with_more_frames_goes_on_without_an_lr_jump(tmp_path):
     r = recipe()
-    r.main(tiny(tmp_path, 256))
+    r.main(tiny(tmp_path, 384, "collector.total_frames=384"))
     # A row logged after the checkpoint, as by a run killed before its next checkpoint.
     log = next((tmp_path / "logs" / "scalars").rglob("loss_objective.csv"))
     with open(log, "a") as f:
-        f.write("384,999.0\n")
-    summary = r.main([f"resume={tmp_path}", "collector.total_frames=512"])
-    assert summary["frames"] == 512
+        f.write("512,999.0\n")
+    # The run ended with its rate at 0: going on needs a rate.
+    with pytest.raises(ValueError, match="learning rate reached 0 at its 384 frames; pass optim.lr=X"):
+        r.main([f"resume={tmp_path}", "collector.total_frames=768"])
+    summary = r.main([f"resume={tmp_path}", "collector.total_frames=768", "optim.lr=0.0001"])
+    assert summary["frames"] == 768
     rows = scalars(tmp_path, "train/loss_objective")
-    assert [f for f, _ in rows] == [128, 256, 384, 512] and 999.0 not in [v for _, v in rows]
-    assert [f for f, _, _ in summary["curve"]] == [128, 256, 384, 512]
-    assert torch.load(tmp_path / "checkpoint.pt", weights_only=False)["frames"] == 512
+    assert [f for f, _ in rows] == [128, 256, 384, 512, 640, 768] and 999.0 not in [v for _, v in rows]
+    lrs = [v for _, v in scalars(tmp_path, "train/lr")]
+    assert lrs[3] == pytest.approx(1e-4) and lrs[3:] == sorted(lrs[3:], reverse=True)
+    assert [f for f, _, _ in summary["curve"]] == [128, 256, 384, 512, 640, 768]
+    assert load_checkpoint(tmp_path)["frames"] == 768
 
 
-def test_resume_a_run_from_before_the_critic_option(tmp_path):
+def test_a_killed_and_resumed_run_logs_what_an_uninterrupted_run_logs(tmp_path):
+    """The envs' physics, generators and episodes in progress, the sampler and the lr schedule
+    are all restored: the resumed run's losses equal an uninterrupted run's, bit for bit."""
     r = recipe()
-    r.main(tiny(tmp_path, 128, "critic=ggnn"))
-    checkpoint = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
-    del checkpoint["config"]["critic"]  # such runs had the actor's kind of critic
-    torch.save(checkpoint, tmp_path / "checkpoint.pt")
-    summary = r.main([f"resume={tmp_path}", "collector.total_frames=256"])
-    assert summary["frames"] == 256 and summary["critic"] == "ggnn"
+    args = tiny(tmp_path / "whole", 640)
+    r.main(args)
+
+    class Killed(Exception):
+        pass
+
+    save = r.save_checkpoint
+
+    def save_then_die(state, path):
+        save(state, path)
+        if state["frames"] == 256:
+            raise Killed
+
+    r.save_checkpoint = save_then_die
+    with pytest.raises(Killed):
+        r.main(tiny(tmp_path / "killed", 640))
+    r.save_checkpoint = save
+    r.main([f"resume={tmp_path / 'killed'}"])
+    for name in ("train/loss_objective", "train/loss_critic", "train/episode_reward", "train/lr", "eval/return_mean"):
+        assert scalars(tmp_path / "killed", name) == scalars(tmp_path / "whole", name), name
+
+
+def test_help_lists_every_key_with_its_default_and_a_doc_line(capsys):
+    r = recipe()
+    with pytest.raises(SystemExit) as exit_info:
+        r.main(["--help"])
+    assert exit_info.value.code == 0
+    text = capsys.readouterr().out
+    from gnnpolicy.utils import flat_keys, parse_overrides
+
+    for key in flat_keys(parse_overrides(r.Config, [])):
+        line = next((line for line in text.splitlines() if line.strip().startswith(f"{key}=")), None)
+        assert line is not None, f"--help does not list {key}"
+        assert len(line.split(None, 1)) == 2, f"--help gives {key} no doc line"
+    assert "env.legs=6" in text and "collector.total_frames=1000000" in text
+
+
+def test_help_runs_as_a_script():
+    out = subprocess.run([sys.executable, str(RECIPE), "--help"], cwd=ROOT, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "model='ggnn'" in out.stdout
+
+
+def test_default_run_folder_is_the_one_the_readme_names(tmp_path, monkeypatch):
+    readme = (ROOT / "README.md").read_text()
+    (named,) = set(re.findall(r"runs/ppo_centipede/[\w.-]+/", readme))
+    monkeypatch.chdir(tmp_path)
+    r = recipe()
+    args = [a for a in tiny(tmp_path, 128) if not a.startswith("logger.dir=")]
+    r.main(args)
+    assert (tmp_path / named / "summary.json").exists()
+    # The same command again refuses to write into that run.
+    with pytest.raises(ValueError, match="is not empty: pass resume="):
+        r.main(args)
+
+
+def test_a_run_that_fails_at_start_up_leaves_no_folder(tmp_path):
+    r = recipe()
+    for bad in ("logger.backend=foo", "policy.distribution=beta", "env.legs=3", "device=tpu"):
+        with pytest.raises(ValueError):
+            r.main(tiny(tmp_path / "run", 128, bad))
+        assert not (tmp_path / "run").exists(), bad
+
+
+def test_any_leg_count_and_a_small_disabled_robot(tmp_path):
+    r = recipe()
+    summary = r.main(tiny(tmp_path / "16", 128, "env.legs=16"))
+    assert summary["robot"] == "Centipede-16" and summary["frames"] == 128
+    summary = r.main(tiny(tmp_path / "cp4", 128, "env.legs=4", "env.disabled=true"))
+    assert summary["robot"] == "CpCentipede-4"
+    assert load_checkpoint(tmp_path / "cp4")["agent"]["env_kwargs"] == {"num_legs": 4, "disabled_legs": [0, 1]}
+
+
+def test_training_episode_returns_are_logged_and_plotted(tmp_path):
+    summary = recipe().main(tiny(tmp_path, 256))
+    assert summary["train_curve"], "a short run still has a training curve"
+    assert [f for f, _ in scalars(tmp_path, "train/episode_reward")] == [f for f, _, _ in summary["train_curve"]]
+
+
+def test_an_mlp_policy_with_a_ggnn_critic_uses_the_ggnn_sizes(tmp_path):
+    recipe().main(tiny(tmp_path, 128, "model=mlp", "critic=ggnn", "ggnn.hidden_size=16", "mlp.hidden_sizes=[32,32]"))
+    checkpoint = load_checkpoint(tmp_path)
+    assert checkpoint["agent"]["critic_kwargs"]["hidden_size"] == 16
+    assert checkpoint["critic"]["module.ggnn.propagation.gru.weight_hh"].shape[-1] == 16
+    assert checkpoint["actor"]["module.0.module.net.0.weight"].shape[0] == 32
+
+
+def test_load_run_rebuilds_the_run(tmp_path):
+    from gnnpolicy.utils import evaluate
+
+    recipe().main(tiny(tmp_path, 128, "env.normalize=node_type"))
+    run = gnnpolicy.load_run(tmp_path, num_envs=2, seed=3)
+    assert run.frames == 128 and run.config["env"]["normalize"] == "node_type"
+    assert run.normalizer.frozen and run.normalizer.count.sum() > 0
+    assert evaluate(run.env, run.actor, max_steps=5).shape == (2,)
+    env8 = gnnpolicy.make_env("gnnpolicy/Centipede-8-v0", num_envs=2, normalize="node_type")
+    actor8 = gnnpolicy.load_policy(tmp_path, env8)
+    assert actor8(env8.reset())["action"].shape == (2, 22)
+    torch.testing.assert_close(env8.normalizer.mean, run.normalizer.mean)  # per type: carried as is
 
 
 def test_same_seed_same_first_losses(tmp_path):
@@ -98,12 +203,12 @@ def test_sigkill_loses_at_most_one_checkpoint_interval(tmp_path):
     while time.time() < deadline:
         if proc.poll() is not None:
             pytest.fail(f"the recipe exited early ({proc.returncode}): {proc.stderr.read()[-2000:]}")
-        if checkpoint.exists() and torch.load(checkpoint, weights_only=False)["frames"] >= 256:
+        if checkpoint.exists() and load_checkpoint(checkpoint)["frames"] >= 256:
             break
         time.sleep(0.5)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
-    saved = torch.load(checkpoint, weights_only=False)["frames"]
+    saved = load_checkpoint(checkpoint)["frames"]
     assert saved >= 256
     summary = recipe().main([f"resume={run}", f"collector.total_frames={saved + 128}"])
     assert summary["frames"] == saved + 128
@@ -139,7 +244,7 @@ def test_bad_overrides_are_clear(tmp_path):
 
 def test_recipe_on_a_disabled_centipede_8(tmp_path):
     summary = recipe().main(tiny(tmp_path, 128, "env.legs=8", "env.disabled=true", "env.normalize=node_type"))
-    assert summary["env"] == "gnnpolicy/CpCentipede-8-v0" and summary["frames"] == 128
-    checkpoint = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    assert summary["robot"] == "CpCentipede-8" and summary["frames"] == 128
+    checkpoint = load_checkpoint(tmp_path)
     assert checkpoint["normalizer"]["mean"].shape[0] == 6  # one row per node type
     assert checkpoint["actor"]["module.0.module.log_std"].shape == (6,)

@@ -4,20 +4,25 @@ from gymnasium.envs.registration import register, registry
 
 from gnnpolicy.envs.centipede import CP_DISABLED_LEGS, CentipedeEnv
 from gnnpolicy.envs.centipede_xml import centipede_xml
+from gnnpolicy.envs.robots import Segment, robot_facts, robot_name
 
 __all__ = [
     "CentipedeEnv",
     "CP_DISABLED_LEGS",
     "centipede_xml",
     "CENTIPEDE_LEGS",
-    "CP_CENTIPEDE_LEGS",
     "register_envs",
+    "robot_facts",
+    "robot_name",
+    "Segment",
 ]
 
-#: Leg counts registered as ``gnnpolicy/Centipede-N-v0``.
-CENTIPEDE_LEGS = (4, 6, 8, 10, 12, 14, 20, 30, 40)
-#: Leg counts registered as ``gnnpolicy/CpCentipede-N-v0`` (the two back legs disabled).
-CP_CENTIPEDE_LEGS = (6, 8, 10, 12, 14)
+#: Leg counts registered as ``gnnpolicy/Centipede-N-v0`` and ``gnnpolicy/CpCentipede-N-v0``
+#: (the two back legs disabled); ``gnnpolicy/Centipede-v0`` takes any other ``num_legs >= 4``.
+CENTIPEDE_LEGS = range(4, 41)
+# Ids of robots too small to build are registered too, so that gym.make answers them with the
+# robot's own error ("num_legs must be an integer >= 4") instead of a near-miss suggestion.
+_TOO_FEW_LEGS = range(1, 4)
 
 _ENTRY_POINT = "gnnpolicy.envs.centipede:CentipedeEnv"
 _COMMON = {"entry_point": _ENTRY_POINT, "max_episode_steps": 1000, "reward_threshold": 6000.0}
@@ -32,9 +37,8 @@ def register_envs() -> None:
     if "gnnpolicy/Centipede-v0" in registry:
         return
     register(id="gnnpolicy/Centipede-v0", **_COMMON)
-    for n in CENTIPEDE_LEGS:
+    for n in (*_TOO_FEW_LEGS, *CENTIPEDE_LEGS):
         register(id=f"gnnpolicy/Centipede-{n}-v0", kwargs={"num_legs": n}, **_COMMON)
-    for n in CP_CENTIPEDE_LEGS:
         register(
             id=f"gnnpolicy/CpCentipede-{n}-v0",
             kwargs={"num_legs": n, "disabled_legs": CP_DISABLED_LEGS},

@@ -6,6 +6,7 @@ import os
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 
+import mujoco
 import numpy as np
 import torch
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
@@ -101,8 +102,49 @@ class BatchedMujocoEnv(EnvBase):
 
     @property
     def model(self):
-        """The MuJoCo model (shared by all copies)."""
+        """The first copy's MuJoCo model (each copy compiles its own, identical one)."""
         return self.envs[0].model
+
+    # The integration state, the episode clocks and the random generators: all a copy needs to
+    # go on exactly as it would have. xpos/xipos are saved too: a step reads the body positions
+    # that the previous step left, which mj_forward on the restored state would recompute.
+    _STATE_SIG = mujoco.mjtState.mjSTATE_INTEGRATION
+
+    def get_sim_state(self) -> dict:
+        """The state of every copy (physics, step counters, random generators), for
+        checkpoints; :meth:`set_sim_state` restores it. Plain tensors and Python values."""
+        size = mujoco.mj_stateSize(self.model, self._STATE_SIG)
+        physics = np.zeros((self.num_envs, size))
+        for i, env in enumerate(self.envs):
+            mujoco.mj_getState(env.model, env.data, physics[i], self._STATE_SIG)
+        return {
+            "physics": torch.from_numpy(physics),
+            "xpos": torch.from_numpy(np.stack([env.data.xpos for env in self.envs])),
+            "xipos": torch.from_numpy(np.stack([env.data.xipos for env in self.envs])),
+            "cfrc_ext": torch.from_numpy(np.stack([env.data.cfrc_ext for env in self.envs])),
+            "elapsed": torch.from_numpy(self._elapsed.copy()),
+            "obs": torch.from_numpy(np.asarray(self._obs, dtype=np.float64).copy()),
+            "rng": [env.np_random.bit_generator.state for env in self.envs],
+        }
+
+    def set_sim_state(self, state: dict) -> None:
+        """Restore what :meth:`get_sim_state` returned (same robot, same number of copies)."""
+        physics = state["physics"].numpy()
+        size = mujoco.mj_stateSize(self.model, self._STATE_SIG)
+        if physics.shape != (self.num_envs, size):
+            raise ValueError(
+                f"the saved state is of {physics.shape[0]} copies with {physics.shape[1]} values each; "
+                f"this env has {self.num_envs} copies with {size}"
+            )
+        for i, env in enumerate(self.envs):
+            mujoco.mj_setState(env.model, env.data, np.ascontiguousarray(physics[i]), self._STATE_SIG)
+            mujoco.mj_forward(env.model, env.data)
+            env.data.xpos[:] = state["xpos"][i].numpy()
+            env.data.xipos[:] = state["xipos"][i].numpy()
+            env.data.cfrc_ext[:] = state["cfrc_ext"][i].numpy()
+            env.np_random.bit_generator.state = state["rng"][i]
+        self._elapsed[:] = state["elapsed"].numpy()
+        self._obs = state["obs"].numpy().copy()
 
     def run_chunks(self, fn: Callable[[int, int], object]) -> list:
         """Call ``fn(start, stop)`` on each thread's contiguous slice of the envs."""

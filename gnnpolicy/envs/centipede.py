@@ -16,6 +16,7 @@ from gnnpolicy.envs.centipede_xml import (
     check_disabled_legs,
     check_num_legs,
 )
+from gnnpolicy.envs.robots import Segment
 
 __all__ = ["CentipedeEnv", "CP_DISABLED_LEGS"]
 
@@ -32,8 +33,9 @@ MAX_RESAMPLES = 1000
 class CentipedeEnv(MujocoEnv):
     """Centipede-N locomotion (NerveNet, ICLR 2018): walk forward along +x.
 
-    Observation: ``qpos[2:]``, ``qvel`` and ``clip(cfrc_ext, -1, 1)`` of every body (the world
-    included), ``13 + 16 N + 10 ceil(N / 2)`` values. Reward: forward velocity of the front
+    The robot and its facts: ``docs/robots.md``. Observation (:attr:`OBSERVATION_LAYOUT`):
+    ``qpos[2:]``, ``qvel`` and ``clip(cfrc_ext, -1, 1)`` of every body (the world included).
+    Reward: forward velocity of the front
     torso's centre of mass, minus ``2/N`` times the squared action, minus ``2e-3/N`` times the
     squared clipped contact forces, plus 1. The episode terminates when the state is not finite,
     a torso's height leaves ``(0.35, 1.15)`` or two consecutive torsos are 0.45 or more apart in
@@ -55,6 +57,13 @@ class CentipedeEnv(MujocoEnv):
 
     metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 20}
 
+    #: The observation, as :func:`gnnpolicy.make_env` maps it onto the graph's nodes; written by
+    #: :meth:`observation`.
+    OBSERVATION_LAYOUT = (Segment("qpos", 2), Segment("qvel"), Segment("cfrc_ext"))
+    #: Node types shared by every Centipede-N (NerveNet's name stems), so that one policy's
+    #: type ids hold for all of them.
+    NODE_TYPE_VOCABULARY = ("root", "lefthip", "ankle", "righthip", "body", "bodyupdown")
+
     def __init__(
         self,
         num_legs: int = 6,
@@ -67,7 +76,9 @@ class CentipedeEnv(MujocoEnv):
         self.disabled_legs = check_disabled_legs(self.num_legs, disabled_legs)
         self.num_torsos = math.ceil(self.num_legs / 2)
         self._xml = centipede_xml(self.num_legs, self.disabled_legs)
-        obs_size = 13 + 16 * self.num_legs + 10 * self.num_torsos
+        self._compiled = mujoco.MjModel.from_xml_string(self._xml)
+        data = mujoco.MjData(self._compiled)
+        obs_size = self.observation(data.qpos[None], data.qvel[None], data.cfrc_ext[None]).shape[1]
         observation_space = spaces.Box(-np.inf, np.inf, shape=(obs_size,), dtype=np.float64)
         # The model is built from the XML string in _initialize_simulation: the path is unused.
         super().__init__(
@@ -88,10 +99,25 @@ class CentipedeEnv(MujocoEnv):
         self._qpos_noise[bodyupdown + [5]] = RESET_NOISE / (self.num_torsos - 1)
 
     def _initialize_simulation(self):
-        model = mujoco.MjModel.from_xml_string(self._xml)
+        model = self._compiled
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
         return model, mujoco.MjData(model)
+
+    @property
+    def forward_position(self) -> float:
+        """The x position of the front torso's centre of mass, whose velocity the reward pays."""
+        return float(self.data.xipos[self._front_torso, 0])
+
+    @property
+    def robot_name(self) -> str:
+        """``Centipede-6``, ``CpCentipede-8`` (NerveNet's disabled robot), or ``Centipede-6 (legs
+        [2] disabled)``."""
+        if not self.disabled_legs:
+            return f"Centipede-{self.num_legs}"
+        if self.disabled_legs == CP_DISABLED_LEGS:
+            return f"CpCentipede-{self.num_legs}"
+        return f"Centipede-{self.num_legs} (legs {list(self.disabled_legs)} disabled)"
 
     @property
     def xml(self) -> str:
@@ -104,8 +130,8 @@ class CentipedeEnv(MujocoEnv):
         Every argument has a leading batch dimension, so one env (a batch of 1) and
         :meth:`batch_step` share this code.
         """
+        obs = self.observation(qpos, qvel, cfrc_ext)
         contact = np.clip(cfrc_ext, -1.0, 1.0).reshape(len(qpos), -1)
-        obs = np.concatenate([qpos[:, 2:], qvel, contact], axis=1)
         forward = (x_after - x_before) / self.dt
         ctrl_cost = self._ctrl_cost_weight * np.square(action).sum(axis=1)
         contact_cost = self._contact_cost_weight * np.square(contact).sum(axis=1)
@@ -126,9 +152,18 @@ class CentipedeEnv(MujocoEnv):
         )
         return not terminated[0]
 
+    @staticmethod
+    def observation(qpos: np.ndarray, qvel: np.ndarray, cfrc_ext: np.ndarray) -> np.ndarray:
+        """The observations of a batch of states, laid out as :attr:`OBSERVATION_LAYOUT`.
+
+        Shapes: ``qpos [B, nq]``, ``qvel [B, nv]``, ``cfrc_ext [B, nbody, 6]`` -> ``[B, obs]``.
+        """
+        contact = np.clip(cfrc_ext, -1.0, 1.0).reshape(len(qpos), -1)
+        return np.concatenate([qpos[:, 2:], qvel, contact], axis=1)
+
     def _get_obs(self) -> np.ndarray:
-        contact = np.clip(self.data.cfrc_ext, -1.0, 1.0).ravel()
-        return np.concatenate([self.data.qpos[2:], self.data.qvel, contact])
+        d = self.data
+        return self.observation(d.qpos[None], d.qvel[None], d.cfrc_ext[None])[0]
 
     def step(self, action):
         action = np.asarray(action, dtype=np.float64)

@@ -1,7 +1,8 @@
 """MJCF generator for NerveNet's Centipede-N robot.
 
-The facts (bodies, joints, ranges, densities, actuator order and gears) are those of
-``shared/reference/centipede.md``; the XML is written from them, nothing is copied.
+The facts (bodies, joints, ranges, densities, actuator order and gears) are those of NerveNet's
+Centipede (Wang et al., ICLR 2018), listed in ``docs/robots.md``; the XML is written from
+them, nothing is copied.
 """
 
 from __future__ import annotations
@@ -38,6 +39,11 @@ def check_num_legs(num_legs) -> int:
 
 def check_disabled_legs(num_legs: int, disabled_legs: Iterable[int]) -> tuple[int, ...]:
     """Return the sorted, unique disabled legs, or raise if one does not exist."""
+    if isinstance(disabled_legs, (str, bytes)) or not isinstance(disabled_legs, Iterable):
+        raise ValueError(
+            f"disabled_legs is a collection of leg indices such as (0, 1), got {disabled_legs!r} "
+            f"({type(disabled_legs).__name__}); a Centipede-{num_legs} has legs 0..{num_legs - 1}"
+        )
     legs = []
     for leg in disabled_legs:
         if isinstance(leg, bool) or not isinstance(leg, int) or not 0 <= leg < num_legs:

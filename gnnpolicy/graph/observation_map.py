@@ -8,15 +8,10 @@ from dataclasses import dataclass
 import mujoco
 import torch
 
+from gnnpolicy.envs.robots import Segment, check_layout
 from gnnpolicy.graph.robot_graph import RobotGraph
 
-__all__ = [
-    "Segment",
-    "ObservationMap",
-    "observation_layout",
-    "CENTIPEDE_LAYOUT",
-    "GYMNASIUM_LAYOUTS",
-]
+__all__ = ["ObservationMap", "Segment"]
 
 #: Per-body quantities of ``mjData`` and their number of values per body.
 _BODY_FIELDS = {"cfrc_ext": 6, "cinert": 10, "cvel": 6}
@@ -24,69 +19,6 @@ _BODY_FIELDS = {"cfrc_ext": 6, "cinert": 10, "cvel": 6}
 _DOF_FIELDS = {"qvel", "qfrc_actuator", "qfrc_constraint"}
 #: Per-qpos-entry quantities (sin/cos of a joint angle are one value per qpos entry).
 _QPOS_FIELDS = {"qpos", "sin_qpos", "cos_qpos"}
-
-
-@dataclass(frozen=True)
-class Segment:
-    """A contiguous run of the observation taken from one ``mjData`` field.
-
-    ``field`` is a per-qpos field (``qpos``, ``sin_qpos``, ``cos_qpos``), a per-dof field
-    (``qvel``, ``qfrc_actuator``, ``qfrc_constraint``), a per-body field (``cfrc_ext``,
-    ``cinert``, ``cvel``; ``start``/``stop`` count bodies) or ``global``: ``size`` values that
-    belong to no joint (a target position, say), given to the root node.
-    """
-
-    field: str
-    start: int = 0
-    stop: int | None = None
-    size: int = 0
-
-
-#: gnnpolicy's Centipede: qpos[2:], qvel, cfrc_ext of every body (the world included).
-CENTIPEDE_LAYOUT = (Segment("qpos", 2), Segment("qvel"), Segment("cfrc_ext"))
-
-#: The documented observation layouts of the MuJoCo robots that ship with Gymnasium (v5,
-#: default keyword arguments).
-GYMNASIUM_LAYOUTS: dict[str, tuple[Segment, ...]] = {
-    "Ant": (Segment("qpos", 2), Segment("qvel"), Segment("cfrc_ext", 1)),
-    "HalfCheetah": (Segment("qpos", 1), Segment("qvel")),
-    "Hopper": (Segment("qpos", 1), Segment("qvel")),
-    "Walker2d": (Segment("qpos", 1), Segment("qvel")),
-    "Swimmer": (Segment("qpos", 2), Segment("qvel")),
-    "Humanoid": (
-        Segment("qpos", 2), Segment("qvel"), Segment("cinert", 1), Segment("cvel", 1),
-        Segment("qfrc_actuator", 6), Segment("cfrc_ext", 1),
-    ),
-    "HumanoidStandup": (
-        Segment("qpos", 2), Segment("qvel"), Segment("cinert", 1), Segment("cvel", 1),
-        Segment("qfrc_actuator", 6), Segment("cfrc_ext", 1),
-    ),
-    "InvertedPendulum": (Segment("qpos"), Segment("qvel")),
-    "InvertedDoublePendulum": (
-        Segment("qpos", 0, 1), Segment("sin_qpos", 1), Segment("cos_qpos", 1), Segment("qvel"),
-        Segment("qfrc_constraint", 0, 1),
-    ),
-    "Reacher": (
-        Segment("cos_qpos", 0, 2), Segment("sin_qpos", 0, 2), Segment("qpos", 2),
-        Segment("qvel", 0, 2), Segment("global", size=2),
-    ),
-    "Pusher": (Segment("qpos", 0, 7), Segment("qvel", 0, 7), Segment("global", size=9)),
-}
-
-
-def observation_layout(env_id: str) -> tuple[Segment, ...]:
-    """The observation layout of a gnnpolicy or Gymnasium v5 MuJoCo env id."""
-    name = env_id.split("/")[-1]
-    if name.startswith(("Centipede", "CpCentipede")):
-        return CENTIPEDE_LAYOUT
-    base, _, version = name.rpartition("-v")
-    if base in GYMNASIUM_LAYOUTS and version == "5":
-        return GYMNASIUM_LAYOUTS[base]
-    known = ", ".join(f"{k}-v5" for k in GYMNASIUM_LAYOUTS)
-    raise ValueError(
-        f"no observation layout is known for {env_id!r}: pass `layout=` (a sequence of Segment) "
-        f"or use one of gnnpolicy/[Cp]Centipede-N-v0, {known}"
-    )
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,10 +34,10 @@ class ObservationMap:
 
     Example:
         >>> import mujoco
-        >>> from gnnpolicy.envs import centipede_xml
+        >>> from gnnpolicy.envs import CentipedeEnv, centipede_xml
         >>> model = mujoco.MjModel.from_xml_string(centipede_xml(6))
         >>> graph = RobotGraph.from_mujoco(model)
-        >>> obs_map = ObservationMap.from_layout(model, graph, CENTIPEDE_LAYOUT)
+        >>> obs_map = ObservationMap.from_layout(model, graph, CentipedeEnv.OBSERVATION_LAYOUT)
         >>> obs_map.obs_size, tuple(obs_map.index.shape), obs_map.mask.sum(1)[:2].tolist()
         (139, (17, 17), [17, 8])
     """
@@ -123,8 +55,10 @@ class ObservationMap:
 
         Joint quantities go to the joint's node; body quantities to the nodes of the body's
         joints (:attr:`RobotGraph.body_nodes`); ``global`` entries to the root. Entries of the
-        world body go nowhere (they are constant).
+        world body go nowhere (they are constant). ``graph`` must be the graph of ``model``.
         """
+        layout = check_layout(layout)
+        _check_graph_of_model(model, graph)
         node_of_joint = {j: n for n, joints in enumerate(graph.node_joints) for j in joints}
         features: list[list[int]] = [[] for _ in range(graph.num_nodes)]
         offset = 0
@@ -168,6 +102,30 @@ class ObservationMap:
         padded = torch.nn.functional.pad(observation, (0, 1))
         flat = padded.index_select(-1, self.index.view(-1).to(observation.device))
         return flat.view(*observation.shape[:-1], *self.index.shape)
+
+
+def _check_graph_of_model(model: mujoco.MjModel, graph: RobotGraph) -> None:
+    """Raise unless ``graph`` was read from a model with ``model``'s joints, bodies and motors."""
+    joints = [model.joint(j).name or f"joint_{j}" for j in range(model.njnt)]
+    graph_joints = sorted(j for node in graph.node_joints for j in node)
+    problems = []
+    if graph_joints != list(range(model.njnt)):
+        problems.append(f"the graph's nodes hold {len(graph_joints)} joints, the model has {model.njnt}")
+    else:
+        for node, name in enumerate(graph.node_names[1:], start=1):
+            (joint,) = graph.node_joints[node]
+            if joints[joint] != name:
+                problems.append(f"node {node} is {name!r} but the model's joint {joint} is {joints[joint]!r}")
+                break
+    if len(graph.body_nodes) != model.nbody:
+        problems.append(f"the graph knows {len(graph.body_nodes)} bodies, the model has {model.nbody}")
+    if graph.num_actions != model.nu:
+        problems.append(f"the graph has {graph.num_actions} motors, the model has {model.nu}")
+    if problems:
+        raise ValueError(
+            f"the graph {graph.describe()} is not the graph of this model ({'; '.join(problems)}): "
+            "build both from the same robot"
+        )
 
 
 def _qpos_joint(model: mujoco.MjModel) -> list[int]:

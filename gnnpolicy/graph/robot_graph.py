@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import mujoco
 import torch
 
-__all__ = ["RobotGraph", "EDGE_TYPES", "ROOT", "name_stem"]
+__all__ = ["RobotGraph", "EDGE_TYPES", "ROOT", "name_stem", "gather_actuators"]
 
 ROOT = "root"
 #: Edge kinds, in the order of their ids in :attr:`RobotGraph.edge_type`.
@@ -40,7 +40,7 @@ class RobotGraph:
 
     Attributes:
         node_names: ``[N]`` names: ``"root"``, then the joint names.
-        node_types: ``[N]`` type names (the joint's name stem by default).
+        node_type_names: ``[N]`` type name of each node (the joint's name stem by default).
         type_vocabulary: the type names that :attr:`node_type` indexes into. Share one
             vocabulary between robots whose policies share weights.
         node_type: ``[N]`` int64 type ids.
@@ -53,6 +53,7 @@ class RobotGraph:
         body_nodes: the nodes that read each MuJoCo body's quantities (contact forces, ...):
             the body's joint nodes, the root for the root body, the nearest ancestor's for a
             body without joints, none for the world.
+        name: the robot's name (``make_graph`` gives the env id), used in error messages.
 
     Example:
         >>> import mujoco
@@ -65,7 +66,7 @@ class RobotGraph:
     """
 
     node_names: tuple[str, ...]
-    node_types: tuple[str, ...]
+    node_type_names: tuple[str, ...]
     type_vocabulary: tuple[str, ...]
     node_type: torch.Tensor
     parent: torch.Tensor
@@ -74,6 +75,7 @@ class RobotGraph:
     node_joints: tuple[tuple[int, ...], ...]
     actuator_nodes: torch.Tensor
     body_nodes: tuple[tuple[int, ...], ...] = field(repr=False)
+    name: str = ""
 
     @classmethod
     def from_mujoco(
@@ -85,6 +87,7 @@ class RobotGraph:
         type_vocabulary: Sequence[str] | None = None,
         self_loops: bool = False,
         broadcast_from: str | None = None,
+        name: str = "",
     ) -> RobotGraph:
         """Read the graph of a compiled MuJoCo model.
 
@@ -97,9 +100,10 @@ class RobotGraph:
                 name's stem (``lefthip_0`` -> ``lefthip``); the root's type is ``"root"``.
             type_vocabulary: the type names, in id order. Default: the types in order of first
                 appearance. Pass the same vocabulary to graphs whose policies share weights.
-            self_loops: add an edge from every node to itself (the second seed's GCN).
+            self_loops: add an edge from every node to itself (the GCN of Oliva et al.'s CNN-GN).
             broadcast_from: a node name, or ``"last"`` for the last joint node: add edges
-                from it to every other node (the second seed's end-effector edges).
+                from it to every other node (Oliva et al.'s end-effector edges).
+            name: the robot's name, for error messages.
         """
         if model.njnt == 0:
             raise ValueError(
@@ -201,7 +205,7 @@ class RobotGraph:
         actuator_nodes = [node_of_joint[int(model.actuator_trnid[a, 0])] for a in range(model.nu)]
         return cls(
             node_names=tuple(names),
-            node_types=tuple(types),
+            node_type_names=tuple(types),
             type_vocabulary=vocabulary,
             node_type=torch.tensor([vocabulary.index(t) for t in types], dtype=torch.long),
             parent=torch.tensor(parent, dtype=torch.long),
@@ -210,6 +214,7 @@ class RobotGraph:
             node_joints=tuple(tuple(js) for js in node_joints),
             actuator_nodes=torch.tensor(actuator_nodes, dtype=torch.long),
             body_nodes=tuple(body_nodes),
+            name=name,
         )
 
     # ------------------------------------------------------------------ sizes
@@ -279,13 +284,43 @@ class RobotGraph:
                 f"expected per-node values with last dimension {self.num_nodes} (the nodes), "
                 f"got shape {tuple(values.shape)}"
             )
-        return values[..., self.actuator_nodes.to(values.device)]
+        return gather_actuators(values, self.actuator_nodes.to(values.device))
+
+    def describe(self) -> str:
+        """A one-line description for error messages: name, nodes, actuators, types."""
+        actuated = [self.node_names[i] for i in self.actuator_nodes.tolist()]
+        return (
+            f"{self.name or 'a robot'} ({self.num_nodes} nodes, {self.num_actions} motors on "
+            f"{_short(actuated)}, node types {_short(self.type_vocabulary)})"
+        )
+
+    def same_robot(self, other: RobotGraph) -> bool:
+        """Whether two graphs have the same nodes, types, edges and motors."""
+        return (
+            self.node_names == other.node_names
+            and self.node_type_names == other.node_type_names
+            and self.type_vocabulary == other.type_vocabulary
+            and torch.equal(self.edge_index, other.edge_index)
+            and torch.equal(self.edge_type, other.edge_type)
+            and torch.equal(self.actuator_nodes, other.actuator_nodes)
+        )
 
     def __repr__(self) -> str:
         return (
             f"RobotGraph(num_nodes={self.num_nodes}, num_tree_edges={self.num_tree_edges}, "
             f"num_actions={self.num_actions}, types={list(self.type_vocabulary)})"
         )
+
+
+def gather_actuators(values: torch.Tensor, actuator_nodes: torch.Tensor) -> torch.Tensor:
+    """Per-node values ``[..., N]`` to actions ``[..., nu]``: the value of each actuator's node."""
+    return values.index_select(-1, actuator_nodes)
+
+
+def _short(names: Sequence[str], limit: int = 6) -> str:
+    names = list(names)
+    head = ", ".join(names[:limit])
+    return f"[{head}, ... {len(names) - limit} more]" if len(names) > limit else f"[{head}]"
 
 
 _JOINT_TRANSMISSIONS = (int(mujoco.mjtTrn.mjTRN_JOINT), int(mujoco.mjtTrn.mjTRN_JOINTINPARENT))

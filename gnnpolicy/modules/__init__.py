@@ -1,10 +1,17 @@
 """Actor and critic builders for TorchRL's losses."""
 
 from gnnpolicy.modules.actor_critic import (
+    ACTION_DISTRIBUTIONS,
+    GRAPH_KEYS,
     MODELS,
+    ActionHead,
     FlatNodeFeatures,
     GGNNPolicyNet,
+    GGNNValueNet,
+    GraphInputCheck,
     MLPPolicyNet,
+    MLPValueNet,
+    action_bounds,
     make_actor_critic,
     make_ggnn_actor,
     make_ggnn_critic,
@@ -13,10 +20,17 @@ from gnnpolicy.modules.actor_critic import (
 )
 
 __all__ = [
+    "ACTION_DISTRIBUTIONS",
+    "GRAPH_KEYS",
     "MODELS",
+    "ActionHead",
     "FlatNodeFeatures",
     "GGNNPolicyNet",
+    "GGNNValueNet",
+    "GraphInputCheck",
     "MLPPolicyNet",
+    "MLPValueNet",
+    "action_bounds",
     "make_actor_critic",
     "make_ggnn_actor",
     "make_ggnn_critic",

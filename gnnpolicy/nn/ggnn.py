@@ -1,4 +1,4 @@
-"""The GGNN network of NerveNet and the first seed: encode, propagate, decode per node."""
+"""The GGNN network of NerveNet (Wang et al., ICLR 2018): encode, propagate, decode per node."""
 
 from __future__ import annotations
 
@@ -11,10 +11,10 @@ from gnnpolicy.nn.gated_graph_conv import DenseGatedGraphConv
 READOUTS = ("node", "mean")
 
 
-def mlp(in_features: int, hidden: tuple[int, ...], out_features: int, activation=nn.Tanh) -> nn.Sequential:
+def mlp(in_features: int, hidden_sizes: tuple[int, ...], out_features: int, activation=nn.Tanh) -> nn.Sequential:
     """``Linear -> activation`` for each hidden size, then a final ``Linear``."""
     layers: list[nn.Module] = []
-    for size in hidden:
+    for size in hidden_sizes:
         layers += [nn.Linear(in_features, size), activation()]
         in_features = size
     layers.append(nn.Linear(in_features, out_features))
@@ -28,25 +28,27 @@ class GGNN(nn.Module):
        ``obs_embedding`` features, one input model for the root and one shared by the joints
        (NerveNet's two node kinds).
     2. Annotation: a learned ``type_embedding``-sized vector per node type (nodes with the
-       same function share it) is concatenated; a linear map takes the result to ``hidden``
-       when the sizes differ.
+       same function share it) is concatenated; a linear map takes the result to
+       ``hidden_size`` when the sizes differ.
     3. Propagation: :class:`DenseGatedGraphConv`, ``num_steps`` steps, a message function per
        edge type, mean aggregation, GRU update.
-    4. Output: a two-layer tanh MLP (``output_hidden``) shared by all nodes gives
+    4. Output: a two-layer tanh MLP (``output_hidden_sizes``) shared by all nodes gives
        ``out_features`` per node (``readout="node"``), or, after mean pooling over the nodes,
        per graph (``readout="mean"``).
 
     No parameter depends on the number of nodes: the graph lives in non-persistent buffers,
     so ``other.load_state_dict(net.state_dict())`` moves the weights to a robot of another
-    size (same type vocabulary). :meth:`set_graph` swaps the graph in place.
+    size (same type vocabulary). :meth:`set_graph` swaps the graph in place. The type
+    vocabulary is saved in the state dict, and loading weights trained with another vocabulary
+    (other types, or the same types in another order) raises.
 
     Args:
         graph: the robot graph.
         in_features: node feature width ``F``.
         out_features: outputs per node (or per graph).
-        obs_embedding, type_embedding, hidden: sizes (32, 32, 64 in the seed).
+        obs_embedding, type_embedding, hidden_size: sizes (32, 32, 64, as in Rusinov's GGNN).
         num_steps: propagation steps (NerveNet: 4).
-        output_hidden: hidden sizes of the output MLP.
+        output_hidden_sizes: hidden sizes of the output MLP.
         readout: ``"node"`` or ``"mean"``.
 
     Shapes:
@@ -69,23 +71,24 @@ class GGNN(nn.Module):
         *,
         obs_embedding: int = 32,
         type_embedding: int = 32,
-        hidden: int = 64,
+        hidden_size: int = 64,
         num_steps: int = 4,
-        output_hidden: tuple[int, ...] = (64, 64),
+        output_hidden_sizes: tuple[int, ...] = (64, 64),
         readout: str = "node",
     ):
         super().__init__()
         if readout not in READOUTS:
             raise ValueError(f"unknown readout {readout!r}; allowed: {READOUTS}")
         self.readout = readout
+        self.in_features = in_features
         self.type_vocabulary = graph.type_vocabulary
         self.root_encoder = nn.Linear(in_features, obs_embedding)
         self.joint_encoder = nn.Linear(in_features, obs_embedding)
         self.type_annotation = nn.Embedding(len(graph.type_vocabulary), type_embedding)
         width = obs_embedding + type_embedding
-        self.input_projection = nn.Identity() if width == hidden else nn.Linear(width, hidden)
-        self.propagation = DenseGatedGraphConv(hidden, len(EDGE_TYPES), num_steps)
-        self.output = mlp(hidden, tuple(output_hidden), out_features)
+        self.input_projection = nn.Identity() if width == hidden_size else nn.Linear(width, hidden_size)
+        self.propagation = DenseGatedGraphConv(hidden_size, len(EDGE_TYPES), num_steps)
+        self.output = mlp(hidden_size, tuple(output_hidden_sizes), out_features)
         self.set_graph(graph)
 
     def set_graph(self, graph: RobotGraph) -> None:
@@ -106,10 +109,12 @@ class GGNN(nn.Module):
         self.num_nodes = graph.num_nodes
 
     def node_states(self, node_obs: torch.Tensor) -> torch.Tensor:
-        """The propagated node states ``[*B, N, hidden]``."""
-        if node_obs.shape[-2] != self.num_nodes:
+        """The propagated node states ``[*B, N, hidden_size]``."""
+        expected = (self.num_nodes, self.in_features)
+        if node_obs.dim() < 2 or tuple(node_obs.shape[-2:]) != expected:
             raise ValueError(
-                f"node_obs has {node_obs.shape[-2]} nodes but the network's graph has {self.num_nodes}"
+                f"node features of shape {tuple(node_obs.shape)} do not fit the network: it takes "
+                f"[..., {expected[0]} nodes, {expected[1]} features] of its graph"
             )
         encoded = torch.tanh(
             torch.where(self.is_root, self.root_encoder(node_obs), self.joint_encoder(node_obs))
@@ -117,6 +122,18 @@ class GGNN(nn.Module):
         annotation = self.type_annotation(self.node_type).expand(*node_obs.shape[:-1], -1)
         state = self.input_projection(torch.cat([encoded, annotation], dim=-1))
         return self.propagation(state, self.adjacency, self.edge_types)
+
+    def get_extra_state(self) -> dict:
+        return {"type_vocabulary": list(self.type_vocabulary)}
+
+    def set_extra_state(self, state: dict) -> None:
+        saved = tuple(state["type_vocabulary"])
+        if saved != tuple(self.type_vocabulary):
+            raise ValueError(
+                f"these weights were trained with node types {list(saved)} (ids in that order); this "
+                f"network's graph has {list(self.type_vocabulary)}: build its graph with "
+                "type_vocabulary= the saved one"
+            )
 
     def forward(self, node_obs: torch.Tensor) -> torch.Tensor:
         states = self.node_states(node_obs)

@@ -16,8 +16,8 @@ class GraphObservation(Transform):
     """Turn a flat observation into per-node features ``[*batch, nodes, features]``.
 
     Rows are zero-padded to a common width. Beside them it writes the node type ids and a
-    mask of the actuated nodes (both constant, expanded to the batch) so that a policy can be
-    driven from the tensordict alone.
+    mask of the actuated nodes (both constant, expanded to the batch): gnnpolicy's networks
+    read them and check them against the robot they were built for.
 
     Args:
         obs_map: the graph's map from observation entries to nodes.

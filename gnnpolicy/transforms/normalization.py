@@ -23,11 +23,13 @@ class GraphObservationNorm(Transform):
       the flat observation.
     * ``"node_type"``: one mean and variance per (node type, feature), shared by all nodes of a
       type. A node that a robot never had still gets its type's statistics, so a policy moves
-      to a larger robot without new statistics (the first seed's experiment 3).
+      to a larger robot without new statistics (Rusinov's experiment 3).
 
     Statistics update on every observation the env emits until :meth:`freeze` is called. They
     are buffers, so they save and load with ``state_dict`` (and in gnnpolicy's checkpoints).
-    Padding features stay zero.
+    They stay on the CPU when the transform moves to another device (their arithmetic runs in
+    numpy); the normalised features come out on the device of the observation. Padding
+    features stay zero.
 
     Args:
         obs_map: the graph's observation map (gives node types, names and the padding mask).
@@ -40,7 +42,7 @@ class GraphObservationNorm(Transform):
         >>> import gnnpolicy
         >>> env = gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", num_envs=2, normalize="node_type")
         >>> _ = env.rollout(5)
-        >>> norm = env.transform[1]
+        >>> norm = env.normalizer
         >>> norm.mean.shape  # one row per node type
         torch.Size([6, 17])
     """
@@ -62,7 +64,7 @@ class GraphObservationNorm(Transform):
         self.clip = clip
         self.eps = eps
         self.node_names = graph.node_names
-        self.node_types = graph.node_types
+        self.node_type_names = graph.node_type_names
         self.type_vocabulary = graph.type_vocabulary
         self.frozen = False
         num_groups = graph.num_nodes if mode == "element" else len(graph.type_vocabulary)
@@ -140,21 +142,35 @@ class GraphObservationNorm(Transform):
     def _np_m2(self) -> np.ndarray:
         return self.m2.numpy()
 
-    def _loc_scale(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """Per-node float32 ``(mean, mask / std)``, cached until the statistics change."""
+    def _loc_scale(self, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-node ``(mean, mask / std)`` on ``like``'s device and dtype, cached until the
+        statistics change."""
+        key = (like.device, like.dtype)
         if self._cache is None:
+            self._cache = {}
+        if key not in self._cache:
             mean, inv_std = self._np_mean, 1.0 / np.sqrt(self._np_var() + self.eps)
             if self.mode == "node_type":
                 mean, inv_std = mean[self._group_np], inv_std[self._group_np]
             loc = torch.from_numpy(mean.astype(np.float32))
             inv_scale = torch.from_numpy(inv_std.astype(np.float32)) * self.mask.cpu()
-            self._cache = (loc, inv_scale)
-        return self._cache
+            self._cache[key] = (loc.to(like), inv_scale.to(like))
+        return self._cache[key]
 
     def normalize(self, node_obs: torch.Tensor) -> torch.Tensor:
-        loc, inv_scale = self._loc_scale()
-        out = (node_obs - loc.to(node_obs)) * inv_scale.to(node_obs)
-        return out.clamp(-self.clip, self.clip)
+        loc, inv_scale = self._loc_scale(node_obs)
+        return ((node_obs - loc) * inv_scale).clamp(-self.clip, self.clip)
+
+    def _apply(self, fn, recurse=True):
+        # TorchRL moves transforms to the env's device; the statistics stay CPU float64 tensors,
+        # since update() works on numpy views of them.
+        stats = {name: self._buffers[name] for name in self._STATISTICS if name in self._buffers}
+        out = super()._apply(fn, recurse)
+        self._buffers.update(stats)
+        self._cache = None
+        return out
+
+    _STATISTICS = ("count", "mean", "m2")
 
     def _load_from_state_dict(self, *args, **kwargs):
         self._cache = None
@@ -200,9 +216,9 @@ class GraphObservationNorm(Transform):
         if self.mode == "element":
             source_rows = {name: i for i, name in enumerate(self.node_names)}
             rows_of_type: dict[str, list[int]] = {}
-            for i, t in enumerate(self.node_types):
+            for i, t in enumerate(self.node_type_names):
                 rows_of_type.setdefault(t, []).append(i)
-            targets = zip(obs_map.graph.node_names, obs_map.graph.node_types)
+            targets = zip(obs_map.graph.node_names, obs_map.graph.node_type_names)
             for row, (name, node_type) in enumerate(targets):
                 rows = [source_rows[name]] if name in source_rows else rows_of_type.get(node_type)
                 if rows:

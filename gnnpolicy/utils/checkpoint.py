@@ -1,8 +1,13 @@
-"""Checkpoints written atomically: a run killed at any moment keeps its last whole checkpoint."""
+"""Checkpoints written atomically: a run killed at any moment keeps its last whole checkpoint.
+
+A checkpoint holds tensors and plain Python values only, and is loaded with
+``torch.load(weights_only=True)``: a checkpoint someone hands you cannot run code.
+"""
 
 from __future__ import annotations
 
 import os
+import pickle
 import random
 import tempfile
 from pathlib import Path
@@ -34,20 +39,28 @@ def save_checkpoint(state: dict, path: str | os.PathLike) -> Path:
 
 
 def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
-    """Load a checkpoint file, or the ``checkpoint.pt`` inside a run folder."""
+    """Load a checkpoint file, or the ``checkpoint.pt`` inside a run folder (``weights_only``)."""
     path = Path(path)
     if path.is_dir():
         path = path / "checkpoint.pt"
     if not path.exists():
         raise FileNotFoundError(f"no checkpoint at {path}")
-    return torch.load(path, map_location=map_location, weights_only=False)
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as err:
+        raise ValueError(
+            f"{path} holds more than tensors and plain values, so it is not loaded (a checkpoint "
+            f"must not run code); it was not written by gnnpolicy's save_checkpoint: {err}"
+        ) from None
 
 
 def rng_state() -> dict:
-    """The states of Python's, numpy's and torch's global generators."""
+    """The states of Python's, numpy's and torch's global generators (plain values and tensors)."""
+    name, keys, pos, has_gauss, cached = np.random.get_state()
     return {
         "python": random.getstate(),
-        "numpy": np.random.get_state(),
+        "numpy": {"name": name, "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
+                  "has_gauss": int(has_gauss), "cached_gaussian": float(cached)},
         "torch": torch.get_rng_state(),
         "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
     }
@@ -55,7 +68,8 @@ def rng_state() -> dict:
 
 def set_rng_state(state: dict) -> None:
     random.setstate(state["python"])
-    np.random.set_state(state["numpy"])
+    n = state["numpy"]
+    np.random.set_state((n["name"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached_gaussian"]))
     torch.set_rng_state(state["torch"])
     if state.get("cuda") is not None and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])

@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
+import dataclasses
+import inspect
+import io
+import sys
+import tokenize
 from collections.abc import Sequence
 
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import ConfigKeyError, OmegaConfBaseException
 
-__all__ = ["parse_overrides", "flat_keys"]
+__all__ = ["parse_overrides", "flat_keys", "config_help", "field_docs"]
+
+HELP_FLAGS = ("-h", "--help")
 
 
 def flat_keys(cfg: DictConfig, prefix: str = "") -> list[str]:
@@ -24,20 +31,21 @@ def parse_overrides(defaults, argv: Sequence[str]) -> DictConfig:
 
     Values are typed by the dataclass: ``collector.total_frames=1e6`` is an error,
     ``collector.total_frames=1000000`` is not. Unknown keys and badly typed values raise a
-    ``ValueError`` that lists what is allowed.
+    ``ValueError`` that lists what is allowed. ``-h`` or ``--help`` prints
+    :func:`config_help` and exits.
 
     Example:
-        >>> from dataclasses import dataclass, field
-        >>> @dataclass
-        ... class Env:
-        ...     legs: int = 6
+        >>> from dataclasses import dataclass
         >>> @dataclass
         ... class Config:
-        ...     env: Env = field(default_factory=Env)
+        ...     legs: int = 6
         ...     seed: int = 0
-        >>> parse_overrides(Config, ["env.legs=8"]).env.legs
+        >>> parse_overrides(Config, ["legs=8"]).legs
         8
     """
+    if any(arg in HELP_FLAGS for arg in argv):
+        print(config_help(defaults))
+        sys.exit(0)
     cfg = OmegaConf.structured(defaults)
     OmegaConf.set_struct(cfg, True)
     for arg in argv:
@@ -51,3 +59,39 @@ def parse_overrides(defaults, argv: Sequence[str]) -> DictConfig:
         ) from None
     except OmegaConfBaseException as err:
         raise ValueError(f"bad override value for {err.full_key!r}: {err.msg}") from None
+
+
+def field_docs(cls, prefix: str = "") -> dict[str, str]:
+    """The trailing ``# comment`` of each field of a dataclass config, by dotted key (nested
+    dataclasses included)."""
+    comments: dict[str, str] = {}
+    source = inspect.getsource(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    line_name: dict[int, str] = {}
+    for token in tokenize.generate_tokens(io.StringIO(source).readline):
+        row = token.start[0]
+        if token.type == tokenize.NAME and token.string in names and row not in line_name and token.start[1] == 4:
+            line_name[row] = token.string
+        elif token.type == tokenize.COMMENT and row in line_name:
+            comments[line_name[row]] = token.string.lstrip("#").strip()
+    docs = {}
+    for f in dataclasses.fields(cls):
+        factory = f.default_factory if f.default_factory is not dataclasses.MISSING else None
+        if factory is not None and dataclasses.is_dataclass(factory):
+            docs.update(field_docs(factory, f"{prefix}{f.name}."))
+        else:
+            docs[f"{prefix}{f.name}"] = comments.get(f.name, "")
+    return docs
+
+
+def config_help(defaults) -> str:
+    """Every key of a dataclass config with its default and its doc line, for ``--help``."""
+    cfg = OmegaConf.structured(defaults)
+    docs = field_docs(defaults)
+    lines = ["Overrides are key=value (for example env.legs=8). Keys, defaults and meaning:", ""]
+    keys = flat_keys(cfg)
+    width = max(len(f"{key}={OmegaConf.select(cfg, key)!r}") for key in keys)
+    for key in keys:
+        value = OmegaConf.select(cfg, key)
+        lines.append(f"  {f'{key}={value!r}':<{width}}  {docs.get(key, '')}".rstrip())
+    return "\n".join(lines)

@@ -3,32 +3,45 @@
 from __future__ import annotations
 
 import torch
-from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
 
 __all__ = ["evaluate"]
 
 
 @torch.no_grad()
-def evaluate(env: EnvBase, policy: TensorDictModuleBase, max_steps: int = 1000) -> torch.Tensor:
+def evaluate(env: EnvBase, policy, max_steps: int = 1000, *, device: torch.device | str | None = None) -> torch.Tensor:
     """One episode per sub-env with the distribution's mode; returns ``[num_envs]`` returns.
 
     The env must carry TorchRL's ``RewardSum`` (``episode_reward``), as
-    :func:`gnnpolicy.make_env` envs do. A sub-env's first episode is the one counted.
+    :func:`gnnpolicy.make_env` envs do. A sub-env's first episode is the one counted; an episode
+    still running after ``max_steps`` counts what it reached. ``device``: where the policy runs
+    (default: its parameters' device, or the env's for a policy without parameters).
+
+    Example:
+        >>> import gnnpolicy
+        >>> from torchrl.envs.utils import RandomPolicy
+        >>> env = gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", num_envs=2, seed=0)
+        >>> evaluate(env, RandomPolicy(env.action_spec), max_steps=5).shape
+        torch.Size([2])
     """
+    if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
+        raise ValueError(f"max_steps must be a positive int, got {max_steps!r}")
+    if device is None:
+        parameter = next(iter(policy.parameters()), None) if hasattr(policy, "parameters") else None
+        device = parameter.device if parameter is not None else (env.device or "cpu")
     returns = torch.full(env.batch_size, float("nan"))
     finished = torch.zeros(env.batch_size, dtype=torch.bool)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         td = env.reset()
         for _ in range(max_steps):
-            td = policy(td.to(next(policy.parameters()).device)).to(env.device)
+            td = policy(td.to(device)).to(env.device)
             out, td = env.step_and_maybe_reset(td)
             done = out["next", "done"].reshape(env.batch_size).cpu() & ~finished
             returns[done] = out["next", "episode_reward"].reshape(env.batch_size).cpu()[done]
             finished |= done
             if finished.all():
                 break
-        if not finished.all():  # episodes longer than max_steps count what they reached
+        if not finished.all():
             last = out["next", "episode_reward"].reshape(env.batch_size).cpu()
             returns[~finished] = last[~finished]
     return returns

@@ -1,0 +1,210 @@
+"""A training run's files as objects: rebuild its env and networks, move its policy to a robot.
+
+A gnnpolicy checkpoint (written by the recipes with :func:`gnnpolicy.utils.save_checkpoint`) is a
+dict of tensors and plain values:
+
+* ``agent``: what the env and networks were built from (:func:`agent_spec`);
+* ``actor``, ``critic``, ``normalizer``: their state dicts (``normalizer`` is ``{}`` without
+  normalisation);
+* ``frames``: environment frames trained on; ``config``: the recipe's config;
+* the recipe's own training state (optimiser, generators, the envs' state, ...).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+from tensordict import TensorDict
+from torch import nn
+
+from gnnpolicy.make import GraphEnv, make_env
+from gnnpolicy.modules.actor_critic import ACTOR_BUILDERS, make_actor_critic
+from gnnpolicy.transforms import GraphObservationNorm
+from gnnpolicy.utils.checkpoint import load_checkpoint
+
+__all__ = [
+    "Run",
+    "agent_spec",
+    "build_agent",
+    "load_run",
+    "load_policy",
+    "transfer_policy",
+    "env_state",
+    "load_env_state",
+    "collector_state",
+    "load_collector_state",
+]
+
+
+def agent_spec(env: GraphEnv, actor: nn.Module, critic: nn.Module) -> dict:
+    """What :func:`build_agent` needs to build ``env``, ``actor`` and ``critic`` again, as plain
+    values (for checkpoints)."""
+    (model, actor_kwargs), (critic_kind, critic_kwargs) = actor.build_args, critic.build_args
+    return {
+        "env_id": env.env_id,
+        "env_kwargs": _plain(env.env_kwargs),
+        "normalize": None if env.normalizer is None else env.normalizer.mode,
+        "model": model,
+        "actor_kwargs": _plain(actor_kwargs),
+        "critic": critic_kind,
+        "critic_kwargs": _plain(critic_kwargs),
+    }
+
+
+def _plain(value):
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (tuple, list)):
+        return [_plain(v) for v in value]
+    return value
+
+
+def build_agent(spec: dict, *, num_envs: int = 1, seed: int | None = None, device=None, **env_options):
+    """``(env, actor, critic)`` built from an :func:`agent_spec` (untrained)."""
+    env = make_env(spec["env_id"], num_envs, normalize=spec["normalize"], seed=seed, device=device,
+                   **env_options, **_env_kwargs(spec["env_kwargs"]))
+    actor, critic = make_actor_critic(spec["model"], env, spec["critic"], actor_kwargs=spec["actor_kwargs"],
+                                      critic_kwargs=spec["critic_kwargs"])
+    return env, actor, critic
+
+
+def _env_kwargs(kwargs: dict) -> dict:
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in kwargs.items()}
+
+
+@dataclass
+class Run:
+    """A run loaded from its checkpoint: its env (normaliser loaded and frozen), trained networks
+    and config."""
+
+    env: GraphEnv
+    actor: nn.Module
+    critic: nn.Module
+    config: dict
+    frames: int
+    checkpoint: dict = field(repr=False)
+
+    @property
+    def normalizer(self) -> GraphObservationNorm | None:
+        return self.env.normalizer
+
+
+def load_run(run: str | os.PathLike | dict, *, num_envs: int = 1, seed: int | None = None, device="cpu",
+             checkpoint: str = "checkpoint.pt") -> Run:
+    """Load a run folder (its ``checkpoint.pt``, or ``checkpoint="best.pt"``), a checkpoint file or
+    an already loaded checkpoint dict: the env of its robot with ``num_envs`` copies, and its
+    actor and critic with their trained weights.
+
+    Example:
+        >>> run = load_run("runs/ppo_centipede/ggnn-mlp-critic-Centipede-6-s0")  # doctest: +SKIP
+        >>> returns = gnnpolicy.utils.evaluate(run.env, run.actor)  # doctest: +SKIP
+    """
+    state = run if isinstance(run, dict) else load_checkpoint(_checkpoint_path(run, checkpoint), map_location=device)
+    if "agent" not in state:
+        raise ValueError("this checkpoint has no 'agent' entry: it was written before gnnpolicy's run format")
+    env, actor, critic = build_agent(state["agent"], num_envs=num_envs, seed=seed, device=device)
+    actor.load_state_dict(state["actor"])
+    critic.load_state_dict(state["critic"])
+    if env.normalizer is not None:
+        env.normalizer.load_state_dict(state["normalizer"])
+        env.normalizer.freeze()
+    return Run(env, actor.to(device), critic.to(device), state.get("config", {}), int(state.get("frames", 0)), state)
+
+
+def _checkpoint_path(run, name: str):
+    path = os.fspath(run)
+    return os.path.join(path, name) if os.path.isdir(path) else path
+
+
+def transfer_policy(actor: nn.Module, env: GraphEnv, *, normalizer: GraphObservationNorm | None = None,
+                    freeze: bool = True) -> nn.Module:
+    """The trained ``actor`` for the robot of ``env``: another size, disabled legs, or the same robot.
+
+    Builds an actor of the same kind and sizes for ``env``'s graph and loads ``actor``'s weights
+    into it (a GGNN's weights are per node type, so they fit any robot of its type vocabulary).
+    With ``normalizer`` (the source env's), its statistics move to ``env``'s normaliser by
+    :meth:`GraphObservationNorm.transfer_to` (nodes by name, new nodes by type), frozen unless
+    ``freeze=False``. An MLP actor moves only to the robot it was trained on.
+
+    Example:
+        >>> import gnnpolicy
+        >>> env6 = gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", num_envs=2)
+        >>> actor6 = gnnpolicy.make_ggnn_actor(env6)
+        >>> env8 = gnnpolicy.make_env("gnnpolicy/Centipede-8-v0", num_envs=2)
+        >>> actor8 = gnnpolicy.transfer_policy(actor6, env8, normalizer=env6.normalizer)
+        >>> actor8(env8.reset())["action"].shape
+        torch.Size([2, 22])
+    """
+    if not hasattr(actor, "build_args"):
+        raise TypeError("transfer_policy takes an actor made by gnnpolicy's builders (make_ggnn_actor, ...)")
+    model, kwargs = actor.build_args
+    source_graph = actor.module[0].module.check.graph
+    if model != "ggnn" and not source_graph.same_robot(env.graph):
+        raise ValueError(
+            f"an {model} actor is tied to the robot it was built for, {source_graph.describe()}; "
+            f"{env.graph.describe()} is another. Only GGNN actors move between robots"
+        )
+    device = next(actor.parameters()).device
+    new = ACTOR_BUILDERS[model](env, **_env_kwargs(kwargs))
+    new.load_state_dict(actor.state_dict())
+    if normalizer is not None:
+        if env.normalizer is None:
+            raise ValueError("the policy was trained on normalised features, but env has no normaliser: "
+                             f"make it with normalize={normalizer.mode!r}")
+        if env.normalizer.mode != normalizer.mode:
+            raise ValueError(f"the policy's normaliser is per {normalizer.mode!r}, env's per {env.normalizer.mode!r}; "
+                             f"make env with normalize={normalizer.mode!r}")
+        env.normalizer.load_state_dict(normalizer.transfer_to(env.obs_map).state_dict())
+        if freeze:
+            env.normalizer.freeze()
+    return new.to(device)
+
+
+def load_policy(run: str | os.PathLike | dict, env: GraphEnv, *, freeze: bool = True,
+                checkpoint: str = "checkpoint.pt") -> nn.Module:
+    """A run's trained actor for ``env``'s robot, with the run's normaliser statistics moved to
+    ``env`` (frozen): one call for evaluation or transfer to another Centipede.
+
+    Example:
+        >>> env8 = gnnpolicy.make_env("gnnpolicy/Centipede-8-v0", num_envs=10)  # doctest: +SKIP
+        >>> actor = gnnpolicy.load_policy("runs/ppo_centipede/ggnn-mlp-critic-Centipede-6-s0", env8)  # doctest: +SKIP
+    """
+    source = load_run(run, checkpoint=checkpoint)
+    try:
+        return transfer_policy(source.actor, env, normalizer=source.normalizer, freeze=freeze)
+    finally:
+        source.env.close()
+
+
+# ------------------------------------------------------------------ training state
+def env_state(env: GraphEnv) -> dict:
+    """Everything an env needs to go on exactly after a restart: each copy's physics, step
+    counter and generator (:meth:`BatchedMujocoEnv.get_sim_state`) and the transforms' state."""
+    return {"sim": env.base_env.get_sim_state(), "transforms": env.transform.state_dict()}
+
+
+def load_env_state(env: GraphEnv, state: dict) -> None:
+    env.base_env.set_sim_state(state["sim"])
+    env.transform.load_state_dict(state["transforms"])
+
+
+def collector_state(collector) -> dict:
+    """The tensordict a TorchRL ``Collector`` steps from next (the envs' last observations and
+    running episode returns), as plain tensors."""
+    return _carrier(collector).to_dict()
+
+
+def load_collector_state(collector, state: dict) -> None:
+    carrier = _carrier(collector)
+    carrier.update(TensorDict(state, batch_size=carrier.batch_size, device=carrier.device))
+
+
+def _carrier(collector) -> TensorDict:
+    carrier = getattr(collector, "_carrier", None)
+    if carrier is None or not hasattr(carrier, "batch_size"):
+        raise RuntimeError(
+            "this TorchRL Collector keeps its rollout state elsewhere than `_carrier` (TorchRL 0.15's "
+            "place); gnnpolicy's exact resume needs updating for this TorchRL version"
+        )
+    return carrier

@@ -1,0 +1,263 @@
+"""The library as a TorchRL user meets it: action bounds, mismatch errors, named access, transfer."""
+
+import io
+import pickle
+
+import gymnasium as gym
+import mujoco
+import pytest
+import torch
+from torchrl.envs import ExplorationType, set_exploration_type
+from torchrl.envs.utils import RandomPolicy
+
+import gnnpolicy
+from gnnpolicy.envs import CentipedeEnv, centipede_xml
+from gnnpolicy.graph import ObservationMap, RobotGraph
+from gnnpolicy.modules import make_actor_critic, make_ggnn_actor, make_mlp_actor
+from gnnpolicy.utils import evaluate, load_checkpoint, save_checkpoint
+
+
+def centipede(n=6, num_envs=2, **kwargs):
+    return gnnpolicy.make_env(f"gnnpolicy/Centipede-{n}-v0", num_envs=num_envs, seed=0, **kwargs)
+
+
+# ------------------------------------------------------------------------ action bounds
+@pytest.mark.parametrize("build", [make_ggnn_actor, make_mlp_actor])
+def test_actors_fit_humanoids_small_motor_bounds(build):
+    env = gnnpolicy.make_env("Humanoid-v5", num_envs=8, seed=0)
+    half_range = (env.action_spec.space.high[0] - env.action_spec.space.low[0]) / 2
+    assert torch.allclose(half_range, torch.full_like(half_range, 0.4))
+    actor = build(env)
+    td = actor(env.reset())
+    torch.testing.assert_close(td["scale"], half_range.expand_as(td["scale"]))  # std relative to the range
+    # However large the network's raw output, the mean (the deterministic action) stays inside.
+    head = actor.module[0].module.head
+    raw = torch.full((8, env.graph.num_actions), 50.0)
+    loc, _ = head(raw, torch.zeros_like(raw))
+    assert env.action_spec.is_in(loc) and env.action_spec.is_in(head(-raw, torch.zeros_like(raw))[0])
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        assert env.action_spec.is_in(actor(env.reset())["action"])
+
+
+def test_tanh_normal_samples_stay_inside_the_bounds():
+    env = gnnpolicy.make_env("Humanoid-v5", num_envs=8, seed=0)
+    actor = make_ggnn_actor(env, distribution="tanh_normal", init_log_std=1.0)
+    with torch.no_grad():
+        data = env.rollout(20, actor, break_when_any_done=False)
+    low, high = env.action_spec.space.low[0], env.action_spec.space.high[0]
+    assert ((data["action"] >= low) & (data["action"] <= high)).all()
+    assert (data["action"].abs() > 0.3).any(), "a wide distribution reaches near the bounds"
+    assert torch.isfinite(data["action_log_prob"]).all()
+
+
+def test_unknown_action_distribution():
+    with pytest.raises(ValueError, match="unknown action distribution 'beta'; allowed"):
+        make_ggnn_actor(centipede(), distribution="beta")
+
+
+# ----------------------------------------------------------------------------- mismatches
+def test_an_actor_on_another_robots_env_fails_at_the_first_step_naming_both():
+    actor = make_ggnn_actor(centipede(6))
+    with pytest.raises(ValueError, match=r"built for Centipede-6 .*motors on nodes \[5, .*this network's: \[1, "):
+        actor(gnnpolicy.make_env("gnnpolicy/CpCentipede-6-v0", num_envs=2).reset())
+    walker = make_ggnn_actor(gnnpolicy.make_env("Walker2d-v5", num_envs=2))
+    with pytest.raises(ValueError, match=r"built for Walker2d .*node type ids \[0, 1, 2, 3, 4, 5, 6\]"):
+        walker(gnnpolicy.make_env("HalfCheetah-v5", num_envs=2).reset())
+
+
+@pytest.mark.parametrize("model", ["ggnn", "mlp"])
+def test_critics_check_the_robot_too(model):
+    _, critic = make_actor_critic(model, centipede(6))
+    with pytest.raises(ValueError, match="built for Centipede-6"):
+        critic(gnnpolicy.make_env("gnnpolicy/CpCentipede-6-v0", num_envs=2).reset())
+
+
+def test_node_features_of_the_wrong_width():
+    actor = make_ggnn_actor(centipede())
+    with pytest.raises(ValueError, match=r"'node_obs' has shape \(2, 17, 9\).*\[\.\.\., 17 nodes, 17 features\]"):
+        actor.module[0].module(torch.zeros(2, 17, 9))
+    with pytest.raises(ValueError, match=r"node features of shape \(2, 17, 9\) do not fit the network"):
+        gnnpolicy.nn.GGNN(centipede().graph, 17, 1)(torch.zeros(2, 17, 9))
+
+
+def test_an_actor_reading_the_flat_observation_names_the_key():
+    env = centipede()
+    actor = make_ggnn_actor(env, in_keys=["observation"])
+    with pytest.raises(ValueError, match=r"'observation' has shape \(2, 139\).*looks like the flat observation"):
+        actor(env.reset())
+    with pytest.raises(ValueError, match="in_keys are"):
+        make_ggnn_actor(env, in_keys=["node_obs", "node_type"])
+
+
+def test_builder_arguments_fail_clearly():
+    env = centipede()
+    with pytest.raises(TypeError, match="unexpected keyword argument 'readout'"):
+        make_ggnn_actor(env, readout="mean")
+    with pytest.raises(TypeError, match="takes an env made by gnnpolicy.make_env"):
+        make_ggnn_actor(env.graph)
+
+
+def test_observation_map_of_another_robots_model():
+    model6 = mujoco.MjModel.from_xml_string(centipede_xml(6))
+    model8 = mujoco.MjModel.from_xml_string(centipede_xml(8))
+    with pytest.raises(ValueError, match="is not the graph of this model .*23 joints, the model has 17"):
+        ObservationMap.from_layout(model6, RobotGraph.from_mujoco(model8), CentipedeEnv.OBSERVATION_LAYOUT)
+    walker = gym.make("Walker2d-v5").unwrapped.model
+    cheetah = gym.make("HalfCheetah-v5").unwrapped.model
+    with pytest.raises(ValueError, match="node 1 is 'thigh_joint' but the model's joint 3 is 'bthigh'"):
+        ObservationMap.from_layout(cheetah, RobotGraph.from_mujoco(walker), gnnpolicy.graph.GYMNASIUM_LAYOUTS["HalfCheetah"])
+
+
+def test_make_env_arguments():
+    with pytest.raises(ValueError, match=r"registered with \{'num_legs': 6\}.*num_legs=8 \(the id has num_legs=6\)"):
+        gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", num_legs=8)
+    with pytest.raises(TypeError, match="seed must be an int or None, got '0'"):
+        gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", seed="0")
+    with pytest.raises(ValueError, match=r"disabled_legs is a collection of leg indices such as \(0, 1\), got 2"):
+        gnnpolicy.make_env("gnnpolicy/Centipede-v0", num_legs=6, disabled_legs=2)
+    with pytest.raises(ValueError, match="num_legs must be an integer >= 4, got 3"):
+        gym.make("gnnpolicy/Centipede-3-v0")
+    assert gym.make("gnnpolicy/Centipede-16-v0").unwrapped.num_legs == 16
+    assert gym.make("gnnpolicy/CpCentipede-4-v0").unwrapped.disabled_legs == (0, 1)
+
+
+# ---------------------------------------------------------------------------- named access
+def test_the_env_names_its_parts():
+    env = centipede(normalize="node_type")
+    assert isinstance(env.normalizer, gnnpolicy.GraphObservationNorm) and env.normalizer.mode == "node_type"
+    assert isinstance(env.graph_observation, gnnpolicy.GraphObservation)
+    assert env.env_id == "gnnpolicy/Centipede-6-v0" and env.graph.name == "Centipede-6"
+    plain = centipede(normalize=None)
+    assert plain.normalizer is None and isinstance(plain.graph_observation, gnnpolicy.GraphObservation)
+
+
+def test_dir_lists_no_modules_of_the_standard_library():
+    names = dir(gnnpolicy)
+    assert "os" not in names and "importlib" not in names
+    assert {"make_env", "make_ggnn_actor", "transfer_policy", "load_run"} <= set(names)
+
+
+# ------------------------------------------------------------------------------- transfer
+def test_transfer_policy_moves_weights_and_statistics():
+    env6 = centipede(6, normalize="element")
+    actor6 = make_ggnn_actor(env6)
+    with torch.no_grad():
+        env6.rollout(5, actor6)
+    env8 = centipede(8, normalize="element")
+    actor8 = gnnpolicy.transfer_policy(actor6, env8, normalizer=env6.normalizer)
+    for key, value in actor6.state_dict().items():
+        if isinstance(value, torch.Tensor):
+            assert torch.equal(actor8.state_dict()[key], value)
+    assert env8.normalizer.frozen
+    # ankle_7 is new on the 8-legged robot: it takes the average of the source's ankles.
+    ankles = [i for i, t in enumerate(env6.graph.node_type_names) if t == "ankle"]
+    row = env8.graph.node_names.index("ankle_7")
+    torch.testing.assert_close(env8.normalizer.mean[row], env6.normalizer.mean[ankles].mean(0))
+    assert actor8(env8.reset())["action"].shape == (2, 22)
+
+
+def test_an_mlp_policy_does_not_move_to_another_robot():
+    actor = make_mlp_actor(centipede(6))
+    with pytest.raises(ValueError, match="an mlp actor is tied to the robot it was built for, Centipede-6"):
+        gnnpolicy.transfer_policy(actor, centipede(8))
+    assert gnnpolicy.transfer_policy(actor, centipede(6))(centipede(6).reset())["action"].shape == (2, 16)
+
+
+def test_weights_of_a_reordered_type_vocabulary_do_not_load():
+    env = centipede()
+    actor = make_ggnn_actor(env)
+    vocabulary = CentipedeEnv.NODE_TYPE_VOCABULARY
+    shuffled = gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", num_envs=2,
+                                  graph_kwargs={"type_vocabulary": vocabulary[::-1]})
+    other = make_ggnn_actor(shuffled)
+    with pytest.raises(ValueError, match=r"trained with node types \['root', 'lefthip'.*this network's graph has \['bodyupdown'"):
+        other.load_state_dict(actor.state_dict())
+
+
+# ---------------------------------------------------------------------------- node types
+def test_left_and_right_limbs_share_node_types():
+    walker = gnnpolicy.make_graph("Walker2d-v5")
+    assert walker.node_type_names == ("root", "thigh", "leg", "foot", "thigh", "leg", "foot")
+    humanoid = gnnpolicy.make_graph("Humanoid-v5")
+    types = dict(zip(humanoid.node_names, humanoid.node_type_names))
+    assert types["left_knee"] == types["right_knee"] == "knee"
+    assert types["left_shoulder1"] == "shoulder1" != types["left_shoulder2"]
+    ant = gnnpolicy.make_graph("Ant-v5")
+    assert set(ant.node_type_names) == {"root", "hip", "ankle"}
+    # The rule can still be overridden.
+    own = gnnpolicy.make_graph("Walker2d-v5", node_types=lambda name: "joint" if name != "root" else "root")
+    assert set(own.node_type_names) == {"root", "joint"}
+
+
+def test_one_walker_policy_drives_both_legs_with_one_set_of_weights():
+    env = gnnpolicy.make_env("Walker2d-v5", num_envs=2)
+    net = make_ggnn_actor(env).module[0].module
+    assert net.log_std.shape == (4,)  # root, thigh, leg, foot
+
+
+# -------------------------------------------------------------- normaliser, devices, evaluate
+def test_normaliser_statistics_stay_on_the_cpu_when_the_transform_moves():
+    env = centipede(normalize="element")
+    env.rollout(3)
+    norm = env.normalizer
+    count = norm.count.clone()
+    norm.to("meta")  # what TorchRL does with make_env(device="cuda"); meta needs no GPU
+    assert norm.count.device.type == "cpu" and torch.equal(norm.count, count)
+    assert norm.mask.device.type == "meta"
+    norm.update(torch.ones(2, 17, 17))  # numpy arithmetic still works
+    assert torch.equal(norm.count, count + 2)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_make_env_on_cuda_with_normalisation():
+    env = centipede(normalize="element", device="cuda")
+    actor = make_ggnn_actor(env).to("cuda")
+    with torch.no_grad():
+        data = env.rollout(5, actor)
+    assert data["next", "node_obs"].device.type == "cuda"
+    assert env.normalizer.count.device.type == "cpu" and env.normalizer.count.sum() > 0
+
+
+def test_make_env_on_the_cpu_device():
+    env = centipede(normalize="element", device="cpu")
+    assert env.rollout(3)["next", "node_obs"].device.type == "cpu"
+
+
+def test_evaluate_arguments_and_a_policy_without_parameters():
+    env = centipede()
+    with pytest.raises(ValueError, match="max_steps must be a positive int, got 0"):
+        evaluate(env, RandomPolicy(env.action_spec), max_steps=0)
+    assert evaluate(env, RandomPolicy(env.action_spec), max_steps=3, device="cpu").shape == (2,)
+
+
+# ---------------------------------------------------------------------------- checkpoints
+class _Payload:
+    def __reduce__(self):
+        return (print, ("this ran",))
+
+
+def test_a_checkpoint_that_would_run_code_is_refused(tmp_path):
+    path = tmp_path / "evil.pt"
+    with open(path, "wb") as f:
+        pickle.dump({"actor": _Payload()}, f)
+    with pytest.raises(ValueError, match="not loaded .*must not run code"):
+        load_checkpoint(path)
+    torch.save({"config": {}, "x": torch.zeros(1)}, io.BytesIO())
+    save_checkpoint({"frames": 3, "rng": gnnpolicy.utils.rng_state()}, tmp_path / "ok.pt")
+    assert load_checkpoint(tmp_path / "ok.pt")["frames"] == 3
+
+
+def test_env_state_round_trip_continues_exactly():
+    from gnnpolicy.runs import env_state, load_env_state
+
+    a, b = centipede(num_envs=3), centipede(num_envs=3)
+    action = torch.linspace(-1, 1, 16).expand(3, 16)
+    td = a.reset()
+    for _ in range(5):
+        td = a.step(td.set("action", action))["next"]
+    state = env_state(a)
+    load_env_state(b, state)
+    out_a = a.step(td.clone().set("action", action))
+    out_b = b.step(td.clone().set("action", action))
+    torch.testing.assert_close(out_a["next", "node_obs"], out_b["next", "node_obs"], rtol=0, atol=0)
+    torch.testing.assert_close(out_a["next", "reward"], out_b["next", "reward"], rtol=0, atol=0)
