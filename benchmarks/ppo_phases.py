@@ -88,6 +88,7 @@ def main() -> None:
             times[key].append(value)
         start = time.perf_counter()
     collector.shutdown()
+    run.eval_env.close()
     minibatches = frames_per_batch // cfg.optim.minibatch_size
     medians = {key: statistics.median(values[1:]) for key, values in times.items()}
     epoch = sum(medians[key] for key in ("loss forward", "backward", "optimiser step"))

@@ -65,7 +65,7 @@ class GraphEnv(TransformedEnv):
     Attributes:
         graph: the robot's :class:`~gnnpolicy.graph.RobotGraph`.
         obs_map: the :class:`~gnnpolicy.graph.ObservationMap` from observation to nodes.
-        env_id, env_kwargs: what the env was made from.
+        env_id, env_kwargs, make_args: what the env was made from.
         graph_observation: the :class:`~gnnpolicy.transforms.GraphObservation` transform.
         normalizer: the :class:`~gnnpolicy.transforms.GraphObservationNorm`, or ``None``.
     """
@@ -87,6 +87,11 @@ class GraphEnv(TransformedEnv):
         return dict(self.base_env.env_kwargs)
 
     @property
+    def make_args(self) -> dict:
+        """The ``graph_kwargs``, ``layout`` and ``max_episode_steps`` it was made with."""
+        return dict(self.base_env.make_args)
+
+    @property
     def graph_observation(self) -> GraphObservation:
         return self._find(GraphObservation)
 
@@ -101,7 +106,10 @@ class GraphEnv(TransformedEnv):
 
 def _check_env_kwargs(env_id: str, spec, env_kwargs: Mapping) -> None:
     registered = spec.kwargs or {}
-    clashes = {k: (registered[k], v) for k, v in env_kwargs.items() if k in registered and registered[k] != v}
+    def same(a, b):
+        return tuple(a) == tuple(b) if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)) else a == b
+
+    clashes = {k: (registered[k], v) for k, v in env_kwargs.items() if k in registered and not same(registered[k], v)}
     if clashes:
         said = ", ".join(f"{k}={v!r} (the id has {k}={old!r})" for k, (old, v) in clashes.items())
         raise ValueError(
@@ -153,7 +161,7 @@ def make_env(
         >>> env = gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", num_envs=8, seed=0)
         >>> from torchrl.envs.utils import check_env_specs
         >>> check_env_specs(env)
-        >>> env.graph.num_nodes, env.rollout(10)["next", "node_obs"].shape
+        >>> env.graph.num_nodes, env.rollout(10, break_when_any_done=False)["next", "node_obs"].shape
         (17, torch.Size([8, 10, 17, 17]))
         >>> env.normalizer
         GraphObservationNorm(mode='element', groups=17, frozen=False)
@@ -174,7 +182,8 @@ def make_env(
         device=device,
     )
     facts = robot_facts(env_id, base.envs[0])
-    graph_kwargs = {"name": getattr(base.envs[0], "robot_name", robot_name(env_id)), **(graph_kwargs or {})}
+    given_graph_kwargs = dict(graph_kwargs or {})
+    graph_kwargs = {"name": getattr(base.envs[0], "robot_name", robot_name(env_id)), **given_graph_kwargs}
     graph = make_graph(env_id, base.model, **graph_kwargs)
     obs_map = ObservationMap.from_layout(base.model, graph, facts.layout if layout is None else layout)
     obs_size = base.observation_spec["observation"].shape[-1]
@@ -188,6 +197,8 @@ def make_env(
         transforms.append(GraphObservationNorm(obs_map, normalize))
     transforms.append(RewardSum())
     base.graph, base.obs_map, base.env_id, base.env_kwargs = graph, obs_map, env_id, dict(env_kwargs)
+    base.make_args = {"graph_kwargs": given_graph_kwargs, "layout": None if layout is None else tuple(layout),
+                      "max_episode_steps": max_episode_steps}
     env = GraphEnv(base, Compose(*transforms))
     if seed is not None:
         env.set_seed(seed)

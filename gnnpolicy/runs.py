@@ -13,11 +13,13 @@ dict of tensors and plain values:
 from __future__ import annotations
 
 import os
+import dataclasses
 from dataclasses import dataclass, field
 
 from tensordict import TensorDict
 from torch import nn
 
+from gnnpolicy.envs.robots import Segment
 from gnnpolicy.make import GraphEnv, make_env
 from gnnpolicy.modules.actor_critic import ACTOR_BUILDERS, make_actor_critic
 from gnnpolicy.transforms import GraphObservationNorm
@@ -26,6 +28,8 @@ from gnnpolicy.utils.checkpoint import load_checkpoint
 __all__ = [
     "Run",
     "agent_spec",
+    "env_spec",
+    "build_env",
     "build_agent",
     "load_run",
     "load_policy",
@@ -41,14 +45,27 @@ def agent_spec(env: GraphEnv, actor: nn.Module, critic: nn.Module) -> dict:
     """What :func:`build_agent` needs to build ``env``, ``actor`` and ``critic`` again, as plain
     values (for checkpoints)."""
     (model, actor_kwargs), (critic_kind, critic_kwargs) = actor.build_args, critic.build_args
+    return {**env_spec(env), "model": model, "actor_kwargs": _plain(actor_kwargs), "critic": critic_kind,
+            "critic_kwargs": _plain(critic_kwargs)}
+
+
+def env_spec(env: GraphEnv) -> dict:
+    """What :func:`build_env` needs to make ``env`` again (robot, normalisation, time limit,
+    graph options), as plain values."""
+    graph_kwargs = env.make_args["graph_kwargs"]
+    if any(callable(v) for v in graph_kwargs.values()):
+        raise ValueError(
+            f"this env was made with graph_kwargs {graph_kwargs}, which hold a function: it cannot be saved "
+            "in a checkpoint; give node_types as a dict of names"
+        )
+    layout = env.make_args["layout"]
     return {
         "env_id": env.env_id,
         "env_kwargs": _plain(env.env_kwargs),
         "normalize": None if env.normalizer is None else env.normalizer.mode,
-        "model": model,
-        "actor_kwargs": _plain(actor_kwargs),
-        "critic": critic_kind,
-        "critic_kwargs": _plain(critic_kwargs),
+        "max_episode_steps": env.make_args["max_episode_steps"],
+        "graph_kwargs": _plain(graph_kwargs),
+        "layout": None if layout is None else [dataclasses.asdict(segment) for segment in layout],
     }
 
 
@@ -60,17 +77,28 @@ def _plain(value):
     return value
 
 
-def build_agent(spec: dict, *, num_envs: int = 1, seed: int | None = None, device=None, **env_options):
-    """``(env, actor, critic)`` built from an :func:`agent_spec` (untrained)."""
-    env = make_env(spec["env_id"], num_envs, normalize=spec["normalize"], seed=seed, device=device,
-                   **env_options, **_env_kwargs(spec["env_kwargs"]))
-    actor, critic = make_actor_critic(spec["model"], env, spec["critic"], actor_kwargs=spec["actor_kwargs"],
-                                      critic_kwargs=spec["critic_kwargs"])
-    return env, actor, critic
-
-
-def _env_kwargs(kwargs: dict) -> dict:
+def _tuples(kwargs: dict) -> dict:
+    """Lists back to tuples (checkpoints store tuples as lists)."""
     return {k: tuple(v) if isinstance(v, list) else v for k, v in kwargs.items()}
+
+
+def build_env(spec: dict, *, num_envs: int = 1, seed: int | None = None, device=None) -> GraphEnv:
+    """The env of an :func:`env_spec` (or :func:`agent_spec`), with ``num_envs`` copies."""
+    layout = spec.get("layout")
+    return make_env(
+        spec["env_id"], num_envs, normalize=spec["normalize"], seed=seed, device=device,
+        max_episode_steps=spec.get("max_episode_steps"), graph_kwargs=_tuples(spec.get("graph_kwargs") or {}),
+        layout=None if layout is None else [Segment(**segment) for segment in layout],
+        **_tuples(spec["env_kwargs"]),
+    )
+
+
+def build_agent(spec: dict, *, num_envs: int = 1, seed: int | None = None, device=None):
+    """``(env, actor, critic)`` built from an :func:`agent_spec` (untrained)."""
+    env = build_env(spec, num_envs=num_envs, seed=seed, device=device)
+    actor, critic = make_actor_critic(spec["model"], env, spec["critic"], actor_kwargs=_tuples(spec["actor_kwargs"]),
+                                      critic_kwargs=_tuples(spec["critic_kwargs"]))
+    return env, actor, critic
 
 
 @dataclass
@@ -101,8 +129,10 @@ def load_run(run: str | os.PathLike | dict, *, num_envs: int = 1, seed: int | No
         >>> returns = gnnpolicy.utils.evaluate(run.env, run.actor)  # doctest: +SKIP
     """
     state = run if isinstance(run, dict) else load_checkpoint(_checkpoint_path(run, checkpoint), map_location=device)
-    if "agent" not in state:
-        raise ValueError("this checkpoint has no 'agent' entry: it was written before gnnpolicy's run format")
+    missing = [key for key in ("agent", "actor", "critic", "normalizer") if key not in state]
+    if missing:
+        raise ValueError(f"this checkpoint has no {missing}: it was written by an older gnnpolicy, whose runs "
+                         "the current version cannot rebuild")
     env, actor, critic = build_agent(state["agent"], num_envs=num_envs, seed=seed, device=device)
     actor.load_state_dict(state["actor"])
     critic.load_state_dict(state["critic"])
@@ -125,7 +155,8 @@ def transfer_policy(actor: nn.Module, env: GraphEnv, *, normalizer: GraphObserva
     into it (a GGNN's weights are per node type, so they fit any robot of its type vocabulary).
     With ``normalizer`` (the source env's), its statistics move to ``env``'s normaliser by
     :meth:`GraphObservationNorm.transfer_to` (nodes by name, new nodes by type), frozen unless
-    ``freeze=False``. An MLP actor moves only to the robot it was trained on.
+    ``freeze=False``; it is required when ``env`` normalises. An MLP actor moves only to the robot
+    it was trained on.
 
     Example:
         >>> import gnnpolicy
@@ -146,8 +177,13 @@ def transfer_policy(actor: nn.Module, env: GraphEnv, *, normalizer: GraphObserva
             f"{env.graph.describe()} is another. Only GGNN actors move between robots"
         )
     device = next(actor.parameters()).device
-    new = ACTOR_BUILDERS[model](env, **_env_kwargs(kwargs))
+    new = ACTOR_BUILDERS[model](env, **_tuples(kwargs))
     new.load_state_dict(actor.state_dict())
+    if normalizer is None and env.normalizer is not None:
+        raise ValueError(
+            "env normalises its node features, but no statistics came with the policy: pass the source env's "
+            "normalizer=... (or make env with normalize=None for a policy trained without normalisation)"
+        )
     if normalizer is not None:
         if env.normalizer is None:
             raise ValueError("the policy was trained on normalised features, but env has no normaliser: "

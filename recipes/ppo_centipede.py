@@ -52,9 +52,11 @@ from torchrl.record.loggers import get_logger  # noqa: E402
 import gnnpolicy  # noqa: E402
 from gnnpolicy.envs import CP_DISABLED_LEGS  # noqa: E402
 from gnnpolicy.envs.centipede_xml import check_num_legs  # noqa: E402
-from gnnpolicy.modules import ACTION_DISTRIBUTIONS, MODELS, make_actor_critic  # noqa: E402
+from gnnpolicy.modules import ACTION_DISTRIBUTIONS, MODELS  # noqa: E402
 from gnnpolicy.runs import (  # noqa: E402
     agent_spec,
+    build_agent,
+    build_env,
     collector_state,
     env_state,
     load_collector_state,
@@ -157,6 +159,9 @@ class Config:
     logger: LoggerConfig = field(default_factory=LoggerConfig)
 
 
+RESUME_KEYS = ("config", "agent", "actor", "critic", "optimizer", "normalizer", "rng", "env_state",
+               "eval_env_state", "collector_state", "sampler", "lr_schedule", "frames", "iteration", "curve",
+               "train_curve")
 LOGGERS = {"csv": None, "tensorboard": "tensorboard", "wandb": "wandb"}  # backend: the package it needs
 
 
@@ -175,6 +180,10 @@ def load_config(argv):
     checkpoint = None
     if cfg.resume:
         checkpoint = load_checkpoint(cfg.resume)
+        missing = [key for key in RESUME_KEYS if key not in checkpoint]
+        if missing:
+            raise ValueError(f"{cfg.resume} was written by an older version of this recipe (it has no {missing}) "
+                             "and cannot be resumed; start a new run")
         # The run goes on with its own config; overrides given now (e.g. more frames) win.
         cfg = OmegaConf.merge(parse_overrides(Config, []), checkpoint["config"], OmegaConf.from_dotlist(list(argv)))
     for key in ("model", "critic"):
@@ -214,19 +223,26 @@ def load_config(argv):
     return cfg, checkpoint, run_dir
 
 
-def build(cfg, device: torch.device) -> SimpleNamespace:
-    """The run's parts: envs, actor and critic, GAE, the PPO loss, optimiser and buffer."""
-    env_id, env_kwargs, robot_name = robot(cfg)
-    env = gnnpolicy.make_env(env_id, cfg.env.num_envs, normalize=cfg.env.normalize, seed=cfg.seed, **env_kwargs)
-    eval_env = gnnpolicy.make_env(env_id, cfg.env.eval_envs, normalize=cfg.env.normalize, seed=cfg.seed + 10_000,
-                                  **env_kwargs)
-    eval_env.normalizer.freeze()
+def agent(cfg) -> dict:
+    """The robot and networks of ``cfg``, as the agent spec that checkpoints keep (gnnpolicy.runs)."""
+    env_id, env_kwargs, _ = robot(cfg)
     policy = {"distribution": cfg.policy.distribution, "init_log_std": cfg.policy.init_log_std}
     ggnn = {"hidden_size": cfg.ggnn.hidden_size}
-    mlp = {"hidden_sizes": tuple(cfg.mlp.hidden_sizes)}
-    actor_kwargs = {**policy, **ggnn, "num_steps": cfg.ggnn.num_steps} if cfg.model == "ggnn" else {**policy, **mlp}
-    critic_kwargs = {**ggnn, "num_steps": cfg.ggnn.critic_steps} if cfg.critic == "ggnn" else mlp
-    actor, critic = make_actor_critic(cfg.model, env, cfg.critic, actor_kwargs=actor_kwargs, critic_kwargs=critic_kwargs)
+    mlp = {"hidden_sizes": list(cfg.mlp.hidden_sizes)}
+    return {
+        "env_id": env_id, "env_kwargs": env_kwargs, "normalize": cfg.env.normalize, "model": cfg.model,
+        "actor_kwargs": {**policy, **ggnn, "num_steps": cfg.ggnn.num_steps} if cfg.model == "ggnn" else {**policy, **mlp},
+        "critic": cfg.critic,
+        "critic_kwargs": {**ggnn, "num_steps": cfg.ggnn.critic_steps} if cfg.critic == "ggnn" else mlp,
+    }
+
+
+def build(cfg, device: torch.device) -> SimpleNamespace:
+    """The run's parts: envs, actor and critic, GAE, the PPO loss, optimiser and buffer."""
+    spec = agent(cfg)
+    env, actor, critic = build_agent(spec, num_envs=cfg.env.num_envs, seed=cfg.seed)
+    eval_env = build_env(spec, num_envs=cfg.env.eval_envs, seed=cfg.seed + 10_000)
+    eval_env.normalizer.freeze()
     actor, critic = actor.to(device), critic.to(device)
     loss_module = ClipPPOLoss(
         actor, critic, clip_epsilon=cfg.loss.clip_epsilon, entropy_bonus=cfg.loss.entropy_coeff > 0,
@@ -234,7 +250,7 @@ def build(cfg, device: torch.device) -> SimpleNamespace:
         normalize_advantage=True,
     )
     return SimpleNamespace(
-        env=env, eval_env=eval_env, actor=actor, critic=critic, robot=robot_name, loss_module=loss_module,
+        env=env, eval_env=eval_env, actor=actor, critic=critic, robot=robot(cfg)[2], loss_module=loss_module,
         advantage=GAE(gamma=cfg.loss.gamma, lmbda=cfg.loss.gae_lambda, value_network=critic, average_gae=False),
         # fused: one kernel for all parameters instead of a loop over them.
         optimizer=torch.optim.Adam(loss_module.parameters(), lr=cfg.optim.lr, eps=1e-5, fused=True),
@@ -285,6 +301,11 @@ def main(argv=None) -> dict:
     iteration, curve, train_curve = 0, [], []
     schedule = lr_schedule(cfg, checkpoint, argv)
     if checkpoint is not None:  # after the collector's first reset: the saved state replaces it
+        built, saved = agent_spec(env, actor, run.critic), checkpoint["agent"]
+        if built != saved:
+            changed = sorted(k for k in set(built) | set(saved) if built.get(k) != saved.get(k))
+            raise ValueError(f"the run was built with {', '.join(f'{k}={saved.get(k)!r}' for k in changed)}; "
+                             "its robot and networks cannot change on resume")
         actor.load_state_dict(checkpoint["actor"])
         run.critic.load_state_dict(checkpoint["critic"])
         optimizer.load_state_dict(checkpoint["optimizer"])

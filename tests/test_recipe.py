@@ -105,6 +105,36 @@ def test_a_killed_and_resumed_run_logs_what_an_uninterrupted_run_logs(tmp_path):
         assert scalars(tmp_path / "killed", name) == scalars(tmp_path / "whole", name), name
 
 
+def test_a_checkpoint_holds_what_resuming_needs_and_old_ones_are_refused(tmp_path):
+    r = recipe()
+    r.main(tiny(tmp_path / "run", 128))
+    checkpoint = load_checkpoint(tmp_path / "run")
+    assert set(checkpoint) == set(r.RESUME_KEYS)
+    del checkpoint["env_state"]  # as in a checkpoint of the earlier format
+    torch.save(checkpoint, tmp_path / "run" / "checkpoint.pt")
+    with pytest.raises(ValueError, match=r"written by an older version of this recipe \(it has no \['env_state'\]\)"):
+        r.main([f"resume={tmp_path / 'run'}", "collector.total_frames=256"])
+
+
+def test_resume_refuses_to_change_the_networks(tmp_path):
+    r = recipe()
+    r.main(tiny(tmp_path, 128))
+    with pytest.raises(ValueError, match="the run was built with actor_kwargs=.*cannot change on resume"):
+        r.main([f"resume={tmp_path}", "collector.total_frames=256", "optim.lr=0.0001", "ggnn.hidden_size=32"])
+
+
+def test_the_benchmarks_run_on_a_recipe_run(tmp_path):
+    recipe().main(tiny(tmp_path / "run", 128))
+    out = subprocess.run([sys.executable, "benchmarks/walk_distance.py", str(tmp_path / "run"), "--episodes", "2"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "Centipede-6, ggnn policy, 128 frames, 2 deterministic episodes" in out.stdout
+    out = subprocess.run([sys.executable, "benchmarks/ppo_phases.py", "--iterations", "1", "collector.frames_per_batch=128",
+                          "env.num_envs=2"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "# Centipede-6, actor ggnn, critic mlp, 2 envs, 128 frames per batch" in out.stdout
+
+
 def test_help_lists_every_key_with_its_default_and_a_doc_line(capsys):
     r = recipe()
     with pytest.raises(SystemExit) as exit_info:

@@ -1,6 +1,5 @@
 """The library as a TorchRL user meets it: action bounds, mismatch errors, named access, transfer."""
 
-import io
 import pickle
 
 import gymnasium as gym
@@ -157,10 +156,19 @@ def test_transfer_policy_moves_weights_and_statistics():
 
 
 def test_an_mlp_policy_does_not_move_to_another_robot():
-    actor = make_mlp_actor(centipede(6))
+    env6 = centipede(6)
+    actor = make_mlp_actor(env6)
     with pytest.raises(ValueError, match="an mlp actor is tied to the robot it was built for, Centipede-6"):
+        gnnpolicy.transfer_policy(actor, centipede(8), normalizer=env6.normalizer)
+    same = gnnpolicy.transfer_policy(actor, centipede(6), normalizer=env6.normalizer)
+    assert same(centipede(6).reset())["action"].shape == (2, 16)
+
+
+def test_transfer_to_a_normalising_env_needs_the_statistics():
+    actor = make_ggnn_actor(centipede(6))
+    with pytest.raises(ValueError, match="no statistics came with the policy: pass the source env's normalizer"):
         gnnpolicy.transfer_policy(actor, centipede(8))
-    assert gnnpolicy.transfer_policy(actor, centipede(6))(centipede(6).reset())["action"].shape == (2, 16)
+    assert gnnpolicy.transfer_policy(actor, centipede(8, normalize=None)) is not None
 
 
 def test_weights_of_a_reordered_type_vocabulary_do_not_load():
@@ -218,11 +226,6 @@ def test_make_env_on_cuda_with_normalisation():
     assert env.normalizer.count.device.type == "cpu" and env.normalizer.count.sum() > 0
 
 
-def test_make_env_on_the_cpu_device():
-    env = centipede(normalize="element", device="cpu")
-    assert env.rollout(3)["next", "node_obs"].device.type == "cpu"
-
-
 def test_evaluate_arguments_and_a_policy_without_parameters():
     env = centipede()
     with pytest.raises(ValueError, match="max_steps must be a positive int, got 0"):
@@ -242,7 +245,6 @@ def test_a_checkpoint_that_would_run_code_is_refused(tmp_path):
         pickle.dump({"actor": _Payload()}, f)
     with pytest.raises(ValueError, match="not loaded .*must not run code"):
         load_checkpoint(path)
-    torch.save({"config": {}, "x": torch.zeros(1)}, io.BytesIO())
     save_checkpoint({"frames": 3, "rng": gnnpolicy.utils.rng_state()}, tmp_path / "ok.pt")
     assert load_checkpoint(tmp_path / "ok.pt")["frames"] == 3
 

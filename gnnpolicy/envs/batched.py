@@ -47,7 +47,7 @@ class BatchedMujocoEnv(EnvBase):
         >>> env = BatchedMujocoEnv(
         ...     lambda: gym.make("gnnpolicy/Centipede-6-v0").unwrapped, num_envs=4,
         ...     max_episode_steps=1000)
-        >>> env.rollout(3).shape
+        >>> env.rollout(3, break_when_any_done=False).shape
         torch.Size([4, 3])
     """
 

@@ -2,8 +2,11 @@
 
 Every builder takes a :func:`gnnpolicy.make_env` env (its ``graph``, ``obs_map`` and
 ``action_spec``) and reads, by default, the three keys that env writes: ``node_obs``,
-``node_type`` and ``node_actuated``. The last two are checked against the robot the network was
-built for, so a network never runs silently on another robot's observations.
+``node_type`` and ``node_actuated``. The node features' shape and the last two (node type ids
+and motor mask) are checked against the robot the network was built for at every eager call,
+so a network on the env of another size, of disabled legs or of another robot with other node
+types fails at its first step. (Two robots with the same nodes, types and motors but other
+edges are not told apart; with ``in_keys`` of one key only the shape is checked.)
 """
 
 from __future__ import annotations
@@ -251,6 +254,9 @@ class MLPPolicyNet(nn.Module):
         keys: Sequence[str] = GRAPH_KEYS,
     ):
         super().__init__()
+        if len(low) != obs_map.graph.num_actions:
+            raise ValueError(f"{obs_map.graph.describe()} has {obs_map.graph.num_actions} motors but the action bounds "
+                             f"have {len(low)}")
         self.check = GraphInputCheck(obs_map, keys)
         self.flat = FlatNodeFeatures(obs_map)
         self.net = mlp(self.flat.out_features, tuple(hidden_sizes), len(low))

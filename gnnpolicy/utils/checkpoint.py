@@ -49,8 +49,9 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
         return torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as err:
         raise ValueError(
-            f"{path} holds more than tensors and plain values, so it is not loaded (a checkpoint "
-            f"must not run code); it was not written by gnnpolicy's save_checkpoint: {err}"
+            f"{path} holds objects other than tensors and plain values, so it is not loaded (a checkpoint "
+            "must not run code). gnnpolicy's checkpoints hold only those, except the ones written before "
+            f"its weights-only format (2026-12-14), which held a numpy generator state. Refused: {err}"
         ) from None
 
 
