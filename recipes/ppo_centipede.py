@@ -16,7 +16,9 @@ lists them with their defaults:
 
 Writes into the run folder (logger.dir; default runs/ppo_centipede/<model>-<critic>-critic-
 <robot>-s<seed>): TorchRL logger scalars (CSV by default), checkpoint.pt (atomic, every
-logger.checkpoint_interval frames), reward_curve.png and summary.json.
+logger.checkpoint_interval frames), best.pt (the policy of the best evaluation so far; load
+either with gnnpolicy.load_run(run_dir, checkpoint="best.pt")), reward_curve.png and
+summary.json (the final evaluation, on eval.final_episodes episodes, and the best).
 
 Resuming (resume=RUN) continues exactly where the checkpoint was taken: the envs' physics and
 generators, the episodes in progress and the learning rate schedule are restored, so a run killed
@@ -45,6 +47,7 @@ import tqdm  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 from torchrl.collectors import Collector  # noqa: E402
 from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacement  # noqa: E402
+from torchrl.envs import StepCounter  # noqa: E402
 from torchrl.objectives import ClipPPOLoss  # noqa: E402
 from torchrl.objectives.value import GAE  # noqa: E402
 from torchrl.record.loggers import get_logger  # noqa: E402
@@ -82,7 +85,7 @@ class EnvConfig:
     disabled: bool = False  # CpCentipede: the two back legs' motors removed
     num_envs: int = 32  # robots stepped together; 64 steps each per batch (docs/results.md)
     normalize: str = "element"  # observation normalisation: element | node_type
-    eval_envs: int = 5  # evaluation episodes (one deterministic episode per env)
+    eval_envs: int = 5  # episodes of each evaluation during training (one deterministic episode per env)
 
 
 @dataclass
@@ -132,6 +135,7 @@ class OptimConfig:
 class EvalConfig:
     interval: int = 100_000  # frames between deterministic evaluations
     max_steps: int = 1000  # steps per evaluation episode
+    final_episodes: int = 20  # episodes of the evaluation at the end of the run
 
 
 @dataclass
@@ -161,7 +165,7 @@ class Config:
 
 RESUME_KEYS = ("config", "agent", "actor", "critic", "optimizer", "normalizer", "rng", "env_state",
                "eval_env_state", "collector_state", "sampler", "lr_schedule", "frames", "iteration", "curve",
-               "train_curve")
+               "train_curve", "best")
 LOGGERS = {"csv": None, "tensorboard": "tensorboard", "wandb": "wandb"}  # backend: the package it needs
 
 
@@ -241,6 +245,7 @@ def build(cfg, device: torch.device) -> SimpleNamespace:
     """The run's parts: envs, actor and critic, GAE, the PPO loss, optimiser and buffer."""
     spec = agent(cfg)
     env, actor, critic = build_agent(spec, num_envs=cfg.env.num_envs, seed=cfg.seed)
+    env.append_transform(StepCounter())  # episode lengths for the logs
     eval_env = build_env(spec, num_envs=cfg.env.eval_envs, seed=cfg.seed + 10_000)
     eval_env.normalizer.freeze()
     actor, critic = actor.to(device), critic.to(device)
@@ -250,7 +255,7 @@ def build(cfg, device: torch.device) -> SimpleNamespace:
         normalize_advantage=True,
     )
     return SimpleNamespace(
-        env=env, eval_env=eval_env, actor=actor, critic=critic, robot=robot(cfg)[2], loss_module=loss_module,
+        env=env, eval_env=eval_env, actor=actor, critic=critic, robot=robot(cfg)[2], spec=spec, loss_module=loss_module,
         advantage=GAE(gamma=cfg.loss.gamma, lmbda=cfg.loss.gae_lambda, value_network=critic, average_gae=False),
         # fused: one kernel for all parameters instead of a loop over them.
         optimizer=torch.optim.Adam(loss_module.parameters(), lr=cfg.optim.lr, eps=1e-5, fused=True),
@@ -298,7 +303,7 @@ def main(argv=None) -> dict:
         policy_device=device, storing_device=device, env_device="cpu",
         auto_register_policy_transforms=False,  # the GGNN's GRU runs within a step: no recurrent state
     )
-    iteration, curve, train_curve = 0, [], []
+    iteration, curve, train_curve, best = 0, [], [], [-1, float("-inf")]  # best: (frames, eval mean)
     schedule = lr_schedule(cfg, checkpoint, argv)
     if checkpoint is not None:  # after the collector's first reset: the saved state replaces it
         built, saved = agent_spec(env, actor, run.critic), checkpoint["agent"]
@@ -315,6 +320,7 @@ def main(argv=None) -> dict:
         buffer.sampler.load_state_dict(checkpoint["sampler"])  # it draws the next permutation early
         set_rng_state(checkpoint["rng"])
         iteration, curve, train_curve = checkpoint["iteration"], checkpoint["curve"], checkpoint["train_curve"]
+        best = checkpoint["best"]
         if cfg.logger.backend == "csv":
             drop_scalars_after(run_dir / "logs", frames)  # rows logged after the checkpoint come again
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -328,15 +334,22 @@ def main(argv=None) -> dict:
             "eval_env_state": env_state(eval_env), "collector_state": collector_state(collector),
             "sampler": buffer.sampler.state_dict(),
             "lr_schedule": list(schedule), "frames": frames, "iteration": iteration, "curve": curve,
-            "train_curve": train_curve,
+            "train_curve": train_curve, "best": best,
         }, run_dir / "checkpoint.pt")
 
-    def run_eval():
-        eval_env.normalizer.load_state_dict(env.normalizer.state_dict())
-        returns = evaluate(eval_env, actor, max_steps=cfg.eval.max_steps)
+    def run_eval(on=None):
+        on = eval_env if on is None else on
+        on.normalizer.load_state_dict(env.normalizer.state_dict())
+        returns = evaluate(on, actor, max_steps=cfg.eval.max_steps)
         curve.append((frames, returns.mean().item(), returns.std().item()))
         logger.log_scalar("eval/return_mean", curve[-1][1], step=frames)
         logger.log_scalar("eval/return_std", curve[-1][2], step=frames)
+        if curve[-1][1] > best[1]:  # the policy of the best evaluation so far, loadable by load_run
+            best[:] = [frames, curve[-1][1]]
+            save_checkpoint({"config": OmegaConf.to_container(cfg), "agent": agent_spec(env, actor, run.critic),
+                             "actor": actor.state_dict(), "critic": run.critic.state_dict(),
+                             "normalizer": env.normalizer.state_dict(), "frames": frames,
+                             "eval_return_mean": curve[-1][1], "eval_return_std": curve[-1][2]}, run_dir / "best.pt")
 
     # ------------------------------------------------------------------------ training
     progress = tqdm.tqdm(total=total_frames, initial=frames, unit="frames", dynamic_ncols=True)
@@ -352,6 +365,9 @@ def main(argv=None) -> dict:
             episode_returns = data["next", "episode_reward"][done]
             train_curve.append((frames, episode_returns.mean().item(), episode_returns.std(correction=0).item()))
             logger.log_scalar("train/episode_reward", train_curve[-1][1], step=frames)
+            logger.log_scalar("train/episode_length", data["next", "step_count"][done].float().mean().item(), step=frames)
+            # Falls: episodes that ended by termination, not at the time limit.
+            logger.log_scalar("train/falls", data["next", "terminated"].squeeze(-1)[done].float().mean().item(), step=frames)
 
         if cfg.optim.anneal_lr:
             schedule_start, schedule_lr, schedule_total = schedule
@@ -359,6 +375,9 @@ def main(argv=None) -> dict:
                 group["lr"] = schedule_lr * max(0.0, (schedule_total - frames_before) / (schedule_total - schedule_start))
         with torch.no_grad():
             run.advantage(data)  # once per iteration, as in NerveNet and SB3
+            target, value = data["value_target"], data["state_value"]
+            explained_variance = (1 - (target - value).var() / target.var()).item()
+            action_scale = data["scale"].mean().item()
         buffer.extend(data.reshape(-1))
         epochs_run, stats = 0, []
         for _ in range(cfg.optim.epochs):
@@ -384,12 +403,13 @@ def main(argv=None) -> dict:
                             ("train/clip_fraction", clip_fraction), ("train/grad_norm", grad_norm),
                             ("train/kl_approx", torch.stack(epoch_kl).mean().item()),
                             ("train/epochs", epochs_run), ("train/lr", optimizer.param_groups[0]["lr"]),
+                            ("train/explained_variance", explained_variance), ("train/action_scale", action_scale),
                             ("train/fps", fps)]:
             logger.log_scalar(name, value, step=frames)
         if first_losses is None:
             first_losses = [loss_objective, loss_critic]
             print(f"first losses: objective {loss_objective:.6f} critic {loss_critic:.6f}", flush=True)
-        if frames >= next_eval:
+        if frames >= next_eval and frames < total_frames:  # the run's end has its own, longer evaluation
             run_eval()
             next_eval += cfg.eval.interval
         if frames >= next_checkpoint:
@@ -401,14 +421,17 @@ def main(argv=None) -> dict:
     progress.close()
 
     # ---------------------------------------------------------------------- final eval
-    if not curve or curve[-1][0] != frames:
-        run_eval()
+    final_env = build_env(run.spec, num_envs=cfg.eval.final_episodes, seed=cfg.seed + 20_000)
+    run_eval(final_env)
+    final_env.close()
     checkpoint_now()
     collector.shutdown()
     plot_reward_curves({"evaluation (deterministic)": curve, "training episodes": train_curve},
                        run_dir / "reward_curve.png", title=f"PPO {cfg.model} on {run.robot}", ylabel="return")
     summary = {
-        "eval_return_mean": curve[-1][1], "eval_return_std": curve[-1][2], "eval_episodes": cfg.env.eval_envs,
+        "eval_return_mean": curve[-1][1], "eval_return_std": curve[-1][2], "eval_episodes": cfg.eval.final_episodes,
+        "eval_episodes_during_training": cfg.env.eval_envs,
+        "best_eval_return_mean": best[1], "best_eval_frames": best[0],
         "frames": frames, "fps": fps, "model": cfg.model, "critic": cfg.critic, "robot": run.robot,
         "env": env.env_id, "env_kwargs": agent_spec(env, actor, run.critic)["env_kwargs"], "seed": cfg.seed,
         "device": str(device), "first_losses": first_losses, "curve": curve, "train_curve": train_curve,

@@ -135,6 +135,33 @@ def test_the_benchmarks_run_on_a_recipe_run(tmp_path):
     assert "# Centipede-6, actor ggnn, critic mlp, 2 envs, 128 frames per batch" in out.stdout
 
 
+def test_best_policy_final_evaluation_and_diagnostics(tmp_path):
+    r = recipe()
+    sizes = []
+    evaluate = r.evaluate
+
+    def counting_evaluate(env, policy, **kwargs):
+        sizes.append(env.batch_size[0])
+        return evaluate(env, policy, **kwargs)
+
+    r.evaluate = counting_evaluate
+    summary = r.main(tiny(tmp_path, 512, "eval.final_episodes=3"))
+    r.evaluate = evaluate
+    assert sizes == [2, 2, 2, 3], "three evaluations on env.eval_envs, the final one on eval.final_episodes"
+    assert summary["eval_episodes"] == 3 and summary["eval_episodes_during_training"] == 2
+    means = [m for _, m, _ in summary["curve"]]
+    best = load_checkpoint(tmp_path / "best.pt")
+    assert best["eval_return_mean"] == max(means) == summary["best_eval_return_mean"]
+    assert best["frames"] == summary["curve"][means.index(max(means))][0] == summary["best_eval_frames"]
+    run = gnnpolicy.load_run(tmp_path, checkpoint="best.pt")
+    for key, value in best["actor"].items():
+        if isinstance(value, torch.Tensor):
+            assert torch.equal(run.actor.state_dict()[key], value)
+    for name in ("train/explained_variance", "train/action_scale", "train/episode_length", "train/falls"):
+        assert len(scalars(tmp_path, name)) >= 1, name
+    assert all(v <= 1.0 for _, v in scalars(tmp_path, "train/explained_variance"))
+
+
 def test_help_lists_every_key_with_its_default_and_a_doc_line(capsys):
     r = recipe()
     with pytest.raises(SystemExit) as exit_info:
