@@ -33,12 +33,10 @@ import os
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch: see gnnpolicy/__init__.py
 
-import importlib.util  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402
-from pathlib import Path  # noqa: E402
 from types import SimpleNamespace  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -52,7 +50,6 @@ from torchrl.objectives import ClipPPOLoss  # noqa: E402
 from torchrl.objectives.value import GAE  # noqa: E402
 from torchrl.record.loggers import get_logger  # noqa: E402
 
-import gnnpolicy  # noqa: E402
 from gnnpolicy.envs import CP_DISABLED_LEGS  # noqa: E402
 from gnnpolicy.envs.centipede_xml import check_num_legs  # noqa: E402
 from gnnpolicy.modules import ACTION_DISTRIBUTIONS, MODELS  # noqa: E402
@@ -67,11 +64,15 @@ from gnnpolicy.runs import (  # noqa: E402
 )
 from gnnpolicy.transforms import NORM_MODES  # noqa: E402
 from gnnpolicy.utils import (  # noqa: E402
+    check_logger,
     drop_scalars_after,
     evaluate,
     load_checkpoint,
+    new_run_dir,
     parse_overrides,
     plot_reward_curves,
+    resolve_device,
+    resumed_run_dir,
     rng_state,
     save_checkpoint,
     set_rng_state,
@@ -166,7 +167,6 @@ class Config:
 RESUME_KEYS = ("config", "agent", "actor", "critic", "optimizer", "normalizer", "rng", "env_state",
                "eval_env_state", "collector_state", "sampler", "lr_schedule", "frames", "iteration", "curve",
                "train_curve", "best")
-LOGGERS = {"csv": None, "tensorboard": "tensorboard", "wandb": "wandb"}  # backend: the package it needs
 
 
 def robot(cfg) -> tuple[str, dict, str]:
@@ -178,8 +178,8 @@ def robot(cfg) -> tuple[str, dict, str]:
 
 
 def load_config(argv):
-    """The config, the checkpoint to resume (or None) and the run folder; every check runs here,
-    before anything is written."""
+    """The config, the checkpoint to resume (or None), the run folder and the device; every check
+    runs here, before anything is written."""
     cfg = parse_overrides(Config, argv)
     checkpoint = None
     if cfg.resume:
@@ -197,9 +197,6 @@ def load_config(argv):
         (cfg.env.normalize in NORM_MODES, f"env.normalize={cfg.env.normalize!r}; allowed: {', '.join(NORM_MODES)}"),
         (cfg.policy.distribution in ACTION_DISTRIBUTIONS,
          f"policy.distribution={cfg.policy.distribution!r}; allowed: {', '.join(ACTION_DISTRIBUTIONS)}"),
-        (cfg.logger.backend in LOGGERS, f"logger.backend={cfg.logger.backend!r}; allowed: {', '.join(LOGGERS)}"),
-        (cfg.device in ("auto", "cpu") or cfg.device.startswith("cuda"),
-         f"device={cfg.device!r}; allowed: auto, cpu, cuda, cuda:N"),
         (cfg.collector.frames_per_batch % cfg.env.num_envs == 0,
          "collector.frames_per_batch must be a multiple of env.num_envs"),
         (cfg.collector.frames_per_batch % cfg.optim.minibatch_size == 0,
@@ -208,23 +205,17 @@ def load_config(argv):
     for ok, message in checks:
         if not ok:
             raise ValueError(message)
-    package = LOGGERS[cfg.logger.backend]
-    if package and importlib.util.find_spec(package) is None:
-        raise ValueError(f"logger.backend={cfg.logger.backend} needs `pip install {package}`")
-    if cfg.device.startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError(f"device={cfg.device} but torch sees no CUDA device; use device=auto or cpu")
+    check_logger(cfg.logger.backend)
+    device = resolve_device(cfg.device)
     _, _, robot_name = robot(cfg)
     if cfg.resume:
-        run_dir = Path(cfg.resume) if Path(cfg.resume).is_dir() else Path(cfg.resume).parent
+        run_dir = resumed_run_dir(cfg.resume)
         if checkpoint["frames"] >= cfg.collector.total_frames:
             raise ValueError(f"the run already has {checkpoint['frames']} frames; pass collector.total_frames=N "
                              f"with N > {checkpoint['frames']}")
     else:
-        run_dir = Path(cfg.logger.dir or f"runs/ppo_centipede/{cfg.model}-{cfg.critic}-critic-{robot_name}-s{cfg.seed}")
-        if run_dir.exists() and any(run_dir.iterdir()):
-            raise ValueError(f"the run folder {run_dir} is not empty: pass resume={run_dir} to continue that run, "
-                             "or logger.dir=... for a new one")
-    return cfg, checkpoint, run_dir
+        run_dir = new_run_dir(cfg.logger.dir or f"runs/ppo_centipede/{cfg.model}-{cfg.critic}-critic-{robot_name}-s{cfg.seed}")
+    return cfg, checkpoint, run_dir, device
 
 
 def agent(cfg) -> dict:
@@ -287,9 +278,7 @@ def lr_schedule(cfg, checkpoint, argv) -> tuple[int, float, int]:
 
 def main(argv=None) -> dict:
     argv = sys.argv[1:] if argv is None else list(argv)
-    cfg, checkpoint, run_dir = load_config(argv)
-    device = torch.device("cuda" if cfg.device == "auto" and torch.cuda.is_available() else
-                          "cpu" if cfg.device == "auto" else cfg.device)
+    cfg, checkpoint, run_dir, device = load_config(argv)
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
 

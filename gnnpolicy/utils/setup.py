@@ -1,0 +1,50 @@
+"""What every recipe checks before it writes anything: the logger, the device, the run folder."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+from pathlib import Path
+
+import torch
+
+__all__ = ["LOGGER_PACKAGES", "check_logger", "resolve_device", "new_run_dir", "resumed_run_dir"]
+
+#: TorchRL logger backends the recipes offer, and the package each needs.
+LOGGER_PACKAGES = {"csv": None, "tensorboard": "tensorboard", "wandb": "wandb"}
+
+
+def check_logger(backend: str) -> None:
+    """Raise unless ``backend`` is a logger the recipes offer and its package is installed."""
+    if backend not in LOGGER_PACKAGES:
+        raise ValueError(f"logger.backend={backend!r}; allowed: {', '.join(LOGGER_PACKAGES)}")
+    package = LOGGER_PACKAGES[backend]
+    if package and importlib.util.find_spec(package) is None:
+        raise ValueError(f"logger.backend={backend} needs `pip install {package}`")
+
+
+def resolve_device(name: str) -> torch.device:
+    """``"auto"`` (CUDA when present, else the CPU), ``"cpu"``, ``"cuda"`` or ``"cuda:N"``."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name != "cpu" and not name.startswith("cuda"):
+        raise ValueError(f"device={name!r}; allowed: auto, cpu, cuda, cuda:N")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"device={name} but torch sees no CUDA device; use device=auto or cpu")
+    return torch.device(name)
+
+
+def new_run_dir(path: str | os.PathLike) -> Path:
+    """The folder of a new run; raises if it already holds something (a run is never overwritten,
+    and TorchRL's CSV logger would append to the old rows). Creates nothing."""
+    path = Path(path)
+    if path.exists() and any(path.iterdir()):
+        raise ValueError(f"the run folder {path} is not empty: pass resume={path} to continue that run, "
+                         "or logger.dir=... for a new one")
+    return path
+
+
+def resumed_run_dir(resume: str | os.PathLike) -> Path:
+    """The folder of the run that ``resume`` (a run folder or its checkpoint file) continues."""
+    resume = Path(resume)
+    return resume if resume.is_dir() else resume.parent
