@@ -38,6 +38,7 @@ __all__ = [
     "load_env_state",
     "collector_state",
     "load_collector_state",
+    "to_plain",
 ]
 
 
@@ -45,8 +46,8 @@ def agent_spec(env: GraphEnv, actor: nn.Module, critic: nn.Module) -> dict:
     """What :func:`build_agent` needs to build ``env``, ``actor`` and ``critic`` again, as plain
     values (for checkpoints)."""
     (model, actor_kwargs), (critic_kind, critic_kwargs) = actor.build_args, critic.build_args
-    return {**env_spec(env), "model": model, "actor_kwargs": _plain(actor_kwargs), "critic": critic_kind,
-            "critic_kwargs": _plain(critic_kwargs)}
+    return {**env_spec(env), "model": model, "actor_kwargs": to_plain(actor_kwargs), "critic": critic_kind,
+            "critic_kwargs": to_plain(critic_kwargs)}
 
 
 def env_spec(env: GraphEnv) -> dict:
@@ -61,19 +62,20 @@ def env_spec(env: GraphEnv) -> dict:
     layout = env.make_args["layout"]
     return {
         "env_id": env.env_id,
-        "env_kwargs": _plain(env.env_kwargs),
+        "env_kwargs": to_plain(env.env_kwargs),
         "normalize": None if env.normalizer is None else env.normalizer.mode,
         "max_episode_steps": env.make_args["max_episode_steps"],
-        "graph_kwargs": _plain(graph_kwargs),
+        "graph_kwargs": to_plain(graph_kwargs),
         "layout": None if layout is None else [dataclasses.asdict(segment) for segment in layout],
     }
 
 
-def _plain(value):
+def to_plain(value):
+    """Tuples to lists, recursively: the form in which checkpoints hold specs."""
     if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
+        return {k: to_plain(v) for k, v in value.items()}
     if isinstance(value, (tuple, list)):
-        return [_plain(v) for v in value]
+        return [to_plain(v) for v in value]
     return value
 
 

@@ -16,9 +16,11 @@ lists them with their defaults:
 
 Writes into the run folder (logger.dir; default runs/ppo_centipede/<model>-<critic>-critic-
 <robot>-s<seed>): TorchRL logger scalars (CSV by default), checkpoint.pt (atomic, every
-logger.checkpoint_interval frames), best.pt (the policy of the best evaluation so far; load
-either with gnnpolicy.load_run(run_dir, checkpoint="best.pt")), reward_curve.png and
-summary.json (the final evaluation, on eval.final_episodes episodes, and the best).
+logger.checkpoint_interval frames), best.pt (the best evaluated policy: the best of the
+evaluations during training, evaluated again at the end beside the final policy on the same
+eval.final_episodes episodes, and replaced by the final policy when that scores higher; load
+either file with gnnpolicy.load_run(run_dir, checkpoint="best.pt")), reward_curve.png and
+summary.json (the final and the best policy's evaluations on those episodes).
 
 Resuming (resume=RUN) continues exactly where the checkpoint was taken: the envs' physics and
 generators, the episodes in progress and the learning rate schedule are restored, so a run killed
@@ -33,6 +35,7 @@ import os
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch: see gnnpolicy/__init__.py
 
+import copy  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -61,6 +64,7 @@ from gnnpolicy.runs import (  # noqa: E402
     env_state,
     load_collector_state,
     load_env_state,
+    to_plain,
 )
 from gnnpolicy.transforms import NORM_MODES  # noqa: E402
 from gnnpolicy.utils import (  # noqa: E402
@@ -166,7 +170,7 @@ class Config:
 
 RESUME_KEYS = ("config", "agent", "actor", "critic", "optimizer", "normalizer", "rng", "env_state",
                "eval_env_state", "collector_state", "sampler", "lr_schedule", "frames", "iteration", "curve",
-               "train_curve", "best")
+               "train_curve")
 
 
 def robot(cfg) -> tuple[str, dict, str]:
@@ -185,6 +189,9 @@ def load_config(argv):
     if cfg.resume:
         checkpoint = load_checkpoint(cfg.resume)
         missing = [key for key in RESUME_KEYS if key not in checkpoint]
+        if "eval_return_mean" in checkpoint and "optimizer" not in checkpoint:
+            raise ValueError(f"{cfg.resume} holds a policy (best.pt), not a training state: resume the run folder, "
+                             "or load the policy with gnnpolicy.load_run(run_dir, checkpoint='best.pt')")
         if missing:
             raise ValueError(f"{cfg.resume} was written by an older version of this recipe (it has no {missing}) "
                              "and cannot be resumed; start a new run")
@@ -197,6 +204,8 @@ def load_config(argv):
         (cfg.env.normalize in NORM_MODES, f"env.normalize={cfg.env.normalize!r}; allowed: {', '.join(NORM_MODES)}"),
         (cfg.policy.distribution in ACTION_DISTRIBUTIONS,
          f"policy.distribution={cfg.policy.distribution!r}; allowed: {', '.join(ACTION_DISTRIBUTIONS)}"),
+        (min(cfg.env.num_envs, cfg.env.eval_envs, cfg.eval.final_episodes) >= 1,
+         "env.num_envs, env.eval_envs and eval.final_episodes must be at least 1"),
         (cfg.collector.frames_per_batch % cfg.env.num_envs == 0,
          "collector.frames_per_batch must be a multiple of env.num_envs"),
         (cfg.collector.frames_per_batch % cfg.optim.minibatch_size == 0,
@@ -210,6 +219,12 @@ def load_config(argv):
     _, _, robot_name = robot(cfg)
     if cfg.resume:
         run_dir = resumed_run_dir(cfg.resume)
+        now, saved = to_plain(agent(cfg)), checkpoint["agent"]
+        changed = [f"{key}: {saved.get(key)!r}, now {value!r}" for key, value in now.items()
+                   if (value != saved.get(key) if not isinstance(value, dict) else
+                       any(v != (saved.get(key) or {}).get(k) for k, v in value.items()))]
+        if changed:
+            raise ValueError("the run's robot and networks cannot change on resume: " + "; ".join(changed))
         if checkpoint["frames"] >= cfg.collector.total_frames:
             raise ValueError(f"the run already has {checkpoint['frames']} frames; pass collector.total_frames=N "
                              f"with N > {checkpoint['frames']}")
@@ -292,14 +307,21 @@ def main(argv=None) -> dict:
         policy_device=device, storing_device=device, env_device="cpu",
         auto_register_policy_transforms=False,  # the GGNN's GRU runs within a step: no recurrent state
     )
-    iteration, curve, train_curve, best = 0, [], [], [-1, float("-inf")]  # best: (frames, eval mean)
+    # best: the best evaluated policy so far (frames, return mean and std, its state dicts), as in best.pt
+    iteration, curve, train_curve, best = 0, [], [], {}
+
+    def save_best():
+        save_checkpoint({"config": OmegaConf.to_container(cfg), "agent": agent_spec(env, actor, run.critic),
+                         "actor": best["actor"], "critic": best["critic"], "normalizer": best["normalizer"],
+                         "frames": best["frames"], "eval_return_mean": best["return_mean"],
+                         "eval_return_std": best["return_std"]}, run_dir / "best.pt")
+
+    def remember_best(mean: float, std: float) -> None:
+        best.update(frames=frames, return_mean=mean, return_std=std, actor=copy.deepcopy(actor.state_dict()),
+                    critic=copy.deepcopy(run.critic.state_dict()), normalizer=copy.deepcopy(env.normalizer.state_dict()))
+        save_best()
     schedule = lr_schedule(cfg, checkpoint, argv)
     if checkpoint is not None:  # after the collector's first reset: the saved state replaces it
-        built, saved = agent_spec(env, actor, run.critic), checkpoint["agent"]
-        if built != saved:
-            changed = sorted(k for k in set(built) | set(saved) if built.get(k) != saved.get(k))
-            raise ValueError(f"the run was built with {', '.join(f'{k}={saved.get(k)!r}' for k in changed)}; "
-                             "its robot and networks cannot change on resume")
         actor.load_state_dict(checkpoint["actor"])
         run.critic.load_state_dict(checkpoint["critic"])
         optimizer.load_state_dict(checkpoint["optimizer"])
@@ -309,7 +331,9 @@ def main(argv=None) -> dict:
         buffer.sampler.load_state_dict(checkpoint["sampler"])  # it draws the next permutation early
         set_rng_state(checkpoint["rng"])
         iteration, curve, train_curve = checkpoint["iteration"], checkpoint["curve"], checkpoint["train_curve"]
-        best = checkpoint["best"]
+        best = checkpoint.get("best", {})
+        if best:
+            save_best()  # a best.pt written after the checkpoint belongs to the lost part of the run
         if cfg.logger.backend == "csv":
             drop_scalars_after(run_dir / "logs", frames)  # rows logged after the checkpoint come again
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -326,19 +350,17 @@ def main(argv=None) -> dict:
             "train_curve": train_curve, "best": best,
         }, run_dir / "checkpoint.pt")
 
-    def run_eval(on=None):
+    def run_eval(on=None, policy=None, statistics=None):
+        """Evaluate (by default the current policy, on eval_env); log and return (mean, std)."""
         on = eval_env if on is None else on
-        on.normalizer.load_state_dict(env.normalizer.state_dict())
-        returns = evaluate(on, actor, max_steps=cfg.eval.max_steps)
-        curve.append((frames, returns.mean().item(), returns.std().item()))
-        logger.log_scalar("eval/return_mean", curve[-1][1], step=frames)
-        logger.log_scalar("eval/return_std", curve[-1][2], step=frames)
-        if curve[-1][1] > best[1]:  # the policy of the best evaluation so far, loadable by load_run
-            best[:] = [frames, curve[-1][1]]
-            save_checkpoint({"config": OmegaConf.to_container(cfg), "agent": agent_spec(env, actor, run.critic),
-                             "actor": actor.state_dict(), "critic": run.critic.state_dict(),
-                             "normalizer": env.normalizer.state_dict(), "frames": frames,
-                             "eval_return_mean": curve[-1][1], "eval_return_std": curve[-1][2]}, run_dir / "best.pt")
+        on.normalizer.load_state_dict(env.normalizer.state_dict() if statistics is None else statistics)
+        returns = evaluate(on, actor if policy is None else policy, max_steps=cfg.eval.max_steps)
+        return returns.mean().item(), returns.std().item()
+
+    def log_eval(mean: float, std: float) -> None:
+        curve.append((frames, mean, std))
+        logger.log_scalar("eval/return_mean", mean, step=frames)
+        logger.log_scalar("eval/return_std", std, step=frames)
 
     # ------------------------------------------------------------------------ training
     progress = tqdm.tqdm(total=total_frames, initial=frames, unit="frames", dynamic_ncols=True)
@@ -399,7 +421,10 @@ def main(argv=None) -> dict:
             first_losses = [loss_objective, loss_critic]
             print(f"first losses: objective {loss_objective:.6f} critic {loss_critic:.6f}", flush=True)
         if frames >= next_eval and frames < total_frames:  # the run's end has its own, longer evaluation
-            run_eval()
+            mean, std = run_eval()
+            log_eval(mean, std)
+            if not best or mean > best["return_mean"]:
+                remember_best(mean, std)
             next_eval += cfg.eval.interval
         if frames >= next_checkpoint:
             checkpoint_now()
@@ -410,8 +435,20 @@ def main(argv=None) -> dict:
     progress.close()
 
     # ---------------------------------------------------------------------- final eval
+    # The final policy and the best one, on the same eval.final_episodes episodes.
     final_env = build_env(run.spec, num_envs=cfg.eval.final_episodes, seed=cfg.seed + 20_000)
-    run_eval(final_env)
+    final_env.normalizer.freeze()
+    mean, std = run_eval(final_env)
+    log_eval(mean, std)
+    if best:
+        best_actor = copy.deepcopy(actor)
+        best_actor.load_state_dict(best["actor"])
+        final_env.set_seed(cfg.seed + 20_000)
+        best["return_mean"], best["return_std"] = run_eval(final_env, best_actor, best["normalizer"])
+    if not best or mean >= best["return_mean"]:
+        remember_best(mean, std)
+    else:
+        save_best()
     final_env.close()
     checkpoint_now()
     collector.shutdown()
@@ -420,7 +457,8 @@ def main(argv=None) -> dict:
     summary = {
         "eval_return_mean": curve[-1][1], "eval_return_std": curve[-1][2], "eval_episodes": cfg.eval.final_episodes,
         "eval_episodes_during_training": cfg.env.eval_envs,
-        "best_eval_return_mean": best[1], "best_eval_frames": best[0],
+        "best_eval_return_mean": best["return_mean"], "best_eval_return_std": best["return_std"],
+        "best_eval_frames": best["frames"],
         "frames": frames, "fps": fps, "model": cfg.model, "critic": cfg.critic, "robot": run.robot,
         "env": env.env_id, "env_kwargs": agent_spec(env, actor, run.critic)["env_kwargs"], "seed": cfg.seed,
         "device": str(device), "first_losses": first_losses, "curve": curve, "train_curve": train_curve,

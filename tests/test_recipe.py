@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 import torch
 
-import gnnpolicy
+import gnnpolicy  # noqa: F401 (load_run, load_policy)
 from gnnpolicy.utils import load_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -93,7 +93,7 @@ def test_a_killed_and_resumed_run_logs_what_an_uninterrupted_run_logs(tmp_path):
 
     def save_then_die(state, path):
         save(state, path)
-        if state["frames"] == 256:
+        if Path(path).name == "checkpoint.pt" and state["frames"] == 256:
             raise Killed
 
     r.save_checkpoint = save_then_die
@@ -101,7 +101,9 @@ def test_a_killed_and_resumed_run_logs_what_an_uninterrupted_run_logs(tmp_path):
         r.main(tiny(tmp_path / "killed", 640))
     r.save_checkpoint = save
     r.main([f"resume={tmp_path / 'killed'}"])
-    for name in ("train/loss_objective", "train/loss_critic", "train/episode_reward", "train/lr", "eval/return_mean"):
+    assert load_checkpoint(tmp_path / "killed")["frames"] == 640
+    for name in ("train/loss_objective", "train/loss_critic", "train/episode_reward", "train/lr", "eval/return_mean",
+                 "train/explained_variance", "train/action_scale", "train/episode_length", "train/falls"):
         assert scalars(tmp_path / "killed", name) == scalars(tmp_path / "whole", name), name
 
 
@@ -109,7 +111,7 @@ def test_a_checkpoint_holds_what_resuming_needs_and_old_ones_are_refused(tmp_pat
     r = recipe()
     r.main(tiny(tmp_path / "run", 128))
     checkpoint = load_checkpoint(tmp_path / "run")
-    assert set(checkpoint) == set(r.RESUME_KEYS)
+    assert set(checkpoint) == {*r.RESUME_KEYS, "best"}  # best: optional (runs before it resume)
     del checkpoint["env_state"]  # as in a checkpoint of the earlier format
     torch.save(checkpoint, tmp_path / "run" / "checkpoint.pt")
     with pytest.raises(ValueError, match=r"written by an older version of this recipe \(it has no \['env_state'\]\)"):
@@ -119,7 +121,7 @@ def test_a_checkpoint_holds_what_resuming_needs_and_old_ones_are_refused(tmp_pat
 def test_resume_refuses_to_change_the_networks(tmp_path):
     r = recipe()
     r.main(tiny(tmp_path, 128))
-    with pytest.raises(ValueError, match="the run was built with actor_kwargs=.*cannot change on resume"):
+    with pytest.raises(ValueError, match=r"cannot change on resume: actor_kwargs: .*'hidden_size': 64.*now .*'hidden_size': 32"):
         r.main([f"resume={tmp_path}", "collector.total_frames=256", "optim.lr=0.0001", "ggnn.hidden_size=32"])
 
 
@@ -145,14 +147,27 @@ def test_best_policy_final_evaluation_and_diagnostics(tmp_path):
         return evaluate(env, policy, **kwargs)
 
     r.evaluate = counting_evaluate
+    built, build_env = [], r.build_env
+    r.build_env = lambda *args, **kwargs: built.append(build_env(*args, **kwargs)) or built[-1]
     summary = r.main(tiny(tmp_path, 512, "eval.final_episodes=3"))
-    r.evaluate = evaluate
-    assert sizes == [2, 2, 2, 3], "three evaluations on env.eval_envs, the final one on eval.final_episodes"
+    r.evaluate, r.build_env = evaluate, build_env
+    assert sizes == [2, 2, 2, 3, 3], "3 evaluations on env.eval_envs; the final and the best policy on eval.final_episodes"
     assert summary["eval_episodes"] == 3 and summary["eval_episodes_during_training"] == 2
-    means = [m for _, m, _ in summary["curve"]]
+    training = [m for _, m, _ in summary["curve"][:-1]]
     best = load_checkpoint(tmp_path / "best.pt")
-    assert best["eval_return_mean"] == max(means) == summary["best_eval_return_mean"]
-    assert best["frames"] == summary["curve"][means.index(max(means))][0] == summary["best_eval_frames"]
+    assert best["eval_return_mean"] == summary["best_eval_return_mean"] and best["frames"] == summary["best_eval_frames"]
+    if summary["best_eval_frames"] == 512:  # the final policy scored at least the best one's
+        assert summary["eval_return_mean"] == summary["best_eval_return_mean"]
+    else:
+        assert best["frames"] == summary["curve"][training.index(max(training))][0]
+        assert summary["best_eval_return_mean"] > summary["eval_return_mean"]
+    # The final evaluation does not change the statistics it evaluates with.
+    final_norm = built[-1].normalizer
+    assert final_norm.frozen
+    counts = [load_checkpoint(tmp_path)["normalizer"]["count"], best["normalizer"]["count"]]
+    assert any(torch.equal(final_norm.count, count) for count in counts)
+    with pytest.raises(ValueError, match=r"holds a policy \(best.pt\), not a training state"):
+        r.main([f"resume={tmp_path / 'best.pt'}", "collector.total_frames=1024"])
     run = gnnpolicy.load_run(tmp_path, checkpoint="best.pt")
     for key, value in best["actor"].items():
         if isinstance(value, torch.Tensor):
@@ -198,7 +213,7 @@ def test_default_run_folder_is_the_one_the_readme_names(tmp_path, monkeypatch):
 
 def test_a_run_that_fails_at_start_up_leaves_no_folder(tmp_path):
     r = recipe()
-    for bad in ("logger.backend=foo", "policy.distribution=beta", "env.legs=3", "device=tpu"):
+    for bad in ("logger.backend=foo", "policy.distribution=beta", "env.legs=3", "device=tpu", "eval.final_episodes=0"):
         with pytest.raises(ValueError):
             r.main(tiny(tmp_path / "run", 128, bad))
         assert not (tmp_path / "run").exists(), bad

@@ -3,7 +3,8 @@
 Every builder takes a :func:`gnnpolicy.make_env` env (its ``graph``, ``obs_map`` and
 ``action_spec``) and reads, by default, the three keys that env writes: ``node_obs``,
 ``node_type`` and ``node_actuated``. The node features' shape and the last two (node type ids
-and motor mask) are checked against the robot the network was built for at every eager call,
+and motor mask) are checked against the robot the network was built for at every call outside
+``torch.vmap`` and ``torch.compile``,
 so a network on the env of another size, of disabled legs or of another robot with other node
 types fails at its first step. (Two robots with the same nodes, types and motors but other
 edges are not told apart; with ``in_keys`` of one key only the shape is checked.)
@@ -110,8 +111,11 @@ class GraphInputCheck(nn.Module):
     """Raises when a network's inputs are not the node features of the robot it was built for.
 
     Compares the shape of the node features and, when given, the env's node types and motor
-    mask (``node_type``, ``node_actuated``) with the network's graph, so an actor built for one
-    robot fails at the first step on another robot's env, naming both.
+    mask (``node_type``, ``node_actuated``, of the first batch element: a batch comes from one
+    env) with the network's graph, so an actor built for one robot fails at the first step on
+    the env of another size, of disabled legs or of a robot with other node types, naming both.
+    Robots with the same nodes, types and motors but other edges pass. The type and motor check
+    is skipped under ``torch.vmap`` and ``torch.compile`` (the eager calls of collection make it).
     """
 
     def __init__(self, obs_map: ObservationMap, keys: Sequence[str] = GRAPH_KEYS):
