@@ -7,8 +7,9 @@
 Builds the recipe's own parts (recipes/ppo_centipede.py `build`: env, actor, critic, GAE,
 ClipPPOLoss, Adam, buffer) from its config with the given overrides, so the numbers follow its
 defaults, then times a few iterations: collecting a batch, GAE, and one epoch of minibatch
-updates split into loss forward, backward and optimiser step. Medians over the iterations after
-the first.
+updates split into loss forward, backward and optimiser step (eager), then one more epoch through
+the recipe's own gradient step (compiled with ``optim.compile=true``, the default). Medians over
+the iterations after the first.
 """
 
 from __future__ import annotations
@@ -60,7 +61,7 @@ def main() -> None:
     collector = Collector(run.env, actor, frames_per_batch=frames_per_batch,
                           total_frames=frames_per_batch * (args.iterations + 1),
                           auto_register_policy_transforms=False)
-    times = {key: [] for key in ("collect", "gae", "loss forward", "backward", "optimiser step")}
+    times = {key: [] for key in ("collect", "gae", "loss forward", "backward", "optimiser step", "recipe step")}
     start = time.perf_counter()
     for data in collector:
         times["collect"].append(time.perf_counter() - start)
@@ -86,6 +87,10 @@ def main() -> None:
             split["optimiser step"] += t3 - t2
         for key, value in split.items():
             times[key].append(value)
+        tick = time.perf_counter()
+        for batch in buffer:
+            run.update(batch)  # the recipe's own step: compiled when optim.compile (the default)
+        times["recipe step"].append(time.perf_counter() - tick)
         start = time.perf_counter()
     collector.shutdown()
     run.eval_env.close()
@@ -102,6 +107,8 @@ def main() -> None:
     print(f"| one epoch ({minibatches} minibatches): loss forward / backward / optimiser step "
           f"| {epoch:.2f} ({medians['loss forward']:.2f} / {medians['backward']:.2f} / {medians['optimiser step']:.2f}) |")
     print(f"| per minibatch | {epoch / minibatches * 1e3:.1f} ms |")
+    print(f"| one epoch, the recipe's gradient step ({'compiled' if cfg.optim.compile else 'eager'}) | "
+          f"{medians['recipe step']:.2f} ({medians['recipe step'] / minibatches * 1e3:.1f} ms per minibatch) |")
 
 
 if __name__ == "__main__":

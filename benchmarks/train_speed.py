@@ -3,7 +3,7 @@ its MLP policy, on the same Gymnasium Centipede-6, in one run (``pip install -e 
 
     python benchmarks/train_speed.py                  # 51200 frames (25 iterations) each
     python benchmarks/train_speed.py --frames 20480 --row "model=ggnn optim.epochs=10"
-    python benchmarks/train_speed.py --only SB3
+    python benchmarks/train_speed.py --only SB3 --only "model=mlp"
 
 SB3 runs its defaults (n_steps 2048, batch 64, 10 epochs, one env, MlpPolicy 64-64: NerveNet's
 PPO settings but for the target KL), and once more with the recipe's 4 epochs and target KL. The
@@ -59,7 +59,8 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=51200)
     parser.add_argument("--row", action="append", default=[], metavar="OVERRIDES",
                         help='an extra recipe row, e.g. --row "model=ggnn optim.epochs=10"')
-    parser.add_argument("--only", default="", metavar="TEXT", help="run only the trainers whose name contains TEXT")
+    parser.add_argument("--only", action="append", default=[], metavar="TEXT",
+                        help="run only the trainers whose name contains TEXT (repeatable: any of them)")
     args = parser.parse_args()
     trainers = [
         ("SB3 PPO, MlpPolicy (its defaults: 10 epochs)", lambda: sb3_fps(args.frames)),
@@ -72,7 +73,7 @@ def main() -> None:
         ("gnnpolicy recipe, model=ggnn env.num_envs=16", lambda: recipe_fps(args.frames, "model=ggnn", "env.num_envs=16")),
     ]
     trainers += [(f"gnnpolicy recipe, {row}", lambda row=row: recipe_fps(args.frames, *row.split())) for row in args.row]
-    rows = [(name, run()) for name, run in trainers if args.only in name]
+    rows = [(name, run()) for name, run in trainers if not args.only or any(text in name for text in args.only)]
     print(f"\n# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}; "
           f"Centipede-6, {args.frames} frames each")
     print("| trainer | frames/s |")

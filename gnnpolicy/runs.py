@@ -84,11 +84,13 @@ def _tuples(kwargs: dict) -> dict:
     return {k: tuple(v) if isinstance(v, list) else v for k, v in kwargs.items()}
 
 
-def build_env(spec: dict, *, num_envs: int = 1, seed: int | None = None, device=None) -> GraphEnv:
-    """The env of an :func:`env_spec` (or :func:`agent_spec`), with ``num_envs`` copies."""
+def build_env(spec: dict, *, num_envs: int = 1, seed: int | None = None, device=None,
+              num_threads: int | None = None) -> GraphEnv:
+    """The env of an :func:`env_spec` (or :func:`agent_spec`), with ``num_envs`` copies stepped
+    on ``num_threads`` threads (default: one per core)."""
     layout = spec.get("layout")
     return make_env(
-        spec["env_id"], num_envs, normalize=spec["normalize"], seed=seed, device=device,
+        spec["env_id"], num_envs, normalize=spec["normalize"], seed=seed, device=device, num_threads=num_threads,
         max_episode_steps=spec.get("max_episode_steps"), graph_kwargs=_tuples(spec.get("graph_kwargs") or {}),
         layout=None if layout is None else [Segment(**segment) for segment in layout],
         **_tuples(spec["env_kwargs"]),

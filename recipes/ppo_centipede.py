@@ -13,6 +13,7 @@ lists them with their defaults:
     python recipes/ppo_centipede.py policy.distribution=tanh_normal   # every sample inside the bounds
     python recipes/ppo_centipede.py logger.dir=runs/mine logger.backend=tensorboard
     python recipes/ppo_centipede.py resume=runs/mine                  # continue from its checkpoint
+    python recipes/ppo_centipede.py collector.workers=2               # 2 collector processes (docs/scaling.md)
 
 Writes into the run folder (logger.dir; default runs/ppo_centipede/<model>-<critic>-critic-
 <robot>-s<seed>): TorchRL logger scalars (CSV by default), checkpoint.pt (atomic, every
@@ -46,13 +47,13 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 import tqdm  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
-from torchrl.collectors import Collector  # noqa: E402
 from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacement  # noqa: E402
 from torchrl.envs import StepCounter  # noqa: E402
 from torchrl.objectives import ClipPPOLoss  # noqa: E402
 from torchrl.objectives.value import GAE  # noqa: E402
 from torchrl.record.loggers import get_logger  # noqa: E402
 
+from gnnpolicy.collectors import make_collector  # noqa: E402
 from gnnpolicy.envs import CP_DISABLED_LEGS  # noqa: E402
 from gnnpolicy.envs.centipede_xml import check_num_legs  # noqa: E402
 from gnnpolicy.modules import ACTION_DISTRIBUTIONS, MODELS  # noqa: E402
@@ -70,6 +71,7 @@ from gnnpolicy.transforms import NORM_MODES  # noqa: E402
 from gnnpolicy.utils import (  # noqa: E402
     check_logger,
     drop_scalars_after,
+    GradientStep,
     evaluate,
     load_checkpoint,
     new_run_dir,
@@ -115,6 +117,7 @@ class PolicyConfig:
 class CollectorConfig:
     total_frames: int = 1_000_000  # environment frames to train on
     frames_per_batch: int = 2048  # frames per PPO iteration (NerveNet: 2050)
+    workers: int = 1  # collector processes (TorchRL MultiSyncCollector), each stepping env.num_envs / workers robots
 
 
 @dataclass
@@ -134,6 +137,7 @@ class OptimConfig:
     epochs: int = 4  # epochs per iteration (NerveNet: 10; 4 trained 2.2x faster here: docs/results.md)
     minibatch_size: int = 64  # samples per gradient step
     target_kl: float = 0.01  # stop an iteration's epochs when the approx. KL passes it; 0: off
+    compile: bool = True  # torch.compile the loss forward and backward (same losses, faster: docs/results.md)
 
 
 @dataclass
@@ -210,6 +214,8 @@ def load_config(argv):
          "collector.frames_per_batch must be a multiple of env.num_envs"),
         (cfg.collector.frames_per_batch % cfg.optim.minibatch_size == 0,
          "collector.frames_per_batch must be a multiple of optim.minibatch_size"),
+        (cfg.collector.workers >= 1 and cfg.env.num_envs % cfg.collector.workers == 0,
+         f"collector.workers={cfg.collector.workers}: must be at least 1 and divide env.num_envs ({cfg.env.num_envs})"),
     ]
     for ok, message in checks:
         if not ok:
@@ -248,7 +254,7 @@ def agent(cfg) -> dict:
 
 
 def build(cfg, device: torch.device) -> SimpleNamespace:
-    """The run's parts: envs, actor and critic, GAE, the PPO loss, optimiser and buffer."""
+    """The run's parts: envs, actor and critic, GAE, the PPO loss, optimiser, gradient step and buffer."""
     spec = agent(cfg)
     env, actor, critic = build_agent(spec, num_envs=cfg.env.num_envs, seed=cfg.seed)
     env.append_transform(StepCounter())  # episode lengths for the logs
@@ -260,11 +266,15 @@ def build(cfg, device: torch.device) -> SimpleNamespace:
         entropy_coeff=cfg.loss.entropy_coeff, critic_coeff=cfg.loss.critic_coeff, loss_critic_type="l2",
         normalize_advantage=True,
     )
+    # fused: one kernel for all parameters instead of a loop over them.
+    optimizer = torch.optim.Adam(loss_module.parameters(), lr=cfg.optim.lr, eps=1e-5, fused=True)
+    update = GradientStep(loss_module, optimizer, ["loss_objective", "loss_critic", "loss_entropy"],
+                          ["kl_approx", "clip_fraction"], max_grad_norm=cfg.optim.max_grad_norm,
+                          compile=cfg.optim.compile)
     return SimpleNamespace(
         env=env, eval_env=eval_env, actor=actor, critic=critic, robot=robot(cfg)[2], spec=spec, loss_module=loss_module,
         advantage=GAE(gamma=cfg.loss.gamma, lmbda=cfg.loss.gae_lambda, value_network=critic, average_gae=False),
-        # fused: one kernel for all parameters instead of a loop over them.
-        optimizer=torch.optim.Adam(loss_module.parameters(), lr=cfg.optim.lr, eps=1e-5, fused=True),
+        optimizer=optimizer, update=update,
         buffer=ReplayBuffer(storage=LazyTensorStorage(cfg.collector.frames_per_batch, device=device),
                             sampler=SamplerWithoutReplacement(), batch_size=cfg.optim.minibatch_size),
     )
@@ -302,11 +312,14 @@ def main(argv=None) -> dict:
     env, eval_env, actor, optimizer, buffer = run.env, run.eval_env, run.actor, run.optimizer, run.buffer
     total_frames = cfg.collector.total_frames
     frames = 0 if checkpoint is None else checkpoint["frames"]
-    collector = Collector(
+    schedule = lr_schedule(cfg, checkpoint, argv)
+    collector = make_collector(
         env, actor, frames_per_batch=cfg.collector.frames_per_batch, total_frames=total_frames - frames,
-        policy_device=device, storing_device=device, env_device="cpu",
-        auto_register_policy_transforms=False,  # the GGNN's GRU runs within a step: no recurrent state
+        workers=cfg.collector.workers, seed=cfg.seed, spec=run.spec, append=[StepCounter], device=device,
     )
+    # With one process the run resumes exactly (physics, episodes in progress); with workers the
+    # workers' envs start new episodes and only the statistics, networks and schedules go on.
+    exact = cfg.collector.workers == 1
     # best: the best evaluated policy so far (frames, return mean and std, its state dicts), as in best.pt
     iteration, curve, train_curve, best = 0, [], [], {}
 
@@ -320,14 +333,17 @@ def main(argv=None) -> dict:
         best.update(frames=frames, return_mean=mean, return_std=std, actor=copy.deepcopy(actor.state_dict()),
                     critic=copy.deepcopy(run.critic.state_dict()), normalizer=copy.deepcopy(env.normalizer.state_dict()))
         save_best()
-    schedule = lr_schedule(cfg, checkpoint, argv)
     if checkpoint is not None:  # after the collector's first reset: the saved state replaces it
         actor.load_state_dict(checkpoint["actor"])
         run.critic.load_state_dict(checkpoint["critic"])
         optimizer.load_state_dict(checkpoint["optimizer"])
-        load_env_state(env, checkpoint["env_state"])
+        if exact and checkpoint["env_state"] is not None:
+            load_env_state(env, checkpoint["env_state"])
+            load_collector_state(collector, checkpoint["collector_state"])
+        else:
+            env.normalizer.load_state_dict(checkpoint["normalizer"])
         load_env_state(eval_env, checkpoint["eval_env_state"])
-        load_collector_state(collector, checkpoint["collector_state"])
+        collector.update_policy_weights_()  # workers hold copies of the policy
         buffer.sampler.load_state_dict(checkpoint["sampler"])  # it draws the next permutation early
         set_rng_state(checkpoint["rng"])
         iteration, curve, train_curve = checkpoint["iteration"], checkpoint["curve"], checkpoint["train_curve"]
@@ -343,8 +359,8 @@ def main(argv=None) -> dict:
         save_checkpoint({
             "config": OmegaConf.to_container(cfg), "agent": agent_spec(env, actor, run.critic),
             "actor": actor.state_dict(), "critic": run.critic.state_dict(), "optimizer": optimizer.state_dict(),
-            "normalizer": env.normalizer.state_dict(), "rng": rng_state(), "env_state": env_state(env),
-            "eval_env_state": env_state(eval_env), "collector_state": collector_state(collector),
+            "normalizer": env.normalizer.state_dict(), "rng": rng_state(), "env_state": env_state(env) if exact else None,
+            "eval_env_state": env_state(eval_env), "collector_state": collector_state(collector) if exact else None,
             "sampler": buffer.sampler.state_dict(),
             "lr_schedule": list(schedule), "frames": frames, "iteration": iteration, "curve": curve,
             "train_curve": train_curve, "best": best,
@@ -394,15 +410,10 @@ def main(argv=None) -> dict:
         for _ in range(cfg.optim.epochs):
             epoch_kl = []
             for batch in buffer:
-                out = run.loss_module(batch)
-                loss = out["loss_objective"] + out["loss_critic"] + out.get("loss_entropy", 0.0)
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                grad_norm = torch.nn.utils.clip_grad_norm_(run.loss_module.parameters(), cfg.optim.max_grad_norm)
-                optimizer.step()
-                epoch_kl.append(out["kl_approx"].detach())
-                stats.append(torch.stack([out["loss_objective"].detach(), out["loss_critic"].detach(),
-                                          out["clip_fraction"].detach(), grad_norm.detach()]))
+                out = run.update(batch)
+                epoch_kl.append(out["kl_approx"])
+                stats.append(torch.stack([out["loss_objective"], out["loss_critic"], out["clip_fraction"],
+                                          out["grad_norm"]]))
             epochs_run += 1
             if cfg.optim.target_kl and torch.stack(epoch_kl).mean() > cfg.optim.target_kl:
                 break

@@ -176,3 +176,28 @@ def test_actions_are_clipped_to_the_bounds():
     _, reward, *_ = twin.step(np.ones(16))
     assert out["next", "reward"][0].item() == pytest.approx(reward, rel=1e-5)
     assert torch.equal(out["action"], big)  # the sample itself is kept
+
+
+def test_shared_statistics_are_one_set_across_pickles_and_save_as_plain_tensors(tmp_path):
+    import pickle
+
+    import cloudpickle
+
+    env = gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", num_envs=2)
+    other = gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", num_envs=3)
+    shared = env.normalizer.share_statistics(tmp_path)
+    # TorchRL sends env factories to its workers with cloudpickle: the statistics must stay one set.
+    other.normalizer.use_statistics(pickle.loads(cloudpickle.dumps(shared)))
+    before = env.normalizer.count.clone()
+    other.rollout(4)
+    assert torch.equal(env.normalizer.count, before + 3 * 5)  # 3 robots: a reset and 4 steps each
+    state = env.normalizer.state_dict()
+    assert all(type(state[k]) is torch.Tensor for k in ("count", "mean", "m2"))
+    torch.save(state, tmp_path / "stats.pt")
+    loaded = torch.load(tmp_path / "stats.pt", weights_only=True)
+    torch.testing.assert_close(loaded["mean"], env.normalizer.mean.as_subclass(torch.Tensor))
+    eight = gnnpolicy.make_env("gnnpolicy/Centipede-8-v0", num_envs=1)
+    with pytest.raises(ValueError, match=r"statistics 'count' of shape \(17, 1\).*do not fit this normaliser's \(23, 1\)"):
+        eight.normalizer.use_statistics(shared)
+    for e in (env, other, eight):
+        e.close()

@@ -34,7 +34,9 @@ def tiny(run_dir, total=256, *extra):
     return [
         f"collector.total_frames={total}", "collector.frames_per_batch=128", "env.num_envs=2",
         "optim.minibatch_size=64", "optim.epochs=2", "eval.interval=128", "env.eval_envs=2",
-        "eval.max_steps=20", "logger.checkpoint_interval=128", f"logger.dir={run_dir}", *extra,
+        "eval.max_steps=20", "logger.checkpoint_interval=128", f"logger.dir={run_dir}",
+        "optim.compile=false",  # compiling takes 30-60 s; tests/test_update.py checks the compiled step
+        *extra,
     ]
 
 
@@ -132,7 +134,7 @@ def test_the_benchmarks_run_on_a_recipe_run(tmp_path):
     assert out.returncode == 0, out.stderr[-2000:]
     assert "Centipede-6, ggnn policy, 128 frames, 2 deterministic episodes" in out.stdout
     out = subprocess.run([sys.executable, "benchmarks/ppo_phases.py", "--iterations", "1", "collector.frames_per_batch=128",
-                          "env.num_envs=2"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+                          "env.num_envs=2", "optim.compile=false"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     assert "# Centipede-6, actor ggnn, critic mlp, 2 envs, 128 frames per batch" in out.stdout
 
@@ -320,3 +322,35 @@ def test_recipe_on_a_disabled_centipede_8(tmp_path):
     checkpoint = load_checkpoint(tmp_path)
     assert checkpoint["normalizer"]["mean"].shape[0] == 6  # one row per node type
     assert checkpoint["actor"]["module.0.module.log_std"].shape == (6,)
+
+
+def test_two_collector_workers_train_on_one_set_of_statistics_and_resume(tmp_path):
+    r = recipe()
+    overrides = tiny(tmp_path, 256, "collector.workers=2", "env.num_envs=4")
+    summary = r.main(overrides)
+    assert summary["frames"] == 256
+    assert len(scalars(tmp_path, "train/loss_objective")) == 2
+    checkpoint = load_checkpoint(tmp_path / "checkpoint.pt")
+    # Both workers' robots (4 in all: 256 steps and at least 4 resets) went into the one set of statistics.
+    assert checkpoint["normalizer"]["count"].min() >= 256 + 4
+    assert checkpoint["env_state"] is None  # resuming with workers is not exact (docs)
+    torch.manual_seed(0)
+    untrained = r.build(r.parse_overrides(r.Config, overrides), torch.device("cpu"))
+    untrained.eval_env.close()
+    assert any(not torch.equal(checkpoint["actor"][k], v) for k, v in untrained.actor.state_dict().items())
+    summary = r.main([f"resume={tmp_path}", "collector.total_frames=384", "optim.lr=0.0001"])
+    assert summary["frames"] == 384
+    assert [f for f, _ in scalars(tmp_path, "train/loss_objective")] == [128, 256, 384]
+
+
+def test_bad_worker_counts_are_refused(tmp_path):
+    with pytest.raises(ValueError, match="collector.workers=3: must be at least 1 and divide env.num_envs"):
+        recipe().main(tiny(tmp_path, 256, "collector.workers=3"))
+
+
+def test_the_recipe_runs_on_whatever_device_exists(tmp_path):
+    expected = "cuda" if torch.cuda.is_available() else "cpu"
+    summary = recipe().main(tiny(tmp_path, 128, "device=auto"))
+    assert summary["device"].startswith(expected)
+    run = gnnpolicy.load_run(tmp_path, device="cpu")  # a run trained on either device loads on the CPU
+    assert all(p.device.type == "cpu" for p in run.actor.parameters())

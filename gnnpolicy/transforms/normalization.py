@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import torch
-from tensordict import TensorDictBase
+from tensordict import MemoryMappedTensor, TensorDictBase
 from torchrl.envs import Transform
 
 from gnnpolicy.graph.observation_map import ObservationMap
@@ -76,6 +78,7 @@ class GraphObservationNorm(Transform):
         self.register_buffer("mean", torch.zeros(num_groups, width, dtype=torch.float64))
         self.register_buffer("m2", torch.zeros(num_groups, width, dtype=torch.float64))
         self._cache = None
+        self._lock = None
         self._group_np = group.numpy().copy()
 
     # ------------------------------------------------------------- statistics
@@ -86,6 +89,44 @@ class GraphObservationNorm(Transform):
 
     def unfreeze(self) -> GraphObservationNorm:
         self.frozen = False
+        return self
+
+    def share_statistics(self, directory: str | os.PathLike) -> dict[str, torch.Tensor]:
+        """Move the statistics into memory-mapped files in ``directory`` and return them.
+
+        The tensors (tensordict's ``MemoryMappedTensor``) pickle by file name, so another
+        process's normaliser given them with :meth:`use_statistics` reads and updates the same
+        numbers: collector workers then share one set of statistics, as TorchRL's ``VecNorm``
+        with shared data does. ``state_dict`` still holds plain tensors.
+        """
+        shared = {}
+        for name in self._STATISTICS:
+            path = os.path.join(os.fspath(directory), f"{name}.memmap")
+            shared[name] = MemoryMappedTensor.from_tensor(self._buffers[name], filename=path)
+            self._buffers[name] = shared[name]
+        self._cache = None
+        return shared
+
+    def statistics(self) -> dict[str, torch.Tensor]:
+        """The statistics tensors themselves (not copies): ``count``, ``mean``, ``m2``."""
+        return {name: self._buffers[name] for name in self._STATISTICS}
+
+    def use_statistics(self, statistics: dict[str, torch.Tensor], lock=None) -> GraphObservationNorm:
+        """Read and update ``statistics`` (another normaliser's :meth:`statistics`, e.g. in
+        shared memory) from now on, in place of this normaliser's own; ``lock`` (a
+        ``multiprocessing.Lock`` shared by the processes) makes each update one step."""
+        for name in self._STATISTICS:
+            tensor = statistics[name]
+            own = self._buffers[name]
+            if tensor.shape != own.shape or tensor.dtype != own.dtype or tensor.device.type != "cpu":
+                raise ValueError(
+                    f"statistics {name!r} of shape {tuple(tensor.shape)} ({tensor.dtype}, {tensor.device}) do not "
+                    f"fit this normaliser's {tuple(own.shape)} ({own.dtype}, cpu): use the statistics of the "
+                    "same robot and mode"
+                )
+            self._buffers[name] = tensor
+        self._lock = lock
+        self._cache = None
         return self
 
     @property
@@ -106,6 +147,14 @@ class GraphObservationNorm(Transform):
         x = node_obs.detach().reshape(-1, *node_obs.shape[-2:]).cpu().numpy().astype(np.float64)
         if x.shape[0] == 0:
             return
+        if self._lock is not None:
+            with self._lock:
+                self._merge(x)
+        else:
+            self._merge(x)
+        self._cache = None
+
+    def _merge(self, x: np.ndarray) -> None:
         n = float(x.shape[0])
         total_sum = x.sum(0)
         mean = total_sum / n
@@ -128,7 +177,6 @@ class GraphObservationNorm(Transform):
         old_m2 += m2 + delta**2 * old_count * weight
         old_mean += delta * weight
         old_count[:] = total
-        self._cache = None
 
     @property
     def _np_count(self) -> np.ndarray:
@@ -144,7 +192,8 @@ class GraphObservationNorm(Transform):
 
     def _loc_scale(self, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Per-node ``(mean, mask / std)`` on ``like``'s device and dtype, cached until the
-        statistics change."""
+        statistics change (here; shared statistics that another process updates are read again
+        at this normaliser's next update, i.e. every step unless frozen)."""
         key = (like.device, like.dtype)
         if self._cache is None:
             self._cache = {}
@@ -171,6 +220,12 @@ class GraphObservationNorm(Transform):
         return out
 
     _STATISTICS = ("count", "mean", "m2")
+
+    def _save_to_state_dict(self, destination, prefix, keep_vars):
+        super()._save_to_state_dict(destination, prefix, keep_vars)
+        for name in self._STATISTICS:  # plain tensors: checkpoints load with weights_only=True
+            if isinstance(destination.get(prefix + name), MemoryMappedTensor):
+                destination[prefix + name] = destination[prefix + name].as_subclass(torch.Tensor)
 
     def _load_from_state_dict(self, *args, **kwargs):
         self._cache = None

@@ -1,0 +1,79 @@
+"""One gradient step of a TorchRL loss, eager or compiled as a whole (forward and backward)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import torch
+from tensordict import TensorDictBase
+from torch import nn
+
+
+class GradientStep:
+    """Loss forward, sum of ``loss_keys``, backward, gradient clip and optimiser step on a batch.
+
+    With ``compile=True`` the loss forward and backward are one ``torch.compile``d function (as
+    TorchRL's LeanRL scripts do): the GGNN's many small element-wise kernels are fused, which
+    roughly halves a CPU minibatch of the PPO recipe (``docs/results.md``, "Update speed"). The
+    first call compiles (about a minute on 2 cores); batches of one size do not recompile.
+
+    Args:
+        loss_module: a TorchRL loss (``ClipPPOLoss``, ...) whose output holds ``loss_keys``.
+        optimizer: steps ``loss_module``'s parameters.
+        loss_keys: the loss terms summed into the objective (those missing from the output, such
+            as ``loss_entropy`` without an entropy bonus, are skipped).
+        report_keys: further output entries returned, detached (``kl_approx``, ``clip_fraction``).
+        max_grad_norm: the gradient norm clip; ``None`` for none.
+        compile: compile the loss forward and backward.
+
+    Returns (of a call): a dict of the detached loss terms, the ``report_keys`` and ``grad_norm``.
+
+    Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> class Square(torch.nn.Module):
+        ...     def __init__(self):
+        ...         super().__init__()
+        ...         self.w = torch.nn.Parameter(torch.ones(3))
+        ...     def forward(self, td):
+        ...         return TensorDict({"loss": (self.w * td["x"]).pow(2).sum()})
+        >>> loss = Square()
+        >>> step = GradientStep(loss, torch.optim.SGD(loss.parameters(), lr=0.1), ["loss"])
+        >>> out = step(TensorDict({"x": torch.ones(3)}))
+        >>> round(out["loss"].item(), 3), round(loss.w[0].item(), 3)
+        (3.0, 0.8)
+    """
+
+    def __init__(
+        self,
+        loss_module: nn.Module,
+        optimizer: torch.optim.Optimizer,
+        loss_keys: Sequence[str],
+        report_keys: Sequence[str] = (),
+        *,
+        max_grad_norm: float | None = None,
+        compile: bool = False,
+    ):
+        self.loss_module = loss_module
+        self.optimizer = optimizer
+        self.loss_keys = tuple(loss_keys)
+        self.report_keys = tuple(report_keys)
+        self.max_grad_norm = max_grad_norm
+        self.compiled = compile
+        self._forward_backward: Callable = torch.compile(self._grads) if compile else self._grads
+
+    def _grads(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+        out = self.loss_module(batch)
+        terms = {key: out[key] for key in self.loss_keys if key in out.keys()}
+        sum(terms.values()).backward()
+        return {key: value.detach() for key, value in terms.items()} | {
+            key: out[key].detach() for key in self.report_keys}
+
+    def __call__(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+        self.optimizer.zero_grad(set_to_none=True)
+        out = self._forward_backward(batch)
+        params = [p for group in self.optimizer.param_groups for p in group["params"]]
+        if self.max_grad_norm is not None:
+            out["grad_norm"] = torch.nn.utils.clip_grad_norm_(params, self.max_grad_norm).detach()
+        self.optimizer.step()
+        return out

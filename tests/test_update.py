@@ -1,0 +1,76 @@
+"""GradientStep: the compiled PPO step gives the eager step's losses and parameters."""
+
+import copy
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.collectors import Collector
+
+from gnnpolicy.utils import GradientStep, parse_overrides
+LOSS_KEYS = ["loss_objective", "loss_critic", "loss_entropy"]
+
+
+def recipe():
+    path = Path(__file__).resolve().parents[1] / "recipes" / "ppo_centipede.py"
+    spec = importlib.util.spec_from_file_location("ppo_centipede", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_gradient_step_sums_the_loss_terms_and_clips():
+    class Loss(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.w = torch.nn.Parameter(torch.full((2,), 10.0))
+
+        def forward(self, td):
+            return TensorDict({"loss_a": (self.w * td["x"]).sum(), "loss_b": self.w.sum(), "kl": self.w.mean()})
+
+    loss = Loss()
+    step = GradientStep(loss, torch.optim.SGD(loss.parameters(), lr=1.0), ["loss_a", "loss_b", "loss_missing"],
+                        ["kl"], max_grad_norm=1.0)
+    out = step(TensorDict({"x": torch.ones(2)}))
+    assert set(out) == {"loss_a", "loss_b", "kl", "grad_norm"}
+    assert out["grad_norm"].item() == pytest.approx(8**0.5)  # gradient (2, 2) before the clip
+    assert loss.w.detach().tolist() == pytest.approx([10 - 0.5**0.5] * 2)  # clipped to norm 1
+
+
+def test_compiled_ppo_step_matches_the_eager_step():
+    r = recipe()
+    cfg = parse_overrides(r.Config, ["env.num_envs=2", "collector.frames_per_batch=128", "optim.minibatch_size=64",
+                                     "optim.compile=false"])
+    run = r.build(cfg, torch.device("cpu"))
+    collector = Collector(run.env, run.actor, frames_per_batch=128, total_frames=128,
+                          auto_register_policy_transforms=False)
+    data = next(iter(collector))
+    collector.shutdown()
+    run.eval_env.close()
+    with torch.no_grad():
+        run.advantage(data)
+    batches = data.reshape(-1).split(64)
+    start = copy.deepcopy(run.loss_module.state_dict())
+
+    def two_steps(compile):
+        run.loss_module.load_state_dict(start)
+        optimizer = torch.optim.Adam(run.loss_module.parameters(), lr=1e-3, eps=1e-5)
+        step = GradientStep(run.loss_module, optimizer, LOSS_KEYS, ["kl_approx", "clip_fraction"],
+                            max_grad_norm=0.5, compile=compile)
+        outs = [step(batch.clone()) for batch in batches]
+        return outs, [p.detach().clone() for p in run.loss_module.parameters()]
+
+    eager_outs, eager_params = two_steps(False)
+    compiled_outs, compiled_params = two_steps(True)
+    # Fused kernels sum in another order: float32 rounding, relative 1e-4.
+    for eager, compiled in zip(eager_outs, compiled_outs):
+        assert set(eager) == set(compiled)
+        for key in eager:
+            torch.testing.assert_close(compiled[key], eager[key], rtol=1e-4, atol=1e-5)
+    for eager, compiled in zip(eager_params, compiled_params):
+        torch.testing.assert_close(compiled, eager, rtol=1e-4, atol=1e-5)
+    assert any(not torch.equal(p, s) for p, s in zip(eager_params, start.values()))  # the steps moved the weights
