@@ -30,6 +30,7 @@ _EXPORTS = {
     "make_ggnn_critic": "gnnpolicy.modules",
     "make_mlp_actor": "gnnpolicy.modules",
     "make_mlp_critic": "gnnpolicy.modules",
+    "make_td3_actor_critic": "gnnpolicy.modules",
     "make_collector": "gnnpolicy.collectors",
     "Run": "gnnpolicy.runs",
     "load_run": "gnnpolicy.runs",

@@ -1,4 +1,5 @@
-"""Actor and critic builders for TorchRL's losses."""
+"""Actor and critic builders for TorchRL's losses: PPO's (stochastic actor, state value) and TD3's
+(deterministic actor, Q value)."""
 
 from gnnpolicy.modules.actor_critic import (
     ACTION_DISTRIBUTIONS,
@@ -18,6 +19,16 @@ from gnnpolicy.modules.actor_critic import (
     make_mlp_actor,
     make_mlp_critic,
 )
+from gnnpolicy.modules.td3 import (
+    OUTPUT_STAGES,
+    BoundedOutput,
+    GGNNDeterministicNet,
+    GGNNQNet,
+    MLPDeterministicNet,
+    MLPQNet,
+    make_td3_actor_critic,
+    td3_noise,
+)
 
 __all__ = [
     "ACTION_DISTRIBUTIONS",
@@ -36,4 +47,12 @@ __all__ = [
     "make_ggnn_critic",
     "make_mlp_actor",
     "make_mlp_critic",
+    "OUTPUT_STAGES",
+    "BoundedOutput",
+    "GGNNDeterministicNet",
+    "GGNNQNet",
+    "MLPDeterministicNet",
+    "MLPQNet",
+    "make_td3_actor_critic",
+    "td3_noise",
 ]

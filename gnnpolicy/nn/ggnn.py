@@ -9,6 +9,8 @@ from gnnpolicy.graph.robot_graph import EDGE_TYPES, RobotGraph
 from gnnpolicy.nn.gated_graph_conv import DenseGatedGraphConv
 
 READOUTS = ("node", "mean")
+#: Hidden activations of the input models and the output MLP (Rusinov: tanh; ReLU broke TD3).
+ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
 
 
 def mlp(in_features: int, hidden_sizes: tuple[int, ...], out_features: int, activation=nn.Tanh) -> nn.Sequential:
@@ -50,6 +52,7 @@ class GGNN(nn.Module):
         num_steps: propagation steps (NerveNet: 4).
         output_hidden_sizes: hidden sizes of the output MLP.
         readout: ``"node"`` or ``"mean"``.
+        activation: ``"tanh"`` (Rusinov's) or ``"relu"``, of the input models and the output MLP.
 
     Shapes:
         - **node_obs**: ``[*B, N, F]``
@@ -75,11 +78,15 @@ class GGNN(nn.Module):
         num_steps: int = 4,
         output_hidden_sizes: tuple[int, ...] = (64, 64),
         readout: str = "node",
+        activation: str = "tanh",
     ):
         super().__init__()
         if readout not in READOUTS:
             raise ValueError(f"unknown readout {readout!r}; allowed: {READOUTS}")
+        if activation not in ACTIVATIONS:
+            raise ValueError(f"unknown activation {activation!r}; allowed: {tuple(ACTIVATIONS)}")
         self.readout = readout
+        self.input_activation = ACTIVATIONS[activation]()
         self.in_features = in_features
         self.type_vocabulary = graph.type_vocabulary
         self.root_encoder = nn.Linear(in_features, obs_embedding)
@@ -88,7 +95,7 @@ class GGNN(nn.Module):
         width = obs_embedding + type_embedding
         self.input_projection = nn.Identity() if width == hidden_size else nn.Linear(width, hidden_size)
         self.propagation = DenseGatedGraphConv(hidden_size, len(EDGE_TYPES), num_steps)
-        self.output = mlp(hidden_size, tuple(output_hidden_sizes), out_features)
+        self.output = mlp(hidden_size, tuple(output_hidden_sizes), out_features, activation=ACTIVATIONS[activation])
         self.set_graph(graph)
 
     def set_graph(self, graph: RobotGraph) -> None:
@@ -116,7 +123,7 @@ class GGNN(nn.Module):
                 f"node features of shape {tuple(node_obs.shape)} do not fit the network: it takes "
                 f"[..., {expected[0]} nodes, {expected[1]} features] of its graph"
             )
-        encoded = torch.tanh(
+        encoded = self.input_activation(
             torch.where(self.is_root, self.root_encoder(node_obs), self.joint_encoder(node_obs))
         )
         annotation = self.type_annotation(self.node_type).expand(*node_obs.shape[:-1], -1)
