@@ -8,7 +8,7 @@ Builds the recipe's own parts (recipes/ppo_centipede.py `build`: env, actor, cri
 ClipPPOLoss, Adam, buffer) from its config with the given overrides, so the numbers follow its
 defaults, then times a few iterations: collecting a batch, GAE, and one epoch of minibatch
 updates split into loss forward, backward and optimiser step (eager), then one more epoch through
-the recipe's own gradient step (compiled with ``optim.compile=true``, the default). Medians over
+the recipe's own gradient step (compiled by default when a network is a GGNN). Medians over
 the iterations after the first.
 """
 
@@ -89,7 +89,7 @@ def main() -> None:
             times[key].append(value)
         tick = time.perf_counter()
         for batch in buffer:
-            run.update(batch)  # the recipe's own step: compiled when optim.compile (the default)
+            run.update(batch)  # the recipe's own step: compiled by default for a GGNN
         times["recipe step"].append(time.perf_counter() - tick)
         start = time.perf_counter()
     collector.shutdown()
@@ -107,7 +107,7 @@ def main() -> None:
     print(f"| one epoch ({minibatches} minibatches): loss forward / backward / optimiser step "
           f"| {epoch:.2f} ({medians['loss forward']:.2f} / {medians['backward']:.2f} / {medians['optimiser step']:.2f}) |")
     print(f"| per minibatch | {epoch / minibatches * 1e3:.1f} ms |")
-    print(f"| one epoch, the recipe's gradient step ({'compiled' if cfg.optim.compile else 'eager'}) | "
+    print(f"| one epoch, the recipe's gradient step ({'compiled' if run.update.compiled else 'eager'}) | "
           f"{medians['recipe step']:.2f} ({medians['recipe step'] / minibatches * 1e3:.1f} ms per minibatch) |")
 
 

@@ -5,12 +5,14 @@ from __future__ import annotations
 
 import atexit
 import multiprocessing
+import os
 import shutil
 import tempfile
 import weakref
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+import numpy as np
 import torch
 from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.envs import Transform
@@ -24,7 +26,8 @@ class WorkerEnv:
     """A picklable env factory for a collector worker: :func:`~gnnpolicy.runs.build_env` of
     ``spec`` with ``num_envs`` copies, its normaliser reading and updating ``statistics`` (shared
     memory tensors of the main process's normaliser), then ``append`` transforms (classes or
-    other picklable callables returning a transform)."""
+    other picklable callables returning a transform). The worker's torch and numpy generators
+    are seeded with ``seed`` too (its action sampling)."""
 
     def __init__(self, spec: dict, num_envs: int, seed: int, *, statistics: dict | None = None, lock=None,
                  append: Sequence[Callable[[], Transform]] = (), num_threads: int | None = None):
@@ -32,6 +35,8 @@ class WorkerEnv:
         self.statistics, self.lock, self.append, self.num_threads = statistics, lock, tuple(append), num_threads
 
     def __call__(self) -> GraphEnv:
+        torch.manual_seed(self.seed)
+        np.random.seed(self.seed % 2**32)
         env = build_env(self.spec, num_envs=self.num_envs, seed=self.seed, num_threads=self.num_threads)
         if self.statistics is not None:
             env.normalizer.use_statistics(self.statistics, self.lock)
@@ -47,7 +52,7 @@ def make_collector(env: GraphEnv, policy, *, frames_per_batch: int, total_frames
 
     ``workers=1``: TorchRL's ``Collector`` steps ``env`` in this process. ``workers=K``:
     ``MultiSyncCollector`` runs K processes, each stepping ``env.batch_size[0] / K`` robots of
-    its own (built from ``spec``, seeded ``seed + 1000 * (k + 1)``, with the ``append``
+    its own (built from ``spec``, seeded ``seed + 100_003 * (k + 1)``, with the ``append``
     transforms that ``env`` has too), and concatenates their batches along the env dimension;
     ``env`` itself is not stepped, but its normaliser's statistics move into memory-mapped files
     (``GraphObservationNorm.share_statistics``, under ``/dev/shm``) and every worker's
@@ -76,16 +81,22 @@ def make_collector(env: GraphEnv, policy, *, frames_per_batch: int, total_frames
         directory = tempfile.mkdtemp(prefix="gnnpolicy-stats-", dir=shm if shm.is_dir() else None)
         statistics = env.normalizer.share_statistics(directory)
         lock = multiprocessing.get_context("spawn").Lock()
-    cores = max(1, (multiprocessing.cpu_count() or 1) // workers)
-    factories = [WorkerEnv(spec, num_envs // workers, seed + 1000 * (k + 1), statistics=statistics, lock=lock,
+    cores = max(1, len(os.sched_getaffinity(0)) // workers)
+    # The stride keeps worker seeds clear of the recipe's evaluation seeds (seed + 10_000, + 20_000).
+    factories = [WorkerEnv(spec, num_envs // workers, seed + 100_003 * (k + 1), statistics=statistics, lock=lock,
                            append=append, num_threads=cores) for k in range(workers)]
-    # atomic: the workers act with the weights of the last update_policy_weights_(), never a mix.
-    collector = MultiSyncCollector(factories, policy, cat_results=0,
-                                   weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)}, **common)
+    collector = MultiSyncCollector(
+        factories, policy, cat_results=0,
+        # atomic: the workers act with the weights of the last update_policy_weights_(), never a mix.
+        weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)},
+        # Otherwise TorchRL leaves this process (the learner) cores - K threads until shutdown.
+        num_threads=torch.get_num_threads(), **common)
     # A run that stops on an exception would otherwise wait forever at exit for its workers.
     atexit.register(_shutdown_quietly, weakref.ref(collector))
-    if directory is not None:  # the files go with the collector (mapped memory stays valid until unmapped)
-        weakref.finalize(collector, shutil.rmtree, directory, ignore_errors=True)
+    if directory is not None:
+        # The workers have mapped the files (they built their envs before the constructor returned):
+        # unlink them now, so that nothing is left in /dev/shm even if the run is killed.
+        shutil.rmtree(directory, ignore_errors=True)
     return collector
 
 

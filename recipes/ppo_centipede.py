@@ -25,7 +25,8 @@ summary.json (the final and the best policy's evaluations on those episodes).
 
 Resuming (resume=RUN) continues exactly where the checkpoint was taken: the envs' physics and
 generators, the episodes in progress and the learning rate schedule are restored, so a run killed
-and resumed with the same config logs the same losses as one never stopped. With a larger
+and resumed with the same config logs the same losses as one never stopped (with
+collector.workers=1; with workers the robots start new episodes, docs/scaling.md). With a larger
 collector.total_frames the learning rate goes on from its value at the checkpoint and decays
 linearly to 0 at the new total (it never jumps back up); optim.lr=X sets the rate to go on from.
 """
@@ -41,6 +42,7 @@ import json  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402
+from typing import Optional  # noqa: E402
 from types import SimpleNamespace  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -137,7 +139,7 @@ class OptimConfig:
     epochs: int = 4  # epochs per iteration (NerveNet: 10; 4 trained 2.2x faster here: docs/results.md)
     minibatch_size: int = 64  # samples per gradient step
     target_kl: float = 0.01  # stop an iteration's epochs when the approx. KL passes it; 0: off
-    compile: bool = True  # torch.compile the loss forward and backward (same losses, faster: docs/results.md)
+    compile: Optional[bool] = None  # torch.compile the loss forward and backward: true | false | null (null: when the actor or critic is a GGNN; docs/results.md)
 
 
 @dataclass
@@ -268,9 +270,9 @@ def build(cfg, device: torch.device) -> SimpleNamespace:
     )
     # fused: one kernel for all parameters instead of a loop over them.
     optimizer = torch.optim.Adam(loss_module.parameters(), lr=cfg.optim.lr, eps=1e-5, fused=True)
-    update = GradientStep(loss_module, optimizer, ["loss_objective", "loss_critic", "loss_entropy"],
-                          ["kl_approx", "clip_fraction"], max_grad_norm=cfg.optim.max_grad_norm,
-                          compile=cfg.optim.compile)
+    update = GradientStep(loss_module, optimizer, ["loss_objective", "loss_critic"], ["kl_approx", "clip_fraction"],
+                          optional_keys=["loss_entropy"], max_grad_norm=cfg.optim.max_grad_norm,
+                          compile=compile_update(cfg))
     return SimpleNamespace(
         env=env, eval_env=eval_env, actor=actor, critic=critic, robot=robot(cfg)[2], spec=spec, loss_module=loss_module,
         advantage=GAE(gamma=cfg.loss.gamma, lmbda=cfg.loss.gae_lambda, value_network=critic, average_gae=False),
@@ -278,6 +280,12 @@ def build(cfg, device: torch.device) -> SimpleNamespace:
         buffer=ReplayBuffer(storage=LazyTensorStorage(cfg.collector.frames_per_batch, device=device),
                             sampler=SamplerWithoutReplacement(), batch_size=cfg.optim.minibatch_size),
     )
+
+
+def compile_update(cfg) -> bool:
+    """``optim.compile``, or by default whether a network is a GGNN: compiling paid for the GGNN's
+    update and was not shown to pay for the MLP's (docs/results.md, "Update speed")."""
+    return cfg.optim.compile if cfg.optim.compile is not None else "ggnn" in (cfg.model, cfg.critic)
 
 
 def lr_schedule(cfg, checkpoint, argv) -> tuple[int, float, int]:
@@ -313,13 +321,15 @@ def main(argv=None) -> dict:
     total_frames = cfg.collector.total_frames
     frames = 0 if checkpoint is None else checkpoint["frames"]
     schedule = lr_schedule(cfg, checkpoint, argv)
+    # With one process the run resumes exactly (physics, episodes in progress); with workers the
+    # workers' envs start new episodes (seeded anew) and only the statistics, networks and schedules go on.
+    exact = cfg.collector.workers == 1
+    if checkpoint is not None and not exact:  # before the workers start: their first steps use them
+        env.normalizer.load_state_dict(checkpoint["normalizer"])
     collector = make_collector(
         env, actor, frames_per_batch=cfg.collector.frames_per_batch, total_frames=total_frames - frames,
-        workers=cfg.collector.workers, seed=cfg.seed, spec=run.spec, append=[StepCounter], device=device,
+        workers=cfg.collector.workers, seed=cfg.seed + frames, spec=run.spec, append=[StepCounter], device=device,
     )
-    # With one process the run resumes exactly (physics, episodes in progress); with workers the
-    # workers' envs start new episodes and only the statistics, networks and schedules go on.
-    exact = cfg.collector.workers == 1
     # best: the best evaluated policy so far (frames, return mean and std, its state dicts), as in best.pt
     iteration, curve, train_curve, best = 0, [], [], {}
 
@@ -340,7 +350,7 @@ def main(argv=None) -> dict:
         if exact and checkpoint["env_state"] is not None:
             load_env_state(env, checkpoint["env_state"])
             load_collector_state(collector, checkpoint["collector_state"])
-        else:
+        elif exact:  # a run with workers resumed in one process
             env.normalizer.load_state_dict(checkpoint["normalizer"])
         load_env_state(eval_env, checkpoint["eval_env_state"])
         collector.update_policy_weights_()  # workers hold copies of the policy

@@ -341,6 +341,9 @@ def test_two_collector_workers_train_on_one_set_of_statistics_and_resume(tmp_pat
     summary = r.main([f"resume={tmp_path}", "collector.total_frames=384", "optim.lr=0.0001"])
     assert summary["frames"] == 384
     assert [f for f, _ in scalars(tmp_path, "train/loss_objective")] == [128, 256, 384]
+    # The saved statistics went on (not restarted) and the workers' new 128 frames went into them.
+    resumed = load_checkpoint(tmp_path / "checkpoint.pt")
+    assert resumed["normalizer"]["count"].min() >= checkpoint["normalizer"]["count"].max() + 128
 
 
 def test_bad_worker_counts_are_refused(tmp_path):

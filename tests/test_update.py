@@ -11,7 +11,7 @@ from tensordict import TensorDict
 from torchrl.collectors import Collector
 
 from gnnpolicy.utils import GradientStep, parse_overrides
-LOSS_KEYS = ["loss_objective", "loss_critic", "loss_entropy"]
+LOSS_KEYS = ["loss_objective", "loss_critic"]
 
 
 def recipe():
@@ -33,12 +33,15 @@ def test_gradient_step_sums_the_loss_terms_and_clips():
             return TensorDict({"loss_a": (self.w * td["x"]).sum(), "loss_b": self.w.sum(), "kl": self.w.mean()})
 
     loss = Loss()
-    step = GradientStep(loss, torch.optim.SGD(loss.parameters(), lr=1.0), ["loss_a", "loss_b", "loss_missing"],
-                        ["kl"], max_grad_norm=1.0)
+    step = GradientStep(loss, torch.optim.SGD(loss.parameters(), lr=1.0), ["loss_a", "loss_b"],
+                        ["kl"], optional_keys=["loss_missing"], max_grad_norm=1.0)
     out = step(TensorDict({"x": torch.ones(2)}))
     assert set(out) == {"loss_a", "loss_b", "kl", "grad_norm"}
     assert out["grad_norm"].item() == pytest.approx(8**0.5)  # gradient (2, 2) before the clip
     assert loss.w.detach().tolist() == pytest.approx([10 - 0.5**0.5] * 2)  # clipped to norm 1
+    misspelt = GradientStep(loss, torch.optim.SGD(loss.parameters(), lr=1.0), ["loss_a", "loss_bb"])
+    with pytest.raises(KeyError, match=r"the loss wrote no \['loss_bb'\]; it wrote \['kl', 'loss_a', 'loss_b'\]"):
+        misspelt(TensorDict({"x": torch.ones(2)}))
 
 
 def test_compiled_ppo_step_matches_the_eager_step():
@@ -55,14 +58,15 @@ def test_compiled_ppo_step_matches_the_eager_step():
         run.advantage(data)
     batches = data.reshape(-1).split(64)
     start = copy.deepcopy(run.loss_module.state_dict())
+    initial = {name: p.detach().clone() for name, p in run.loss_module.named_parameters()}
 
     def two_steps(compile):
         run.loss_module.load_state_dict(start)
         optimizer = torch.optim.Adam(run.loss_module.parameters(), lr=1e-3, eps=1e-5)
         step = GradientStep(run.loss_module, optimizer, LOSS_KEYS, ["kl_approx", "clip_fraction"],
-                            max_grad_norm=0.5, compile=compile)
+                            optional_keys=["loss_entropy"], max_grad_norm=0.5, compile=compile)
         outs = [step(batch.clone()) for batch in batches]
-        return outs, [p.detach().clone() for p in run.loss_module.parameters()]
+        return outs, {name: p.detach().clone() for name, p in run.loss_module.named_parameters()}
 
     eager_outs, eager_params = two_steps(False)
     compiled_outs, compiled_params = two_steps(True)
@@ -71,6 +75,8 @@ def test_compiled_ppo_step_matches_the_eager_step():
         assert set(eager) == set(compiled)
         for key in eager:
             torch.testing.assert_close(compiled[key], eager[key], rtol=1e-4, atol=1e-5)
-    for eager, compiled in zip(eager_params, compiled_params):
-        torch.testing.assert_close(compiled, eager, rtol=1e-4, atol=1e-5)
-    assert any(not torch.equal(p, s) for p, s in zip(eager_params, start.values()))  # the steps moved the weights
+    assert eager_params.keys() == compiled_params.keys()
+    for name in eager_params:
+        torch.testing.assert_close(compiled_params[name], eager_params[name], rtol=1e-4, atol=1e-5)
+    moved = [name for name in eager_params if not torch.equal(eager_params[name], initial[name])]
+    assert len(moved) == len(initial)  # every parameter moved

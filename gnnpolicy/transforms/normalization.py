@@ -198,7 +198,12 @@ class GraphObservationNorm(Transform):
         if self._cache is None:
             self._cache = {}
         if key not in self._cache:
-            mean, inv_std = self._np_mean, 1.0 / np.sqrt(self._np_var() + self.eps)
+            if self._lock is not None:  # shared statistics: read a consistent snapshot
+                with self._lock:
+                    mean, var = self._np_mean.copy(), self._np_var()
+            else:
+                mean, var = self._np_mean, self._np_var()
+            inv_std = 1.0 / np.sqrt(var + self.eps)
             if self.mode == "node_type":
                 mean, inv_std = mean[self._group_np], inv_std[self._group_np]
             loc = torch.from_numpy(mean.astype(np.float32))

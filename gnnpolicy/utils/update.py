@@ -14,14 +14,16 @@ class GradientStep:
 
     With ``compile=True`` the loss forward and backward are one ``torch.compile``d function (as
     TorchRL's LeanRL scripts do): the GGNN's many small element-wise kernels are fused, which
-    roughly halves a CPU minibatch of the PPO recipe (``docs/results.md``, "Update speed"). The
-    first call compiles (about a minute on 2 cores); batches of one size do not recompile.
+    made a CPU minibatch of the PPO recipe 1.3x to 1.5x faster (``docs/results.md``, "Update
+    speed"). The first call compiles (24 to 63 s measured on 2 cores); batches of one size do
+    not recompile.
 
     Args:
         loss_module: a TorchRL loss (``ClipPPOLoss``, ...) whose output holds ``loss_keys``.
         optimizer: steps ``loss_module``'s parameters.
-        loss_keys: the loss terms summed into the objective (those missing from the output, such
-            as ``loss_entropy`` without an entropy bonus, are skipped).
+        loss_keys: the loss terms summed into the objective; each must be in the loss's output.
+        optional_keys: terms summed when the output has them (``loss_entropy``, which
+            ``ClipPPOLoss`` writes only with an entropy bonus).
         report_keys: further output entries returned, detached (``kl_approx``, ``clip_fraction``).
         max_grad_norm: the gradient norm clip; ``None`` for none.
         compile: compile the loss forward and backward.
@@ -51,12 +53,14 @@ class GradientStep:
         loss_keys: Sequence[str],
         report_keys: Sequence[str] = (),
         *,
+        optional_keys: Sequence[str] = (),
         max_grad_norm: float | None = None,
         compile: bool = False,
     ):
         self.loss_module = loss_module
         self.optimizer = optimizer
         self.loss_keys = tuple(loss_keys)
+        self.optional_keys = tuple(optional_keys)
         self.report_keys = tuple(report_keys)
         self.max_grad_norm = max_grad_norm
         self.compiled = compile
@@ -64,7 +68,11 @@ class GradientStep:
 
     def _grads(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
         out = self.loss_module(batch)
-        terms = {key: out[key] for key in self.loss_keys if key in out.keys()}
+        missing = [key for key in (*self.loss_keys, *self.report_keys) if key not in out.keys()]
+        if missing:
+            raise KeyError(f"the loss wrote no {missing}; it wrote {sorted(out.keys())}")
+        terms = {key: out[key] for key in self.loss_keys}
+        terms |= {key: out[key] for key in self.optional_keys if key in out.keys()}
         sum(terms.values()).backward()
         return {key: value.detach() for key, value in terms.items()} | {
             key: out[key].detach() for key in self.report_keys}
