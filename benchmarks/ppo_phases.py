@@ -19,9 +19,7 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import argparse  # noqa: E402
-import importlib.util  # noqa: E402
 import statistics  # noqa: E402
-import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -29,17 +27,13 @@ import torch  # noqa: E402
 from torchrl.collectors import Collector  # noqa: E402
 
 from gnnpolicy.nn import DenseGatedGraphConv  # noqa: E402
-from gnnpolicy.utils import parse_overrides  # noqa: E402
+from gnnpolicy.utils import import_recipe, parse_overrides  # noqa: E402
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "ppo_centipede.py"
 
 
 def load_recipe():
-    spec = importlib.util.spec_from_file_location("ppo_centipede", RECIPE)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+    return import_recipe(RECIPE)
 
 
 def main() -> None:

@@ -19,9 +19,7 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import argparse  # noqa: E402
-import importlib.util  # noqa: E402
 import platform  # noqa: E402
-import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -30,6 +28,7 @@ import gymnasium as gym  # noqa: E402
 import torch  # noqa: E402
 
 import gnnpolicy  # noqa: E402, F401
+from gnnpolicy.utils import import_recipe  # noqa: E402
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "ppo_centipede.py"
 
@@ -44,10 +43,7 @@ def sb3_fps(frames: int, **ppo_kwargs) -> float:
 
 
 def recipe_fps(frames: int, *overrides: str) -> float:
-    spec = importlib.util.spec_from_file_location("ppo_centipede", RECIPE)
-    recipe = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = recipe
-    spec.loader.exec_module(recipe)
+    recipe = import_recipe(RECIPE)
     with tempfile.TemporaryDirectory() as run_dir:
         summary = recipe.main([f"collector.total_frames={frames}", "eval.interval=100000000",
                                "eval.max_steps=1", f"logger.dir={run_dir}", *overrides])

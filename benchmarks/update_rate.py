@@ -24,12 +24,10 @@ from __future__ import annotations
 
 import argparse
 import copy
-import importlib.util
 import os
 import platform
 import statistics
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -39,6 +37,7 @@ from torch.utils.flop_counter import flop_registry
 
 import gnnpolicy
 from gnnpolicy.nn import GGNN
+from gnnpolicy.utils import import_recipe
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "ppo_centipede.py"
 
@@ -109,11 +108,7 @@ def bf16_available(device: torch.device) -> bool:
 
 
 def load_recipe():
-    spec = importlib.util.spec_from_file_location("ppo_centipede", RECIPE)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+    return import_recipe(RECIPE)
 
 
 def ppo_minibatch(device: torch.device, compile: bool):

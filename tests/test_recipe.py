@@ -3,7 +3,6 @@
 import re
 
 import csv
-import importlib.util
 import json
 import os
 import signal
@@ -16,18 +15,14 @@ import pytest
 import torch
 
 import gnnpolicy  # noqa: F401 (load_run, load_policy)
-from gnnpolicy.utils import load_checkpoint
+from gnnpolicy.utils import import_recipe, load_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "ppo_centipede.py"
 
 
 def recipe():
-    spec = importlib.util.spec_from_file_location("ppo_centipede", RECIPE)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses resolve their annotations through it
-    spec.loader.exec_module(module)
-    return module
+    return import_recipe(RECIPE)
 
 
 def tiny(run_dir, total=256, *extra):

@@ -1,8 +1,6 @@
 """GradientStep: the compiled PPO step gives the eager step's losses and parameters."""
 
 import copy
-import importlib.util
-import sys
 from pathlib import Path
 
 import pytest
@@ -10,17 +8,12 @@ import torch
 from tensordict import TensorDict
 from torchrl.collectors import Collector
 
-from gnnpolicy.utils import GradientStep, parse_overrides
+from gnnpolicy.utils import GradientStep, import_recipe, parse_overrides
 LOSS_KEYS = ["loss_objective", "loss_critic"]
 
 
 def recipe():
-    path = Path(__file__).resolve().parents[1] / "recipes" / "ppo_centipede.py"
-    spec = importlib.util.spec_from_file_location("ppo_centipede", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+    return import_recipe(Path(__file__).resolve().parents[1] / "recipes" / "ppo_centipede.py")
 
 
 def test_gradient_step_sums_the_loss_terms_and_clips():

@@ -6,12 +6,20 @@ from gnnpolicy.utils.evaluation import evaluate
 from gnnpolicy.utils.logs import drop_scalars_after
 from gnnpolicy.utils.plotting import plot_reward_curves
 from gnnpolicy.utils.update import GradientStep
-from gnnpolicy.utils.setup import LOGGER_PACKAGES, check_logger, new_run_dir, resolve_device, resumed_run_dir
+from gnnpolicy.utils.setup import (
+    LOGGER_PACKAGES,
+    check_logger,
+    import_recipe,
+    new_run_dir,
+    resolve_device,
+    resumed_run_dir,
+)
 
 __all__ = [
     "GradientStep",
     "LOGGER_PACKAGES",
     "check_logger",
+    "import_recipe",
     "new_run_dir",
     "resolve_device",
     "resumed_run_dir",

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import sys
 from pathlib import Path
 
 import torch
@@ -48,3 +49,15 @@ def resumed_run_dir(resume: str | os.PathLike) -> Path:
     """The folder of the run that ``resume`` (a run folder or its checkpoint file) continues."""
     resume = Path(resume)
     return resume if resume.is_dir() else resume.parent
+
+
+def import_recipe(path: str | os.PathLike):
+    """A recipe file (``recipes/ppo_centipede.py``) imported as a module, for benchmarks and tests
+    that build its parts (``recipe.build(cfg, device)``) or run it (``recipe.main([...])``).
+    It is registered under its file name, so its dataclasses resolve their annotations."""
+    path = Path(path)
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
