@@ -90,8 +90,9 @@ def config_help(defaults) -> str:
     docs = field_docs(defaults)
     lines = ["Overrides are key=value (for example env.legs=8). Keys, defaults and meaning:", ""]
     keys = flat_keys(cfg)
-    width = max(len(f"{key}={OmegaConf.select(cfg, key)!r}") for key in keys)
+    # As one would type it: null, not Python's None.
+    shown = {key: "null" if (value := OmegaConf.select(cfg, key)) is None else repr(value) for key in keys}
+    width = max(len(f"{key}={shown[key]}") for key in keys)
     for key in keys:
-        value = OmegaConf.select(cfg, key)
-        lines.append(f"  {f'{key}={value!r}':<{width}}  {docs.get(key, '')}".rstrip())
+        lines.append(f"  {f'{key}={shown[key]}':<{width}}  {docs.get(key, '')}".rstrip())
     return "\n".join(lines)
