@@ -15,7 +15,7 @@ class GradientStep:
     With ``compile=True`` the loss forward and backward are one ``torch.compile``d function (as
     TorchRL's LeanRL scripts do): the GGNN's many small element-wise kernels are fused, which
     made a CPU minibatch of the PPO recipe 1.3x to 1.5x faster (``docs/results.md``, "Update
-    speed"). The first call compiles (24 to 63 s measured on 2 cores); batches of one size do
+    speed"). The first call compiles (about 20 to 63 s on 2 cores); batches of one size do
     not recompile.
 
     Args:
