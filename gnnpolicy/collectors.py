@@ -24,8 +24,8 @@ from gnnpolicy.runs import build_env
 
 class WorkerEnv:
     """A picklable env factory for a collector worker: :func:`~gnnpolicy.runs.build_env` of
-    ``spec`` with ``num_envs`` copies, its normaliser reading and updating ``statistics`` (shared
-    memory tensors of the main process's normaliser), then ``append`` transforms (classes or
+    ``spec`` with ``num_envs`` copies, its normaliser reading and updating ``statistics`` (the
+    memory-mapped tensors of the main process's normaliser, ``share_statistics``), then ``append`` transforms (classes or
     other picklable callables returning a transform). The worker's torch and numpy generators
     are seeded with ``seed`` too (its action sampling)."""
 

@@ -64,6 +64,7 @@ class GradientStep:
         self.report_keys = tuple(report_keys)
         self.max_grad_norm = max_grad_norm
         self.compiled = compile
+        self._params = [p for group in optimizer.param_groups for p in group["params"]]
         self._forward_backward: Callable = torch.compile(self._grads) if compile else self._grads
 
     def _grads(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
@@ -80,8 +81,7 @@ class GradientStep:
     def __call__(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
         self.optimizer.zero_grad(set_to_none=True)
         out = self._forward_backward(batch)
-        params = [p for group in self.optimizer.param_groups for p in group["params"]]
         if self.max_grad_norm is not None:
-            out["grad_norm"] = torch.nn.utils.clip_grad_norm_(params, self.max_grad_norm).detach()
+            out["grad_norm"] = torch.nn.utils.clip_grad_norm_(self._params, self.max_grad_norm).detach()
         self.optimizer.step()
         return out
