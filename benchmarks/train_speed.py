@@ -4,6 +4,7 @@ its MLP policy, on the same Gymnasium Centipede-6, in one run (``pip install -e 
     python benchmarks/train_speed.py                  # 51200 frames (25 iterations) each
     python benchmarks/train_speed.py --frames 20480 --row "model=ggnn optim.epochs=10"
     python benchmarks/train_speed.py --only SB3 --only "model=mlp"
+    python benchmarks/train_speed.py --only "(defaults" --recipe /tmp/ppo_before.py   # another version of the recipe
 
 SB3 runs its defaults (n_steps 2048, batch 64, 10 epochs, one env, MlpPolicy 64-64: NerveNet's
 PPO settings but for the target KL), and once more with the recipe's 4 epochs and target KL. The
@@ -42,8 +43,8 @@ def sb3_fps(frames: int, **ppo_kwargs) -> float:
     return frames / (time.perf_counter() - start)
 
 
-def recipe_fps(frames: int, *overrides: str) -> float:
-    recipe = import_recipe(RECIPE)
+def recipe_fps(frames: int, *overrides: str, path: Path = RECIPE) -> float:
+    recipe = import_recipe(path)
     with tempfile.TemporaryDirectory() as run_dir:
         summary = recipe.main([f"collector.total_frames={frames}", "eval.interval=100000000",
                                "eval.max_steps=1", f"logger.dir={run_dir}", *overrides])
@@ -57,6 +58,8 @@ def main() -> None:
                         help='an extra recipe row, e.g. --row "model=ggnn optim.epochs=10"')
     parser.add_argument("--only", action="append", default=[], metavar="TEXT",
                         help="run only the trainers whose name contains TEXT (repeatable: any of them)")
+    parser.add_argument("--recipe", action="append", default=[], type=Path, metavar="PATH",
+                        help="another version of recipes/ppo_centipede.py: its defaults rows run too, in this run")
     args = parser.parse_args()
     trainers = [
         ("SB3 PPO, MlpPolicy (its defaults: 10 epochs)", lambda: sb3_fps(args.frames)),
@@ -69,6 +72,9 @@ def main() -> None:
         ("gnnpolicy recipe, model=ggnn env.num_envs=16", lambda: recipe_fps(args.frames, "model=ggnn", "env.num_envs=16")),
     ]
     trainers += [(f"gnnpolicy recipe, {row}", lambda row=row: recipe_fps(args.frames, *row.split())) for row in args.row]
+    for path in args.recipe:
+        trainers += [(f"{path}, model={model} (defaults)", lambda path=path, model=model: recipe_fps(
+            args.frames, f"model={model}", path=path)) for model in ("ggnn", "mlp")]
     rows = [(name, run()) for name, run in trainers if not args.only or any(text in name for text in args.only)]
     print(f"\n# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}; "
           f"Centipede-6, {args.frames} frames each")

@@ -47,7 +47,7 @@ class WorkerEnv:
 
 def make_collector(env: GraphEnv, policy, *, frames_per_batch: int, total_frames: int, workers: int = 1,
                    seed: int = 0, spec: dict | None = None, append: Sequence[Callable[[], Transform]] = (),
-                   device: torch.device | str = "cpu"):
+                   device: torch.device | str = "cpu", init_random_frames: int = 0):
     """A TorchRL collector of ``policy`` on ``env``'s robots; batches are ``[num_envs, T]``.
 
     ``workers=1``: TorchRL's ``Collector`` steps ``env`` in this process. ``workers=K``:
@@ -58,10 +58,12 @@ def make_collector(env: GraphEnv, policy, *, frames_per_batch: int, total_frames
     (``GraphObservationNorm.share_statistics``, under ``/dev/shm``) and every worker's
     normaliser updates them under one lock, so evaluation and checkpoints read ``env.normalizer``
     as with one process. Weights reach the workers with TorchRL's own
-    ``collector.update_policy_weights_()``.
+    ``collector.update_policy_weights_()``. ``init_random_frames``: the first frames act with
+    random actions from the action spec (TorchRL's, for off-policy runs).
     """
     common = dict(frames_per_batch=frames_per_batch, total_frames=total_frames, policy_device=device,
                   storing_device=device, env_device="cpu",
+                  init_random_frames=init_random_frames or None,
                   auto_register_policy_transforms=False)  # the GGNN's GRU runs within a step: no recurrent state
     if workers < 1:
         raise ValueError(f"workers must be at least 1, got {workers}")

@@ -36,54 +36,52 @@ from __future__ import annotations
 import os
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch: see gnnpolicy/__init__.py
+os.environ.setdefault("MUJOCO_GL", "egl")  # off-screen rendering (eval.video), before mujoco
 
-import copy  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
-import time  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402
 from typing import Optional  # noqa: E402
 from types import SimpleNamespace  # noqa: E402
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-import tqdm  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacement  # noqa: E402
 from torchrl.envs import StepCounter  # noqa: E402
 from torchrl.objectives import ClipPPOLoss  # noqa: E402
 from torchrl.objectives.value import GAE  # noqa: E402
-from torchrl.record.loggers import get_logger  # noqa: E402
+from torchrl.trainers import Trainer, UpdateWeights  # noqa: E402
 
 from gnnpolicy.collectors import make_collector  # noqa: E402
 from gnnpolicy.envs import CP_DISABLED_LEGS  # noqa: E402
 from gnnpolicy.envs.centipede_xml import check_num_legs  # noqa: E402
 from gnnpolicy.modules import ACTION_DISTRIBUTIONS, MODELS  # noqa: E402
-from gnnpolicy.runs import (  # noqa: E402
-    agent_spec,
-    build_agent,
-    build_env,
-    collector_state,
-    env_state,
-    load_collector_state,
-    load_env_state,
-    to_plain,
+from gnnpolicy.runs import agent_spec, build_agent, build_env, to_plain  # noqa: E402
+from gnnpolicy.runs.finish import final_evaluation, final_video, write_summary  # noqa: E402
+from gnnpolicy.runs.hooks import (  # noqa: E402
+    BestPolicy,
+    Checkpointer,
+    CollectorState,
+    EnvState,
+    EpisodeLog,
+    Evaluation,
+    FrameRate,
+    RNGState,
+    TrainerCounters,
+    stop_reason,
 )
+from gnnpolicy.runs.logger import check_video, make_logger  # noqa: E402
+from gnnpolicy.runs.ppo import LinearDecay, PPOBatch, PPOStepper  # noqa: E402
 from gnnpolicy.transforms import NORM_MODES  # noqa: E402
 from gnnpolicy.utils import (  # noqa: E402
     check_logger,
-    drop_scalars_after,
     GradientStep,
-    evaluate,
     load_checkpoint,
     new_run_dir,
     parse_overrides,
-    plot_reward_curves,
     resolve_device,
     resumed_run_dir,
-    rng_state,
-    save_checkpoint,
-    set_rng_state,
 )
 
 
@@ -129,6 +127,7 @@ class LossConfig:
     clip_epsilon: float = 0.2  # PPO clip range
     critic_coeff: float = 0.5  # weight of the value loss
     entropy_coeff: float = 0.0  # weight of the entropy bonus
+    reward_scale: float = 1.0  # rewards are multiplied by it for the critic and GAE (logged returns stay unscaled)
 
 
 @dataclass
@@ -147,6 +146,7 @@ class EvalConfig:
     interval: int = 100_000  # frames between deterministic evaluations
     max_steps: int = 1000  # steps per evaluation episode
     final_episodes: int = 20  # episodes of the evaluation at the end of the run
+    video: bool = False  # an MP4 of one deterministic episode of the final policy (logs/videos; needs the video extra)
 
 
 @dataclass
@@ -174,9 +174,8 @@ class Config:
     logger: LoggerConfig = field(default_factory=LoggerConfig)
 
 
-RESUME_KEYS = ("config", "agent", "actor", "critic", "optimizer", "normalizer", "rng", "env_state",
-               "eval_env_state", "collector_state", "sampler", "lr_schedule", "frames", "iteration", "curve",
-               "train_curve")
+RESUME_KEYS = ("config", "agent", "actor", "critic", "optimizer", "normalizer", "rng", "env_state", "collector_state",
+               "sampler", "trainer", "evaluation", "episodes", "lr_schedule", "frames")
 
 
 def robot(cfg) -> tuple[str, dict, str]:
@@ -216,6 +215,7 @@ def load_config(argv):
          "collector.frames_per_batch must be a multiple of env.num_envs"),
         (cfg.collector.frames_per_batch % cfg.optim.minibatch_size == 0,
          "collector.frames_per_batch must be a multiple of optim.minibatch_size"),
+        (cfg.loss.reward_scale > 0, f"loss.reward_scale={cfg.loss.reward_scale}: must be positive"),
         (cfg.collector.workers >= 1 and cfg.env.num_envs % cfg.collector.workers == 0,
          f"collector.workers={cfg.collector.workers}: must be at least 1 and divide env.num_envs ({cfg.env.num_envs})"),
     ]
@@ -223,6 +223,8 @@ def load_config(argv):
         if not ok:
             raise ValueError(message)
     check_logger(cfg.logger.backend)
+    if cfg.eval.video:
+        check_video(cfg.logger.backend)
     device = resolve_device(cfg.device)
     _, _, robot_name = robot(cfg)
     if cfg.resume:
@@ -317,10 +319,9 @@ def main(argv=None) -> dict:
 
     # ----------------------------------------------------------- envs, models, loss
     run = build(cfg, device)
-    env, eval_env, actor, optimizer, buffer = run.env, run.eval_env, run.actor, run.optimizer, run.buffer
+    env, actor = run.env, run.actor
     total_frames = cfg.collector.total_frames
     frames = 0 if checkpoint is None else checkpoint["frames"]
-    schedule = lr_schedule(cfg, checkpoint, argv)
     # With one process the run resumes exactly (physics, episodes in progress); with workers the
     # workers' envs start new episodes (seeded anew) and only the statistics, networks and schedules go on.
     exact = cfg.collector.workers == 1
@@ -330,164 +331,82 @@ def main(argv=None) -> dict:
         env, actor, frames_per_batch=cfg.collector.frames_per_batch, total_frames=total_frames - frames,
         workers=cfg.collector.workers, seed=cfg.seed + frames, spec=run.spec, append=[StepCounter], device=device,
     )
-    # best: the best evaluated policy so far (frames, return mean and std, its state dicts), as in best.pt
-    iteration, curve, train_curve, best = 0, [], [], {}
+    logger = make_logger(cfg.logger.backend, run_dir, resumed_at=None if checkpoint is None else frames,
+                         video=cfg.eval.video)
+    prep = PPOBatch(run.advantage, run.buffer, reward_scale=cfg.loss.reward_scale)
+    rate = FrameRate()
+    stepper = PPOStepper(run.update, target_kl=cfg.optim.target_kl, extra=lambda: {
+        "train/explained_variance": prep.explained_variance, "train/action_scale": prep.action_scale,
+        "train/fps": rate.rate()})
+    trainer = Trainer(
+        collector=collector, total_frames=total_frames, frame_skip=1, loss_module=run.loss_module,
+        optim_steps_per_batch=cfg.collector.frames_per_batch // cfg.optim.minibatch_size,
+        num_epochs=cfg.optim.epochs, optimization_stepper=stepper, logger=logger, log_interval=0,
+        auto_log_optim_steps=False,
+    )
 
-    def save_best():
-        save_checkpoint({"config": OmegaConf.to_container(cfg), "agent": agent_spec(env, actor, run.critic),
-                         "actor": best["actor"], "critic": best["critic"], "normalizer": best["normalizer"],
-                         "frames": best["frames"], "eval_return_mean": best["return_mean"],
-                         "eval_return_std": best["return_std"]}, run_dir / "best.pt")
+    # ------------------------------------------------------------ the run's hooks
+    schedule = lr_schedule(cfg, checkpoint, argv)
+    if cfg.optim.anneal_lr:
+        LinearDecay(trainer, run.optimizer, *schedule).register(trainer)
+    prep.register(trainer)  # GAE once per iteration, as in NerveNet and SB3
+    trainer.register_op("process_optim_batch", lambda batch: run.buffer.sample())  # after the stepper's KL gate
+    rate.register(trainer)
+    UpdateWeights(collector, update_weights_interval=1).register(trainer)
+    episodes = EpisodeLog()
+    episodes.register(trainer)
 
-    def remember_best(mean: float, std: float) -> None:
-        best.update(frames=frames, return_mean=mean, return_std=std, actor=copy.deepcopy(actor.state_dict()),
-                    critic=copy.deepcopy(run.critic.state_dict()), normalizer=copy.deepcopy(env.normalizer.state_dict()))
-        save_best()
+    def constants() -> dict:
+        return {"config": OmegaConf.to_container(cfg), "agent": agent_spec(env, actor, run.critic),
+                "lr_schedule": list(schedule), "frames": int(trainer.collected_frames)}
+
+    best = BestPolicy(run_dir / "best.pt", {"actor": actor, "critic": run.critic}, constants)
+    evaluation = Evaluation(run.eval_env, actor, interval=cfg.eval.interval, max_steps=cfg.eval.max_steps,
+                            statistics=env.normalizer.state_dict, best=best, stop_at=total_frames)
+    evaluation.register(trainer)
+    components = {
+        "actor": actor, "critic": run.critic, "optimizer": run.optimizer, "normalizer": env.normalizer,
+        "sampler": run.buffer.sampler, "trainer": TrainerCounters(trainer), "evaluation": evaluation,
+        "episodes": episodes, "rng": RNGState(),
+    }
+    if exact:
+        components |= {"env_state": EnvState(env), "collector_state": CollectorState(collector)}
+    checkpointer = Checkpointer(run_dir / "checkpoint.pt", cfg.logger.checkpoint_interval, components,
+                                lambda: {**constants(), **({} if exact else {"env_state": None, "collector_state": None})})
+    checkpointer.register(trainer)  # after the evaluation: a checkpoint holds the batch's evaluation
     if checkpoint is not None:  # after the collector's first reset: the saved state replaces it
-        actor.load_state_dict(checkpoint["actor"])
-        run.critic.load_state_dict(checkpoint["critic"])
-        optimizer.load_state_dict(checkpoint["optimizer"])
-        if exact and checkpoint["env_state"] is not None:
-            load_env_state(env, checkpoint["env_state"])
-            load_collector_state(collector, checkpoint["collector_state"])
-        elif exact:  # a run with workers resumed in one process
-            env.normalizer.load_state_dict(checkpoint["normalizer"])
-        load_env_state(eval_env, checkpoint["eval_env_state"])
+        checkpointer.restore(checkpoint, optional=("env_state", "collector_state"))
         collector.update_policy_weights_()  # workers hold copies of the policy
-        buffer.sampler.load_state_dict(checkpoint["sampler"])  # it draws the next permutation early
-        set_rng_state(checkpoint["rng"])
-        iteration, curve, train_curve = checkpoint["iteration"], checkpoint["curve"], checkpoint["train_curve"]
-        best = checkpoint.get("best", {})
-        if best:
-            save_best()  # a best.pt written after the checkpoint belongs to the lost part of the run
-        if cfg.logger.backend == "csv":
-            drop_scalars_after(run_dir / "logs", frames)  # rows logged after the checkpoint come again
     run_dir.mkdir(parents=True, exist_ok=True)
-    logger = get_logger(cfg.logger.backend, logger_name=str(run_dir), experiment_name="logs")
-
-    def checkpoint_now():
-        save_checkpoint({
-            "config": OmegaConf.to_container(cfg), "agent": agent_spec(env, actor, run.critic),
-            "actor": actor.state_dict(), "critic": run.critic.state_dict(), "optimizer": optimizer.state_dict(),
-            "normalizer": env.normalizer.state_dict(), "rng": rng_state(), "env_state": env_state(env) if exact else None,
-            "eval_env_state": env_state(eval_env), "collector_state": collector_state(collector) if exact else None,
-            "sampler": buffer.sampler.state_dict(),
-            "lr_schedule": list(schedule), "frames": frames, "iteration": iteration, "curve": curve,
-            "train_curve": train_curve, "best": best,
-        }, run_dir / "checkpoint.pt")
-
-    def run_eval(on=None, policy=None, statistics=None):
-        """Evaluate (by default the current policy, on eval_env); log and return (mean, std)."""
-        on = eval_env if on is None else on
-        on.normalizer.load_state_dict(env.normalizer.state_dict() if statistics is None else statistics)
-        returns = evaluate(on, actor if policy is None else policy, max_steps=cfg.eval.max_steps)
-        return returns.mean().item(), returns.std().item()
-
-    def log_eval(mean: float, std: float) -> None:
-        curve.append((frames, mean, std))
-        logger.log_scalar("eval/return_mean", mean, step=frames)
-        logger.log_scalar("eval/return_std", std, step=frames)
 
     # ------------------------------------------------------------------------ training
-    progress = tqdm.tqdm(total=total_frames, initial=frames, unit="frames", dynamic_ncols=True)
-    start, start_frames = time.perf_counter(), frames
-    next_eval = (frames // cfg.eval.interval + 1) * cfg.eval.interval
-    next_checkpoint = frames + cfg.logger.checkpoint_interval
-    first_losses = None
-    for data in collector:
-        frames_before, frames = frames, frames + data.numel()
-        iteration += 1
-        done = data["next", "done"].squeeze(-1)
-        if done.any():
-            episode_returns = data["next", "episode_reward"][done]
-            train_curve.append((frames, episode_returns.mean().item(), episode_returns.std(correction=0).item()))
-            logger.log_scalar("train/episode_reward", train_curve[-1][1], step=frames)
-            logger.log_scalar("train/episode_length", data["next", "step_count"][done].float().mean().item(), step=frames)
-            # Falls: episodes that ended by termination, not at the time limit.
-            logger.log_scalar("train/falls", data["next", "terminated"].squeeze(-1)[done].float().mean().item(), step=frames)
-
-        if cfg.optim.anneal_lr:
-            schedule_start, schedule_lr, schedule_total = schedule
-            for group in optimizer.param_groups:
-                group["lr"] = schedule_lr * max(0.0, (schedule_total - frames_before) / (schedule_total - schedule_start))
-        with torch.no_grad():
-            run.advantage(data)  # once per iteration, as in NerveNet and SB3
-            target, value = data["value_target"], data["state_value"]
-            explained_variance = (1 - (target - value).var() / target.var()).item()
-            action_scale = data["scale"].mean().item()
-        buffer.extend(data.reshape(-1))
-        epochs_run, stats = 0, []
-        for _ in range(cfg.optim.epochs):
-            epoch_kl = []
-            for batch in buffer:
-                out = run.update(batch)
-                epoch_kl.append(out["kl_approx"])
-                stats.append(torch.stack([out["loss_objective"], out["loss_critic"], out["clip_fraction"],
-                                          out["grad_norm"]]))
-            epochs_run += 1
-            if cfg.optim.target_kl and torch.stack(epoch_kl).mean() > cfg.optim.target_kl:
-                break
-        collector.update_policy_weights_()
-
-        loss_objective, loss_critic, clip_fraction, grad_norm = torch.stack(stats).mean(0).tolist()
-        fps = (frames - start_frames) / (time.perf_counter() - start)
-        for name, value in [("train/loss_objective", loss_objective), ("train/loss_critic", loss_critic),
-                            ("train/clip_fraction", clip_fraction), ("train/grad_norm", grad_norm),
-                            ("train/kl_approx", torch.stack(epoch_kl).mean().item()),
-                            ("train/epochs", epochs_run), ("train/lr", optimizer.param_groups[0]["lr"]),
-                            ("train/explained_variance", explained_variance), ("train/action_scale", action_scale),
-                            ("train/fps", fps)]:
-            logger.log_scalar(name, value, step=frames)
-        if first_losses is None:
-            first_losses = [loss_objective, loss_critic]
-            print(f"first losses: objective {loss_objective:.6f} critic {loss_critic:.6f}", flush=True)
-        if frames >= next_eval and frames < total_frames:  # the run's end has its own, longer evaluation
-            mean, std = run_eval()
-            log_eval(mean, std)
-            if not best or mean > best["return_mean"]:
-                remember_best(mean, std)
-            next_eval += cfg.eval.interval
-        if frames >= next_checkpoint:
-            checkpoint_now()
-            next_checkpoint += cfg.logger.checkpoint_interval
-        progress.update(data.numel())
-        progress.set_postfix(fps=f"{fps:.0f}", ret=f"{train_curve[-1][1]:.1f}" if train_curve else "-",
-                             eval=f"{curve[-1][1]:.1f}" if curve else "-")
-    progress.close()
+    with trainer.stop_on_signal():
+        trainer.train()
+    if stop_reason(trainer):
+        print(f"stopped ({stop_reason(trainer)}) at {trainer.collected_frames} frames; "
+              f"continue with resume={run_dir}", flush=True)
+        return {"frames": trainer.collected_frames, "stopped": stop_reason(trainer)}
 
     # ---------------------------------------------------------------------- final eval
     # The final policy and the best one, on the same eval.final_episodes episodes.
-    final_env = build_env(run.spec, num_envs=cfg.eval.final_episodes, seed=cfg.seed + 20_000)
-    final_env.normalizer.freeze()
-    mean, std = run_eval(final_env)
-    log_eval(mean, std)
-    if best:
-        best_actor = copy.deepcopy(actor)
-        best_actor.load_state_dict(best["actor"])
-        final_env.set_seed(cfg.seed + 20_000)
-        best["return_mean"], best["return_std"] = run_eval(final_env, best_actor, best["normalizer"])
-    if not best or mean >= best["return_mean"]:
-        remember_best(mean, std)
-    else:
-        save_best()
-    final_env.close()
-    checkpoint_now()
-    collector.shutdown()
-    plot_reward_curves({"evaluation (deterministic)": curve, "training episodes": train_curve},
-                       run_dir / "reward_curve.png", title=f"PPO {cfg.model} on {run.robot}", ylabel="return")
-    summary = {
-        "eval_return_mean": curve[-1][1], "eval_return_std": curve[-1][2], "eval_episodes": cfg.eval.final_episodes,
-        "eval_episodes_during_training": cfg.env.eval_envs,
-        "best_eval_return_mean": best["return_mean"], "best_eval_return_std": best["return_std"],
-        "best_eval_frames": best["frames"],
-        "frames": frames, "fps": fps, "model": cfg.model, "critic": cfg.critic, "robot": run.robot,
-        "env": env.env_id, "env_kwargs": agent_spec(env, actor, run.critic)["env_kwargs"], "seed": cfg.seed,
-        "device": str(device), "first_losses": first_losses, "curve": curve, "train_curve": train_curve,
-    }
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    final = final_evaluation(evaluation, best, lambda: build_env(run.spec, num_envs=cfg.eval.final_episodes,
+                                                                 seed=cfg.seed + 20_000),
+                             frames=trainer.collected_frames, seed=cfg.seed + 20_000, logger=logger)
+    checkpointer.save()  # with the final evaluation in its curve
+    video = None
+    if cfg.eval.video:
+        video = final_video(evaluation, lambda: build_env(run.spec, num_envs=1, seed=cfg.seed + 30_000), logger,
+                            frames=trainer.collected_frames)
+    summary = write_summary(run_dir, {
+        **final, "eval_episodes_during_training": cfg.env.eval_envs, "frames": trainer.collected_frames,
+        "fps": rate.rate(), "model": cfg.model, "critic": cfg.critic, "robot": run.robot, "env": env.env_id,
+        "env_kwargs": run.spec["env_kwargs"], "seed": cfg.seed, "device": str(device),
+        "video": None if video is None else str(video),
+        "first_losses": stepper.first_losses,
+    }, curve=evaluation.curve, train_curve=episodes.curve, title=f"PPO {cfg.model} on {run.robot}")
     print(json.dumps({k: v for k, v in summary.items() if k not in ("curve", "train_curve")}), flush=True)
     env.close()
-    eval_env.close()
+    run.eval_env.close()
     return summary
 
 

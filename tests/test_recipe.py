@@ -15,6 +15,7 @@ import pytest
 import torch
 
 import gnnpolicy  # noqa: F401 (load_run, load_policy)
+from gnnpolicy.runs import hooks
 from gnnpolicy.utils import import_recipe, load_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -86,17 +87,19 @@ def test_a_killed_and_resumed_run_logs_what_an_uninterrupted_run_logs(tmp_path):
     class Killed(Exception):
         pass
 
-    save = r.save_checkpoint
+    save = hooks.save_checkpoint
 
     def save_then_die(state, path):
         save(state, path)
         if Path(path).name == "checkpoint.pt" and state["frames"] == 256:
             raise Killed
 
-    r.save_checkpoint = save_then_die
-    with pytest.raises(Killed):
-        r.main(tiny(tmp_path / "killed", 640))
-    r.save_checkpoint = save
+    hooks.save_checkpoint = save_then_die
+    try:
+        with pytest.raises(Killed):
+            r.main(tiny(tmp_path / "killed", 640))
+    finally:
+        hooks.save_checkpoint = save
     r.main([f"resume={tmp_path / 'killed'}"])
     assert load_checkpoint(tmp_path / "killed")["frames"] == 640
     for name in ("train/loss_objective", "train/loss_critic", "train/episode_reward", "train/lr", "eval/return_mean",
@@ -108,7 +111,7 @@ def test_a_checkpoint_holds_what_resuming_needs_and_old_ones_are_refused(tmp_pat
     r = recipe()
     r.main(tiny(tmp_path / "run", 128))
     checkpoint = load_checkpoint(tmp_path / "run")
-    assert set(checkpoint) == {*r.RESUME_KEYS, "best"}  # best: optional (runs before it resume)
+    assert set(checkpoint) == set(r.RESUME_KEYS)
     del checkpoint["env_state"]  # as in a checkpoint of the earlier format
     torch.save(checkpoint, tmp_path / "run" / "checkpoint.pt")
     with pytest.raises(ValueError, match=r"written by an older version of this recipe \(it has no \['env_state'\]\)"):
@@ -137,17 +140,19 @@ def test_the_benchmarks_run_on_a_recipe_run(tmp_path):
 def test_best_policy_final_evaluation_and_diagnostics(tmp_path):
     r = recipe()
     sizes = []
-    evaluate = r.evaluate
+    evaluate = hooks.evaluate
 
     def counting_evaluate(env, policy, **kwargs):
         sizes.append(env.batch_size[0])
         return evaluate(env, policy, **kwargs)
 
-    r.evaluate = counting_evaluate
+    hooks.evaluate = counting_evaluate
     built, build_env = [], r.build_env
     r.build_env = lambda *args, **kwargs: built.append(build_env(*args, **kwargs)) or built[-1]
-    summary = r.main(tiny(tmp_path, 512, "eval.final_episodes=3"))
-    r.evaluate, r.build_env = evaluate, build_env
+    try:
+        summary = r.main(tiny(tmp_path, 512, "eval.final_episodes=3"))
+    finally:
+        hooks.evaluate, r.build_env = evaluate, build_env
     assert sizes == [2, 2, 2, 3, 3], "3 evaluations on env.eval_envs; the final and the best policy on eval.final_episodes"
     assert summary["eval_episodes"] == 3 and summary["eval_episodes_during_training"] == 2
     training = [m for _, m, _ in summary["curve"][:-1]]
@@ -353,3 +358,34 @@ def test_the_recipe_runs_on_whatever_device_exists(tmp_path):
     assert summary["device"].startswith(expected)
     run = gnnpolicy.load_run(tmp_path, device="cpu")  # a run trained on either device loads on the CPU
     assert all(p.device.type == "cpu" for p in run.actor.parameters())
+
+
+def test_resume_refuses_a_checkpoint_that_would_run_code(tmp_path, capfd):
+    import pickle
+
+    class Payload:
+        def __reduce__(self):
+            return (print, ("this ran",))
+
+    with open(tmp_path / "checkpoint.pt", "wb") as f:
+        pickle.dump({"config": Payload()}, f)
+    with pytest.raises(ValueError, match="must not run code"):
+        recipe().main([f"resume={tmp_path}"])
+    assert "this ran" not in capfd.readouterr().out
+
+
+def test_a_checkpoint_is_written_every_interval_from_the_first(tmp_path):
+    saved = []
+    save = hooks.save_checkpoint
+
+    def recording_save(state, path):
+        if Path(path).name == "checkpoint.pt":
+            saved.append(state["frames"])
+        return save(state, path)
+
+    hooks.save_checkpoint = recording_save
+    try:
+        recipe().main(tiny(tmp_path, 512, "logger.checkpoint_interval=256"))
+    finally:
+        hooks.save_checkpoint = save
+    assert saved == [256, 512, 512], "every 256 frames, the last batch, and once more after the final evaluation"

@@ -263,3 +263,24 @@ def test_env_state_round_trip_continues_exactly():
     out_b = b.step(td.clone().set("action", action))
     torch.testing.assert_close(out_a["next", "node_obs"], out_b["next", "node_obs"], rtol=0, atol=0)
     torch.testing.assert_close(out_a["next", "reward"], out_b["next", "reward"], rtol=0, atol=0)
+
+
+# ---------------------------------------------------------------------------- run logs
+def test_a_resumed_runs_tensorboard_logs_drop_the_steps_after_its_checkpoint(tmp_path):
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from gnnpolicy.runs.logger import make_logger
+
+    first = make_logger("tensorboard", tmp_path)
+    for step in (100, 200, 300, 400):
+        first.log_scalar("train/loss", float(step), step=step)
+    first.experiment.flush()
+    resumed = make_logger("tensorboard", tmp_path, resumed_at=200)  # killed after its checkpoint at 200
+    for step in (300, 400):
+        resumed.log_scalar("train/loss", -float(step), step=step)
+    resumed.experiment.flush()
+    events = EventAccumulator(str(tmp_path / "logs"))
+    events.Reload()
+    assert [(e.step, e.value) for e in events.Scalars("train/loss")] == [(100, 100.0), (200, 200.0), (300, -300.0),
+                                                                         (400, -400.0)]

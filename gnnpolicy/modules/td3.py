@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
-from tensordict.nn import TensorDictModule
+from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.modules import ValueOperator
 
@@ -32,7 +32,7 @@ from gnnpolicy.modules.actor_critic import (
 )
 from gnnpolicy.nn.ggnn import ACTIVATIONS, GGNN, mlp
 
-__all__ = ["OUTPUT_STAGES", "BoundedOutput", "td3_noise", "GGNNDeterministicNet", "GGNNQNet", "MLPDeterministicNet",
+__all__ = ["OUTPUT_STAGES", "BoundedOutput", "td3_noise", "td3_exploration", "GGNNDeterministicNet", "GGNNQNet", "MLPDeterministicNet",
            "MLPQNet", "make_td3_actor_critic"]
 
 #: ``"tanh"``: ``mid + half_range * tanh(raw)``, inside the bounds; ``"linear"``: ``raw``, clipped by the env.
@@ -202,7 +202,42 @@ def make_td3_actor_critic(
     actor = TensorDictModule(actor_net, in_keys=list(keys), out_keys=["action"])
     qvalue = ValueOperator(q_net, in_keys=[*keys, "action"], out_keys=["state_action_value"])
     kwargs |= dict(output_stage=output_stage, in_keys=keys)
+    actor.algorithm = qvalue.algorithm = "td3"  # gnnpolicy.runs.agent_spec tells the two kinds of runs apart
     return _record(actor, model, kwargs), _record(qvalue, model, kwargs)
+
+
+def td3_exploration(actor: TensorDictModule, action_spec, sigma: float = 0.1) -> TensorDictSequential:
+    """``actor`` followed by TorchRL's ``AdditiveGaussianModule``: Gaussian noise of standard
+    deviation ``sigma`` times the motors' half range (Fujimoto's ``N(0, 0.1 max_action)``;
+    TorchRL's module takes absolute units), projected back onto the bounds. The noise acts when
+    the exploration type is random (collectors), not in deterministic evaluation.
+
+    Example:
+        >>> from torchrl.data import Bounded
+        >>> from tensordict import TensorDict
+        >>> spec = Bounded(-0.4, 0.4, shape=(3,))
+        >>> actor = TensorDictModule(lambda x: x.new_zeros(x.shape[:-1] + (3,)), in_keys=["node_obs"], out_keys=["action"])
+        >>> policy = td3_exploration(actor, spec)
+        >>> round(policy[-1].sigma.item(), 6)
+        0.04
+    """
+    from torchrl.modules import AdditiveGaussianModule
+
+    half_range = _equal_half_range(action_spec, "the exploration noise")
+    scale = sigma * half_range
+    return TensorDictSequential(actor, AdditiveGaussianModule(action_spec, sigma_init=scale, sigma_end=scale,
+                                                              annealing_num_steps=1, safe=True))
+
+
+def _equal_half_range(action_spec, what: str) -> float:
+    low, high = action_bounds(action_spec)
+    half_range = (high - low) / 2
+    if not torch.allclose(half_range, half_range.flatten()[0]):
+        raise ValueError(
+            f"the motors' ranges differ ({half_range.min().item():g} to {half_range.max().item():g} either side of "
+            f"their middle); {what} takes one scale for all motors: scale the actions to [-1, 1] first"
+        )
+    return half_range.flatten()[0].item()
 
 
 def td3_noise(action_spec, policy_noise: float = 0.2, noise_clip: float = 0.5) -> dict[str, float]:
@@ -219,12 +254,5 @@ def td3_noise(action_spec, policy_noise: float = 0.2, noise_clip: float = 0.5) -
         >>> {key: round(value, 6) for key, value in td3_noise(Bounded(-0.4, 0.4, shape=(17,))).items()}
         {'policy_noise': 0.08, 'noise_clip': 0.2}
     """
-    low, high = action_bounds(action_spec)
-    half_range = (high - low) / 2
-    if not torch.allclose(half_range, half_range.flatten()[0]):
-        raise ValueError(
-            f"the motors' ranges differ ({half_range.min().item():g} to {half_range.max().item():g} either side of "
-            "their middle); TD3Loss takes one policy_noise for all motors: scale the actions to [-1, 1] first"
-        )
-    scale = half_range.flatten()[0].item()
+    scale = _equal_half_range(action_spec, "TD3Loss's policy_noise")
     return {"policy_noise": policy_noise * scale, "noise_clip": noise_clip * scale}

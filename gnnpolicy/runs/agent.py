@@ -3,7 +3,8 @@
 A gnnpolicy checkpoint (written by the recipes with :func:`gnnpolicy.utils.save_checkpoint`) is a
 dict of tensors and plain values:
 
-* ``agent``: what the env and networks were built from (:func:`agent_spec`);
+* ``agent``: what the env and networks were built from (:func:`agent_spec`): a PPO actor and
+  critic (``algorithm: "ppo"``) or a TD3 actor and Q network (``algorithm: "td3"``);
 * ``actor``, ``critic``, ``normalizer``: their state dicts (``normalizer`` is ``{}`` without
   normalisation);
 * ``frames``: environment frames trained on; ``config``: the recipe's config;
@@ -22,6 +23,7 @@ from torch import nn
 from gnnpolicy.envs.robots import Segment
 from gnnpolicy.make import GraphEnv, make_env
 from gnnpolicy.modules.actor_critic import ACTOR_BUILDERS, make_actor_critic
+from gnnpolicy.modules.td3 import make_td3_actor_critic
 from gnnpolicy.transforms import GraphObservationNorm
 from gnnpolicy.utils.checkpoint import load_checkpoint
 
@@ -46,8 +48,13 @@ def agent_spec(env: GraphEnv, actor: nn.Module, critic: nn.Module) -> dict:
     """What :func:`build_agent` needs to build ``env``, ``actor`` and ``critic`` again, as plain
     values (for checkpoints)."""
     (model, actor_kwargs), (critic_kind, critic_kwargs) = actor.build_args, critic.build_args
-    return {**env_spec(env), "model": model, "actor_kwargs": to_plain(actor_kwargs), "critic": critic_kind,
-            "critic_kwargs": to_plain(critic_kwargs)}
+    return {**env_spec(env), "algorithm": _algorithm(actor), "model": model, "actor_kwargs": to_plain(actor_kwargs),
+            "critic": critic_kind, "critic_kwargs": to_plain(critic_kwargs)}
+
+
+def _algorithm(actor: nn.Module) -> str:
+    """``"td3"`` for a deterministic actor of :func:`make_td3_actor_critic`, ``"ppo"`` otherwise."""
+    return getattr(actor, "algorithm", "ppo")
 
 
 def env_spec(env: GraphEnv) -> dict:
@@ -100,6 +107,9 @@ def build_env(spec: dict, *, num_envs: int = 1, seed: int | None = None, device=
 def build_agent(spec: dict, *, num_envs: int = 1, seed: int | None = None, device=None):
     """``(env, actor, critic)`` built from an :func:`agent_spec` (untrained)."""
     env = build_env(spec, num_envs=num_envs, seed=seed, device=device)
+    if spec.get("algorithm", "ppo") == "td3":
+        actor, critic = make_td3_actor_critic(spec["model"], env, **_tuples(spec["actor_kwargs"]))
+        return env, actor, critic
     actor, critic = make_actor_critic(spec["model"], env, spec["critic"], actor_kwargs=_tuples(spec["actor_kwargs"]),
                                       critic_kwargs=_tuples(spec["critic_kwargs"]))
     return env, actor, critic
@@ -181,7 +191,10 @@ def transfer_policy(actor: nn.Module, env: GraphEnv, *, normalizer: GraphObserva
             f"{env.graph.describe()} is another. Only GGNN actors move between robots"
         )
     device = next(actor.parameters()).device
-    new = ACTOR_BUILDERS[model](env, **_tuples(kwargs))
+    if _algorithm(actor) == "td3":
+        new = make_td3_actor_critic(model, env, **_tuples(kwargs))[0]
+    else:
+        new = ACTOR_BUILDERS[model](env, **_tuples(kwargs))
     new.load_state_dict(actor.state_dict())
     if normalizer is None and env.normalizer is not None:
         raise ValueError(

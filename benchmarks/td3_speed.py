@@ -1,0 +1,87 @@
+"""Training speed of the TD3 recipe (GGNN and MLP) beside Stable-Baselines3's TD3 with its MLP
+policy, on the same Gymnasium Centipede-6, in one run (``pip install -e ".[bench]"``).
+
+    python benchmarks/td3_speed.py                     # 5000 frames each, one update per frame
+    python benchmarks/td3_speed.py --frames 2000 --only SB3 --only "model=mlp"
+
+Each trainer starts with 1000 random frames, then updates once per frame at batch 256 (SB3's
+defaults otherwise: MlpPolicy 400-300, one env, ``learning_starts`` set to those 1000 frames;
+the recipe's defaults otherwise: 8 envs, 1024 frames per batch, evaluation off). Frames per
+second count collection and updates over the whole run, random frames included; updates per
+second count the time in the updates alone (SB3's ``train``, the recipe's ``TD3Stepper.step``).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import argparse  # noqa: E402
+import platform  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import gymnasium as gym  # noqa: E402
+import torch  # noqa: E402
+
+import gnnpolicy  # noqa: E402, F401
+from gnnpolicy.utils import import_recipe  # noqa: E402
+
+RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "td3_centipede.py"
+RANDOM_FRAMES = 1000
+
+
+def sb3(frames: int) -> tuple[float, float, int]:
+    from stable_baselines3 import TD3
+
+    model = TD3("MlpPolicy", gym.make("gnnpolicy/Centipede-6-v0"), seed=0, device="cpu", verbose=0,
+                learning_starts=RANDOM_FRAMES)
+    train, seconds = model.train, [0.0]
+
+    def timed_train(*args, **kwargs):
+        start = time.perf_counter()
+        train(*args, **kwargs)
+        seconds[0] += time.perf_counter() - start
+
+    model.train = timed_train
+    start = time.perf_counter()
+    model.learn(total_timesteps=frames)
+    fps = frames / (time.perf_counter() - start)
+    updates = model._n_updates
+    return fps, updates / seconds[0], updates
+
+
+def recipe(frames: int, *overrides: str) -> tuple[float, float, int]:
+    module = import_recipe(RECIPE)
+    with tempfile.TemporaryDirectory() as run_dir:
+        summary = module.main([f"collector.total_frames={frames}", f"collector.init_random_frames={RANDOM_FRAMES}",
+                               "eval.interval=100000000", "eval.max_steps=1", "eval.final_episodes=1",
+                               f"logger.dir={run_dir}", *overrides])
+    return summary["fps"], summary["updates_per_second"], summary["updates"]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--frames", type=int, default=5000)
+    parser.add_argument("--only", action="append", default=[], metavar="TEXT",
+                        help="run only the trainers whose name contains TEXT (repeatable: any of them)")
+    args = parser.parse_args()
+    trainers = [
+        ("SB3 TD3, MlpPolicy (its defaults, learning_starts=1000)", lambda: sb3(args.frames)),
+        ("gnnpolicy recipe, model=ggnn (defaults: 4-step actor, 2-step critics)", lambda: recipe(args.frames, "model=ggnn")),
+        ("gnnpolicy recipe, model=mlp (defaults: 256-256)", lambda: recipe(args.frames, "model=mlp")),
+    ]
+    rows = [(name, *run()) for name, run in trainers if not args.only or any(text in name for text in args.only)]
+    print(f"\n# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
+          f"{torch.get_num_threads()} threads; Centipede-6, {args.frames} frames each ({RANDOM_FRAMES} random), "
+          "1 update per frame, batch 256")
+    print("| trainer | frames/s (whole run) | updates/s (in the updates alone) | updates |")
+    print("|---|---|---|---|")
+    for name, fps, ups, updates in rows:
+        print(f"| {name} | {fps:.1f} | {ups:.1f} | {updates} |")
+
+
+if __name__ == "__main__":
+    main()

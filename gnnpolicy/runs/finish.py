@@ -1,0 +1,80 @@
+"""The end of a run: the final and the best policy evaluated on the same episodes, the figure
+and ``summary.json``."""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+from gnnpolicy.runs.hooks import BestPolicy, Evaluation
+from gnnpolicy.utils.plotting import plot_reward_curves
+
+__all__ = ["final_evaluation", "final_video", "write_summary"]
+
+
+def final_evaluation(evaluation: Evaluation, best: BestPolicy | None, make_env: Callable[[], object], *,
+                     frames: int, seed: int, logger=None) -> dict:
+    """Evaluate the current policy and the best one so far on the same episodes (``make_env()``:
+    one episode per sub-env, seeded ``seed`` for both), record the final point in
+    ``evaluation.curve``, and keep in ``best`` (``best.pt``) whichever scored higher, the final
+    policy on a tie. The final point goes to ``logger`` (a TorchRL logger) as the evaluations
+    during training do. Returns the summary's evaluation entries."""
+    env = make_env()
+    try:
+        if env.normalizer is not None:
+            env.normalizer.freeze()
+        mean, std = evaluation.run(env)
+        for name, value in evaluation.record(frames, mean, std).items():
+            if logger is not None:
+                logger.log_scalar(name, value, step=frames)
+        out = {"eval_return_mean": mean, "eval_return_std": std, "eval_episodes": int(env.batch_size[0])}
+        if best is None:
+            return out
+        if best.best:
+            env.set_seed(seed)
+            best.best["return_mean"], best.best["return_std"] = evaluation.run(
+                env, best.policy(), best.best["normalizer"] or None)
+        if not best.best or mean >= best.return_mean:
+            best.keep(frames, mean, std, evaluation.statistics() if evaluation.statistics else None)
+        else:
+            best.save()
+        return {**out, "best_eval_return_mean": best.best["return_mean"], "best_eval_return_std": best.best["return_std"],
+                "best_eval_frames": best.best["frames"]}
+    finally:
+        env.close()
+
+
+def final_video(evaluation: Evaluation, make_env: Callable[[], object], logger, *, frames: int, width: int = 320,
+                height: int = 240) -> Path | None:
+    """One deterministic episode of ``evaluation.policy`` on ``make_env()`` (one robot, with the
+    training env's statistics, frozen) as a video through TorchRL's ``VideoRecorder`` and
+    ``logger``, at step ``frames`` (:func:`gnnpolicy.runs.video.record_episode`). Returns the
+    file the logger wrote when it is a CSV logger (``<run>/logs/videos/eval_video_<frames>.mp4``)."""
+    from gnnpolicy.runs.video import record_episode
+
+    env = make_env()
+    try:
+        if env.normalizer is not None:
+            env.normalizer.load_state_dict(evaluation.statistics())
+            env.normalizer.freeze()
+        record_episode(env, evaluation.policy, logger, step=frames, max_steps=evaluation.max_steps, width=width,
+                       height=height)
+    finally:
+        env.close()
+    videos = Path(getattr(getattr(logger, "experiment", None), "log_dir", "") or "") / "videos"
+    found = sorted(videos.glob(f"eval_video_{frames}.*")) if videos.is_dir() else []
+    return found[0] if found else None
+
+
+def write_summary(run_dir: str | os.PathLike, summary: dict, *, curve, train_curve, title: str) -> dict:
+    """``summary.json`` (``summary``, the evaluation ``curve`` and the ``train_curve`` of training
+    episodes, each a list of ``(frames, mean, std)``) and ``reward_curve.png`` in ``run_dir``;
+    returns what was written."""
+    run_dir = Path(run_dir)
+    plot_reward_curves({"evaluation (deterministic)": curve, "training episodes": train_curve},
+                       run_dir / "reward_curve.png", title=title, ylabel="return")
+    full = {**summary, "curve": [list(p) for p in curve], "train_curve": [list(p) for p in train_curve]}
+    (run_dir / "summary.json").write_text(json.dumps(full, indent=2))
+    return full

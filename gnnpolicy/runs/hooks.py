@@ -1,0 +1,414 @@
+"""``torchrl.trainers.Trainer`` hooks that every gnnpolicy recipe shares.
+
+* :class:`EpisodeLog` (``pre_steps_log``): the returns, lengths and falls of the episodes that
+  ended in each collected batch.
+* :class:`Evaluation` (``post_steps_log``): a deterministic evaluation every ``interval``
+  frames, with the best policy kept in ``best.pt`` (:class:`BestPolicy`).
+* :class:`Checkpointer` (``post_steps_log``, registered after the evaluation: a checkpoint
+  holds the batch's evaluation too): the run's state in one atomic, weights-only file every
+  ``interval`` frames, and :meth:`Checkpointer.restore` on resume.
+* :class:`ReplayWarmup` (``process_optim_batch``): no updates until a replay buffer holds
+  enough transitions (a resumed off-policy run refills its buffer first).
+
+The state adapters (:class:`TrainerCounters`, :class:`EnvState`, :class:`CollectorState`,
+:class:`RNGState`) give the Trainer's counters, the envs' physics, the collector's episodes in
+progress and the global generators the ``state_dict`` / ``load_state_dict`` pair the
+checkpointer saves.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+import time
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+from torch import nn
+from torchrl.trainers import Trainer, TrainerHookBase
+
+from gnnpolicy.runs.agent import collector_state, env_state, load_collector_state, load_env_state
+from gnnpolicy.utils.checkpoint import rng_state, save_checkpoint, set_rng_state
+from gnnpolicy.utils.evaluation import evaluate
+
+__all__ = [
+    "EpisodeLog",
+    "Evaluation",
+    "BestPolicy",
+    "Checkpointer",
+    "ReplayWarmup",
+    "FrameRate",
+    "TrainerCounters",
+    "EnvState",
+    "CollectorState",
+    "FirstCritic",
+    "RNGState",
+    "stop_reason",
+]
+
+
+class EpisodeLog(TrainerHookBase):
+    """Log the episodes that ended in a collected batch: ``train/episode_reward`` (mean return),
+    ``train/episode_length`` (with TorchRL's ``StepCounter`` on the env) and ``train/falls`` (the
+    share that ended by termination, not at the time limit). Keeps ``curve``, a list of
+    ``(frames, mean, std)``, for the run's figure. Reads ``("next", "episode_reward")``
+    (TorchRL's ``RewardSum``, on every :func:`gnnpolicy.make_env` env)."""
+
+    def __init__(self) -> None:
+        self.curve: list[tuple[int, float, float]] = []
+        self._trainer: Trainer | None = None
+
+    def __call__(self, batch) -> dict | None:
+        done = batch["next", "done"].squeeze(-1)
+        if not done.any():
+            return None
+        returns = batch["next", "episode_reward"][done]
+        self.curve.append((self._trainer.collected_frames, returns.mean().item(), returns.std(correction=0).item()))
+        out = {"train/episode_reward": self.curve[-1][1],
+               "train/falls": batch["next", "terminated"].squeeze(-1)[done].float().mean().item()}
+        if ("next", "step_count") in batch.keys(True):
+            out["train/episode_length"] = batch["next", "step_count"][done].float().mean().item()
+        return out
+
+    def state_dict(self) -> dict:
+        return {"curve": [list(point) for point in self.curve]}
+
+    def load_state_dict(self, state_dict: Mapping) -> None:
+        self.curve = [tuple(point) for point in state_dict["curve"]]
+
+    def register(self, trainer: Trainer, name: str = "episode_log") -> None:
+        self._trainer = trainer
+        trainer.register_op("pre_steps_log", self)
+
+
+class BestPolicy:
+    """The best evaluated policy so far, written to ``path`` (``best.pt``) whenever it improves.
+
+    ``modules``: the networks to keep (their state dicts are copied), e.g. ``{"actor": actor,
+    "critic": qvalue}``; ``constants()``: what else the file holds (config, agent spec), so that
+    :func:`gnnpolicy.load_run(run_dir, checkpoint="best.pt")` rebuilds the policy.
+    """
+
+    def __init__(self, path: str | os.PathLike, modules: Mapping[str, nn.Module], constants: Callable[[], dict]):
+        self.path, self.modules, self.constants = Path(path), dict(modules), constants
+        self.best: dict = {}
+
+    @property
+    def return_mean(self) -> float | None:
+        return self.best.get("return_mean")
+
+    def offer(self, frames: int, mean: float, std: float, normalizer: dict | None = None) -> bool:
+        """Keep the current networks if ``mean`` beats the best so far; ``True`` if it did."""
+        if self.best and mean <= self.best["return_mean"]:
+            return False
+        self.keep(frames, mean, std, normalizer)
+        return True
+
+    def keep(self, frames: int, mean: float, std: float, normalizer: dict | None = None) -> None:
+        self.best = {"frames": frames, "return_mean": mean, "return_std": std, "normalizer": copy.deepcopy(normalizer or {}),
+                     **{name: copy.deepcopy(module.state_dict()) for name, module in self.modules.items()}}
+        self.save()
+
+    def save(self) -> None:
+        best = self.best
+        save_checkpoint({**self.constants(), **{name: best[name] for name in self.modules}, "normalizer": best["normalizer"],
+                         "frames": best["frames"], "eval_return_mean": best["return_mean"],
+                         "eval_return_std": best["return_std"]}, self.path)
+
+    def policy(self, name: str = "actor") -> nn.Module:
+        """A copy of ``modules[name]`` with the best weights."""
+        module = copy.deepcopy(self.modules[name])
+        module.load_state_dict(self.best[name])
+        return module
+
+    def state_dict(self) -> dict:
+        return self.best
+
+    def load_state_dict(self, state_dict: Mapping) -> None:
+        self.best = dict(state_dict)
+        if self.best:
+            self.save()  # a best.pt written after the checkpoint belongs to the lost part of the run
+
+
+class Evaluation(TrainerHookBase):
+    """Every ``interval`` frames, evaluate ``policy`` deterministically on ``env`` (one episode
+    per sub-env, at most ``max_steps`` steps), log ``eval/return_mean`` and ``eval/return_std``,
+    and offer the policy to ``best``. ``statistics()`` gives the training env's normaliser state
+    (copied into ``env``'s frozen normaliser before each evaluation); ``None`` for envs without
+    normalisation. The last evaluation is left to the run's end (``stop_at``: the run's total
+    frames), which evaluates on more episodes. ``curve``: ``(frames, mean, std)``.
+    """
+
+    def __init__(self, env, policy: nn.Module, *, interval: int, max_steps: int = 1000,
+                 statistics: Callable[[], dict] | None = None, best: BestPolicy | None = None,
+                 stop_at: int | None = None) -> None:
+        if interval < 1:
+            raise ValueError(f"the evaluation interval must be at least 1 frame, got {interval}")
+        self.env, self.policy, self.interval, self.max_steps = env, policy, interval, max_steps
+        self.statistics, self.best, self.stop_at = statistics, best, stop_at
+        self.curve: list[tuple[int, float, float]] = []
+        self.next_at = interval
+        self._trainer: Trainer | None = None
+
+    def run(self, env=None, policy: nn.Module | None = None, statistics: dict | None = None) -> tuple[float, float]:
+        """Evaluate (by default ``policy`` on ``env``); ``(mean, std)`` of the returns."""
+        env = self.env if env is None else env
+        if env.normalizer is not None:
+            env.normalizer.load_state_dict(self.statistics() if statistics is None else statistics)
+        returns = evaluate(env, self.policy if policy is None else policy, max_steps=self.max_steps)
+        return returns.mean().item(), returns.std().item()
+
+    def record(self, frames: int, mean: float, std: float) -> dict:
+        self.curve.append((frames, mean, std))
+        return {"eval/return_mean": mean, "eval/return_std": std}
+
+    def __call__(self, batch) -> dict | None:
+        frames = self._trainer.collected_frames
+        if frames < self.next_at or (self.stop_at is not None and frames >= self.stop_at):
+            return None
+        self.next_at = (frames // self.interval + 1) * self.interval
+        mean, std = self.run()
+        if self.best is not None:
+            self.best.offer(frames, mean, std, self.statistics() if self.statistics else None)
+        return {**self.record(frames, mean, std), "log_pbar": True}
+
+    def state_dict(self) -> dict:
+        return {"curve": [list(point) for point in self.curve], "next_at": self.next_at,
+                "best": self.best.state_dict() if self.best is not None else {},
+                "env": env_state(self.env)}
+
+    def load_state_dict(self, state_dict: Mapping) -> None:
+        self.curve = [tuple(point) for point in state_dict["curve"]]
+        self.next_at = state_dict["next_at"]
+        if self.best is not None:
+            self.best.load_state_dict(state_dict["best"])
+        load_env_state(self.env, state_dict["env"])
+
+    def register(self, trainer: Trainer, name: str = "evaluation") -> None:
+        self._trainer = trainer
+        trainer.register_op("post_steps_log", self)
+
+
+class Checkpointer(TrainerHookBase):
+    """Write ``{name: component.state_dict()}`` and ``constants()`` to ``path`` every ``interval``
+    frames (after a batch's updates), after the run's last batch and when the Trainer was asked
+    to stop (``trainer.stop_on_signal()``), atomically and loadable with ``weights_only=True``
+    (:func:`gnnpolicy.utils.save_checkpoint`); a run killed at any moment loses at most
+    ``interval`` frames. :meth:`restore` loads a checkpoint into the same components, ``"rng"``
+    last, so generators drawn from while the run was built do not change the restored state.
+
+    Example:
+        >>> import tempfile, torch
+        >>> from gnnpolicy.utils import load_checkpoint
+        >>> net = torch.nn.Linear(2, 1)
+        >>> with tempfile.TemporaryDirectory() as tmp:
+        ...     saver = Checkpointer(f"{tmp}/checkpoint.pt", 100, {"net": net}, constants=lambda: {"frames": 7})
+        ...     _ = saver.save()
+        ...     sorted(load_checkpoint(tmp))
+        ['frames', 'net']
+    """
+
+    def __init__(self, path: str | os.PathLike, interval: int, components: Mapping[str, Any],
+                 constants: Callable[[], dict] = dict, frames: Callable[[], int] | None = None) -> None:
+        if interval < 1:
+            raise ValueError(f"the checkpoint interval must be at least 1 frame, got {interval}")
+        self.path, self.interval, self.components, self.constants = Path(path), interval, dict(components), constants
+        self.frames = frames
+        self.next_at: int | None = None
+        self._trainer: Trainer | None = None
+
+    def save(self) -> Path:
+        return save_checkpoint({**self.constants(), **{name: c.state_dict() for name, c in self.components.items()}},
+                               self.path)
+
+    def restore(self, checkpoint: Mapping, optional: tuple[str, ...] = ()) -> None:
+        """Load every component from ``checkpoint``; the ``optional`` ones only where it holds
+        them (not ``None``), e.g. the envs' physics of a run that collected with workers."""
+        missing = [name for name in self.components if name not in checkpoint and name not in optional]
+        if missing:
+            raise ValueError(f"the checkpoint has no {missing}: it was not written by this recipe, or by an older version")
+        for name, component in sorted(self.components.items(), key=lambda item: item[0] == "rng"):
+            if checkpoint.get(name) is not None:
+                component.load_state_dict(checkpoint[name])
+
+    def freeze(self) -> None:
+        """Let the components that live in the collector keep their last state (``snapshot()``)
+        once the Trainer's loop has ended: it shuts the collector and its envs down, and the
+        checkpoint written after the final evaluation still holds them."""
+        for component in self.components.values():
+            if hasattr(component, "snapshot"):
+                try:
+                    component.snapshot()
+                except Exception:  # noqa: BLE001 - a loop that failed: its own error is the one to see
+                    pass
+
+    def maybe_save(self) -> None:
+        """Save if the interval has passed, at the run's last batch, or when asked to stop."""
+        frames = self.frames()
+        if self.next_at is None:
+            self.start()
+        # The run's last batch and a stop request are saved too: the Trainer shuts the collector
+        # and its envs down when its loop ends, so this is the last moment their state exists.
+        last = self._trainer is not None and (frames >= self._trainer.total_frames or self._trainer._stop_training)
+        if frames >= self.next_at or last:
+            self.save()
+            self.next_at = (frames // self.interval + 1) * self.interval
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state_dict: Mapping) -> None:
+        pass
+
+    def start(self) -> None:
+        """The first save is one interval after the frames the run starts (or resumes) from."""
+        self.next_at = (self.frames() // self.interval + 1) * self.interval
+
+    def __call__(self, batch=None) -> None:
+        self.maybe_save()
+
+    def register(self, trainer: Trainer, name: str = "checkpointer") -> None:
+        """After the hooks registered before it at ``post_steps_log`` (the evaluation): a run
+        resumed from the checkpoint neither repeats nor skips that batch's evaluation."""
+        self._trainer = trainer
+        if self.frames is None:
+            self.frames = lambda: trainer.collected_frames
+        trainer.register_op("setup", self.start)
+        trainer.register_op("post_steps_log", self)
+        trainer.register_op("shutdown", self.freeze)  # before the Trainer shuts the collector down
+
+
+class ReplayWarmup(TrainerHookBase):
+    """Hold the updates back until ``buffer`` holds ``frames`` transitions. Register it before
+    the replay buffer's sampler: it ends a batch's optimisation loop (``StopIteration``, the
+    Trainer's way) while the buffer is short. A fresh run needs it only with no random frames
+    at the start; a resumed run whose buffer was not saved refills it with the restored policy."""
+
+    def __init__(self, buffer, frames: int) -> None:
+        self.buffer, self.frames = buffer, frames
+
+    def __call__(self, batch):
+        if len(self.buffer) < self.frames:
+            raise StopIteration
+        return None
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state_dict: Mapping) -> None:
+        pass
+
+    def register(self, trainer: Trainer, name: str = "replay_warmup") -> None:
+        trainer.register_op("process_optim_batch", self)
+
+
+class FrameRate(TrainerHookBase):
+    """Frames collected per second since ``trainer.train()`` started (a resumed run counts from
+    its resumption): ``rate()``; registered at ``setup`` to start its clock."""
+
+    def __init__(self) -> None:
+        self._trainer: Trainer | None = None
+        self.start = self.start_frames = None
+
+    def begin(self) -> None:
+        self.start, self.start_frames = time.perf_counter(), self._trainer.collected_frames
+
+    def rate(self) -> float:
+        if self.start is None:
+            return float("nan")
+        return (self._trainer.collected_frames - self.start_frames) / max(time.perf_counter() - self.start, 1e-9)
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state_dict: Mapping) -> None:
+        pass
+
+    def register(self, trainer: Trainer, name: str = "frame_rate") -> None:
+        self._trainer = trainer
+        trainer.register_op("setup", self.begin)
+
+
+# ----------------------------------------------------------------- state adapters
+class TrainerCounters:
+    """The Trainer's frame and step counters and its logging marks."""
+
+    def __init__(self, trainer: Trainer) -> None:
+        self.trainer = trainer
+
+    def state_dict(self) -> dict:
+        t = self.trainer
+        return {"collected_frames": int(t.collected_frames), "optim_count": int(t._optim_count),
+                "last_log": {k: int(v) for k, v in t._last_log.items()}, "last_save": int(t._last_save)}
+
+    def load_state_dict(self, state: Mapping) -> None:
+        t = self.trainer
+        t.collected_frames, t._optim_count = state["collected_frames"], state["optim_count"]
+        t._last_log, t._last_save = dict(state["last_log"]), state["last_save"]
+
+
+class EnvState:
+    """Every copy's physics, step counter and generator and the transforms' state
+    (:func:`gnnpolicy.runs.env_state`). After ``snapshot()`` it gives the state of that moment."""
+
+    def __init__(self, env) -> None:
+        self.env, self._snapshot = env, None
+
+    def snapshot(self) -> None:
+        self._snapshot = env_state(self.env)
+
+    def state_dict(self) -> dict:
+        return self._snapshot if self._snapshot is not None else env_state(self.env)
+
+    def load_state_dict(self, state: Mapping) -> None:
+        load_env_state(self.env, state)
+
+
+class CollectorState:
+    """The tensordict a one-process TorchRL ``Collector`` steps from next (the episodes in progress)."""
+
+    def __init__(self, collector) -> None:
+        self.collector, self._snapshot = collector, None
+
+    def snapshot(self) -> None:
+        self._snapshot = collector_state(self.collector)
+
+    def state_dict(self) -> dict:
+        return self._snapshot if self._snapshot is not None else collector_state(self.collector)
+
+    def load_state_dict(self, state: Mapping) -> None:
+        load_collector_state(self.collector, state)
+
+
+class FirstCritic:
+    """The trained weights of the first Q network of a TorchRL loss with an ensemble of them
+    (``TD3Loss``: ``loss.qvalue_network_params[0]``), as a state dict of ``qvalue``, the module
+    the loss was built from (its own parameters are not the trained ones). Loading is left to the
+    loss's own state dict, which holds every critic."""
+
+    def __init__(self, loss, qvalue: nn.Module) -> None:
+        self.loss, self.qvalue = loss, qvalue
+
+    def state_dict(self) -> dict:
+        with self.loss.qvalue_network_params[0].to_module(self.qvalue):
+            return copy.deepcopy(self.qvalue.state_dict())
+
+    def load_state_dict(self, state: Mapping) -> None:
+        pass
+
+
+class RNGState:
+    """Python's, numpy's and torch's global generators."""
+
+    def state_dict(self) -> dict:
+        return rng_state()
+
+    def load_state_dict(self, state: Mapping) -> None:
+        set_rng_state(state)
+
+
+def stop_reason(trainer: Trainer) -> str | None:
+    """Why ``trainer.train()`` returned early (a signal under ``trainer.stop_on_signal()``), or ``None``."""
+    return trainer._stop_reason if trainer._stop_training else None
+

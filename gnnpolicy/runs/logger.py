@@ -1,0 +1,78 @@
+"""The run's TorchRL logger; a resumed run's logs keep the steps up to its checkpoint only.
+
+A run killed between two checkpoints logged steps that its resumed run logs again. Before the
+resumed run logs anything, CSV files lose their rows after the checkpoint
+(:func:`gnnpolicy.utils.drop_scalars_after`) and TensorBoard drops its events after it
+(``SummaryWriter(purge_step=...)``), so each step appears once in either.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from torchrl.record.loggers import CSVLogger, Logger, get_logger
+from torchrl.record.loggers.tensorboard import TensorboardLogger
+
+from gnnpolicy.utils.logs import drop_scalars_after
+from gnnpolicy.utils.setup import check_logger
+
+__all__ = ["make_logger", "check_video", "PurgingTensorboardLogger"]
+
+
+class PurgingTensorboardLogger(TensorboardLogger):
+    """TorchRL's ``TensorboardLogger`` whose ``SummaryWriter`` purges the events at and after
+    ``purge_step`` (TensorBoard hides them once the writer logs again)."""
+
+    def __init__(self, exp_name: str, log_dir: str, purge_step: int | None = None) -> None:
+        self._purge_step = purge_step
+        super().__init__(exp_name=exp_name, log_dir=log_dir)
+
+    def _create_experiment(self):
+        from torch.utils.tensorboard import SummaryWriter
+
+        return SummaryWriter(log_dir=str(os.path.join(self.log_dir, self.exp_name)), purge_step=self._purge_step)
+
+
+def check_video(backend: str) -> None:
+    """Raise unless ``backend`` can write the video of ``eval.video=true``: CSV writes MP4 files
+    through ``torchcodec`` (the ``video`` extra), which needs FFmpeg's shared libraries."""
+    if backend != "csv":
+        raise ValueError(f"eval.video=true writes MP4 files with logger.backend=csv; logger.backend={backend} "
+                         "does not record videos here")
+    try:
+        from torchcodec.encoders import VideoEncoder  # noqa: F401
+    except ImportError as err:
+        raise ValueError("eval.video=true needs torchcodec (`pip install -e \".[video]\"`) and FFmpeg's libraries "
+                         f"(`apt-get install ffmpeg`): {str(err).splitlines()[0]}") from None
+    except Exception as err:  # torchcodec raises OSError/RuntimeError when FFmpeg is missing
+        raise ValueError("eval.video=true needs FFmpeg's shared libraries for torchcodec (`apt-get install ffmpeg`): "
+                         f"{str(err).splitlines()[0]}") from None
+
+
+def make_logger(backend: str, run_dir: str | os.PathLike, *, resumed_at: int | None = None,
+                video: bool = False) -> Logger:
+    """A TorchRL logger writing under ``<run_dir>/logs``: ``"csv"``, ``"tensorboard"`` or ``"wandb"``.
+
+    ``resumed_at``: the frames of the checkpoint a resumed run goes on from; what was logged
+    after it is dropped (CSV rows) or purged (TensorBoard events). W&B runs are not trimmed.
+    ``video``: CSV videos are MP4 files (:func:`check_video`), else TorchRL's ``.pt`` tensors.
+
+    Example:
+        >>> import tempfile
+        >>> with tempfile.TemporaryDirectory() as tmp:
+        ...     logger = make_logger("csv", tmp)
+        ...     logger.log_scalar("eval/return_mean", 1.5, step=100)
+        ...     sorted(p.name for p in (Path(tmp) / "logs" / "scalars").rglob("*.csv"))
+        ['return_mean.csv']
+    """
+    check_logger(backend)
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if backend == "tensorboard":
+        return PurgingTensorboardLogger("logs", str(run_dir), purge_step=None if resumed_at is None else resumed_at + 1)
+    if backend == "csv":
+        if resumed_at is not None:
+            drop_scalars_after(run_dir / "logs", resumed_at)
+        return CSVLogger("logs", log_dir=str(run_dir), video_format="mp4" if video else "pt")
+    return get_logger(backend, logger_name=str(run_dir), experiment_name="logs")

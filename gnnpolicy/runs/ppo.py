@@ -1,0 +1,126 @@
+"""PPO on ``torchrl.trainers.Trainer``: the batch's advantages, the learning-rate decay, and the
+optimisation stepper with the target-KL stop (which TorchRL's ``PPOTrainer`` lacks).
+
+A PPO iteration on the Trainer: ``batch_process`` (:class:`LinearDecay`, then
+:class:`PPOBatch`: rewards scaled, GAE once per batch, diagnostics, the batch into the
+minibatch buffer), then ``num_epochs`` epochs of ``optim_steps_per_batch`` minibatches through
+:class:`PPOStepper`, which ends the iteration's epochs once an epoch's mean approximate KL
+passed ``target_kl``, and logs the iteration's means.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.trainers import OptimizationStepper, Trainer
+
+from gnnpolicy.utils.update import GradientStep
+
+__all__ = ["PPOBatch", "LinearDecay", "PPOStepper"]
+
+
+class LinearDecay:
+    """The learning rate decays linearly from ``lr`` at ``start`` frames to 0 at ``total``; set
+    before each batch's updates from the frames collected before that batch (``batch_process``,
+    before the Trainer counts the batch)."""
+
+    def __init__(self, trainer: Trainer, optimizer: torch.optim.Optimizer, start: int, lr: float, total: int) -> None:
+        self.trainer, self.optimizer, self.start, self.lr, self.total = trainer, optimizer, start, lr, total
+
+    def __call__(self, batch) -> None:
+        frames_before = self.trainer.collected_frames
+        for group in self.optimizer.param_groups:
+            group["lr"] = self.lr * max(0.0, (self.total - frames_before) / (self.total - self.start))
+
+    def register(self, trainer: Trainer) -> None:
+        trainer.register_op("batch_process", self)
+
+
+class PPOBatch:
+    """Prepare a collected batch for PPO's epochs (``batch_process``): multiply the rewards by
+    ``reward_scale`` (the logged episode returns are kept as they were), compute the advantages
+    and value targets once (``advantage``: TorchRL's ``GAE``), note the critic's explained
+    variance and the mean action scale, and fill ``buffer`` (the minibatch sampler's storage)."""
+
+    def __init__(self, advantage, buffer, reward_scale: float = 1.0) -> None:
+        self.advantage, self.buffer, self.reward_scale = advantage, buffer, reward_scale
+        self.explained_variance = self.action_scale = float("nan")
+
+    @torch.no_grad()
+    def __call__(self, batch: TensorDictBase) -> TensorDictBase:
+        if self.reward_scale != 1.0:
+            batch["next", "reward"] = batch["next", "reward"] * self.reward_scale
+        self.advantage(batch)
+        target, value = batch["value_target"], batch["state_value"]
+        self.explained_variance = (1 - (target - value).var() / target.var()).item()
+        self.action_scale = batch["scale"].mean().item() if "scale" in batch.keys() else float("nan")
+        self.buffer.extend(batch.reshape(-1))
+        return batch
+
+    def register(self, trainer: Trainer) -> None:
+        trainer.register_op("batch_process", self)
+
+
+class PPOStepper(OptimizationStepper):
+    """One :class:`~gnnpolicy.utils.GradientStep` per minibatch (compiled or eager), and
+    the target-KL stop: when an epoch's mean ``kl_approx`` exceeds ``target_kl`` (0: never), the
+    iteration's remaining epochs draw no minibatch. After each iteration it logs the means of
+    ``report`` over the iteration's steps as ``train/<key>``, with ``train/epochs``,
+    ``train/kl_approx`` (the last epoch's mean), ``train/lr`` and ``extra()``'s values.
+
+    ``register(trainer)`` puts its gate first among the ``process_optim_batch`` hooks: register
+    it before the minibatch sampler.
+    """
+
+    def __init__(self, update: GradientStep, *, target_kl: float = 0.0,
+                 report: Sequence[str] = ("loss_objective", "loss_critic", "clip_fraction", "grad_norm"),
+                 extra=None) -> None:
+        self.update, self.target_kl, self.report, self.extra = update, target_kl, tuple(report), extra
+        self.first_losses: list[float] | None = None
+        self._reset()
+
+    def _reset(self) -> None:
+        self.epochs_run, self.stopped, self._epoch_kl, self._stats = 0, False, [], []
+
+    def step(self, trainer, sub_batch: TensorDictBase) -> TensorDictBase:
+        out = self.update(sub_batch)
+        self._epoch_kl.append(out["kl_approx"])
+        self._stats.append(torch.stack([out[key] for key in self.report]))
+        return TensorDict({key: out[key] for key in self.report}, batch_size=[])
+
+    def gate(self, batch):
+        if self.stopped:
+            raise StopIteration  # the Trainer's way to end an epoch's loop
+        return None
+
+    def end_epoch(self) -> None:
+        self.epochs_run += 1
+        self.last_kl = torch.stack(self._epoch_kl).mean().item()
+        self._epoch_kl = []
+        if self.target_kl and self.last_kl > self.target_kl:
+            self.stopped = True
+
+    def log(self, optim_steps: int, average_losses) -> dict:
+        means = torch.stack(self._stats).mean(0).tolist()
+        out = {f"train/{key}": value for key, value in zip(self.report, means)}
+        if self.first_losses is None:
+            self.first_losses = means[:2]
+            print(f"first losses: objective {means[0]:.6f} critic {means[1]:.6f}", flush=True)
+        out |= {"train/kl_approx": self.last_kl, "train/epochs": self.epochs_run,
+                "train/lr": self.update.optimizer.param_groups[0]["lr"], **(self.extra() if self.extra else {})}
+        self._reset()
+        return out
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state_dict: Mapping) -> None:
+        pass
+
+    def register(self, trainer: Trainer, name: str = "optimization_stepper") -> None:
+        super().register(trainer, name)
+        trainer.register_op("process_optim_batch", self.gate)
+        trainer.register_op("post_epoch", self.end_epoch)
+        trainer.register_op("post_optim_complete_log", self.log)

@@ -1,0 +1,194 @@
+"""recipes/td3_centipede.py: end to end on a tiny budget, resume, the truncation targets, refusals."""
+
+import csv
+import pickle
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+import gnnpolicy
+from gnnpolicy.utils import import_recipe, load_checkpoint, parse_overrides
+
+ROOT = Path(__file__).resolve().parents[1]
+RECIPE = ROOT / "recipes" / "td3_centipede.py"
+
+
+def recipe():
+    return import_recipe(RECIPE)
+
+
+def tiny(run_dir, total=512, *extra):
+    return [
+        f"collector.total_frames={total}", "collector.frames_per_batch=128", "collector.init_random_frames=256",
+        "env.num_envs=2", "buffer.batch_size=32", "optim.updates_per_frame=0.0625", "eval.interval=256",
+        "env.eval_envs=2", "eval.max_steps=20", "eval.final_episodes=2", "logger.checkpoint_interval=256",
+        "model=mlp", "mlp.hidden_sizes=[32,32]", f"logger.dir={run_dir}", *extra,
+    ]
+
+
+def scalars(run_dir, name):
+    path = next((Path(run_dir) / "logs" / "scalars").rglob(f"{name}.csv"))
+    with open(path) as f:
+        return [(int(float(r[0])), float(r[1])) for r in csv.reader(f)]
+
+
+def test_td3_recipe_trains_writes_its_outputs_and_resumes(tmp_path):
+    summary = recipe().main(tiny(tmp_path, 512))
+    assert summary["frames"] == 512 and summary["model"] == "mlp" and summary["robot"] == "Centipede-6"
+    # 2 random batches, then 8 updates after each batch of 128 frames from the one that brings the
+    # buffer to 256 transitions on; the actor every second update.
+    assert summary["updates"] == 24 and summary["actor_updates"] == 12
+    for name in ("summary.json", "reward_curve.png", "checkpoint.pt", "best.pt"):
+        assert (tmp_path / name).exists(), name
+    assert [f for f, _ in scalars(tmp_path, "return_mean")] == [256, 512]
+    assert [f for f, _ in scalars(tmp_path, "loss_qvalue")] == [256, 384, 512]
+    assert summary["eval_episodes"] == 2 and "best_eval_return_mean" in summary
+    assert load_checkpoint(tmp_path)["frames"] == 512
+
+    best = gnnpolicy.load_run(tmp_path, checkpoint="best.pt")  # the policy file rebuilds a TD3 actor
+    action = best.actor(best.env.reset())["action"]
+    assert action.shape == (1, 16) and action.abs().max() <= 1
+
+    # Resume: the buffer is refilled (256 frames of the restored policy) before the updates go on.
+    resumed = recipe().main([f"resume={tmp_path}", "collector.total_frames=1024"])
+    assert resumed["frames"] == 1024
+    steps = [f for f, _ in scalars(tmp_path, "loss_qvalue")]
+    assert steps == [256, 384, 512, 768, 896, 1024], "no updates while the buffer refills (at 640)"
+    assert resumed["updates"] == 48
+    eval_steps = [f for f, _ in scalars(tmp_path, "return_mean")]
+    assert eval_steps == sorted(set(eval_steps)) and eval_steps[-1] == 1024
+
+
+def test_td3_recipe_with_ggnn_networks(tmp_path):
+    summary = recipe().main(tiny(tmp_path, 384, "model=ggnn", "ggnn.hidden_size=16", "ggnn.num_steps=1",
+                                 "ggnn.critic_steps=1", "td3.output_stage=linear", "td3.activation=relu"))
+    assert summary["updates"] == 16  # after the batches that end at 256 and 384 frames
+    saved = load_checkpoint(tmp_path)
+    assert saved["agent"]["algorithm"] == "td3" and saved["agent"]["actor_kwargs"]["output_stage"] == "linear"
+    run = gnnpolicy.load_run(tmp_path)
+    tensors = {key: value for key, value in saved["critic"].items() if isinstance(value, torch.Tensor)}
+    assert tensors
+    for key, value in tensors.items():  # the first trained Q network, not the untrained module
+        assert torch.equal(run.critic.state_dict()[key], value)
+        assert torch.equal(value, saved["loss"][f"qvalue_network_params.{key}"][0])
+
+
+def test_time_limit_targets_bootstrap_and_falls_do_not(tmp_path):
+    """A hand-built batch through the recipe's own TD3Loss: two transitions alike but for how
+    they ended. At a truncated step (time limit) the target is r + gamma * Q'(s', a'); at a
+    terminated one (a fall) it is r."""
+    r = recipe()
+    cfg = parse_overrides(r.Config, tiny(tmp_path))
+    run = r.build(cfg, torch.device("cpu"))
+    td = run.env.reset()  # two robots
+    td["action"] = torch.zeros(2, 16)
+    step = run.env.step(td.clone())
+    step["next", "reward"] = torch.full((2, 1), 1.5)
+    step["next", "terminated"] = torch.tensor([[False], [True]])
+    step["next", "truncated"] = torch.tensor([[True], [False]])
+    step["next", "done"] = torch.tensor([[True], [True]])
+    _, metadata = run.loss.value_loss(step)
+    target, next_value = metadata["target_value"], metadata["next_state_value"]
+    gamma = cfg.td3.gamma
+    assert target[1].item() == pytest.approx(1.5)
+    assert target[0].item() == pytest.approx(1.5 + gamma * next_value[0].item(), rel=1e-5)
+    assert abs(next_value[0].item()) > 1e-6, "the test needs a non-zero next value to tell the two apart"
+
+
+def test_a_crafted_checkpoint_is_refused_and_nothing_runs(tmp_path, capfd):
+    class Payload:
+        def __reduce__(self):
+            return (print, ("this ran",))
+
+    with open(tmp_path / "checkpoint.pt", "wb") as f:
+        pickle.dump({"agent": Payload()}, f)
+    with pytest.raises(ValueError, match="must not run code"):
+        recipe().main([f"resume={tmp_path}"])
+    assert "this ran" not in capfd.readouterr().out
+
+
+def test_a_ppo_run_is_not_resumed_by_the_td3_recipe(tmp_path):
+    ppo = import_recipe(ROOT / "recipes" / "ppo_centipede.py")
+    ppo.main(["collector.total_frames=128", "collector.frames_per_batch=128", "env.num_envs=2",
+              "optim.minibatch_size=64", "optim.epochs=1", "eval.interval=128", "env.eval_envs=1",
+              "eval.max_steps=5", "eval.final_episodes=1", "optim.compile=false", f"logger.dir={tmp_path}"])
+    with pytest.raises(ValueError, match="not a training checkpoint of this recipe"):
+        recipe().main([f"resume={tmp_path}", "collector.total_frames=256"])
+
+
+@pytest.mark.parametrize("override,message", [
+    ("td3.output_stage=sigmoid", "td3.output_stage='sigmoid'; allowed: tanh, linear"),
+    ("td3.activation=gelu", "td3.activation='gelu'; allowed"),
+    ("optim.updates_per_frame=0.001", "gives no update per batch"),
+    ("collector.init_random_frames=16", "must be at least buffer.batch_size"),
+    ("model=cnn", "model='cnn'; allowed: ggnn, mlp"),
+])
+def test_bad_overrides_are_clear(tmp_path, override, message):
+    with pytest.raises(ValueError, match=message):
+        recipe().main(tiny(tmp_path / "run", 512, override))
+    assert not (tmp_path / "run").exists()
+
+
+def test_help_lists_every_key_and_exits_0():
+    out = subprocess.run([sys.executable, str(RECIPE), "--help"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    for key in ("td3.output_stage=", "optim.updates_per_frame=", "buffer.prioritized=", "collector.init_random_frames="):
+        assert key in out.stdout
+    lines = [line for line in out.stdout.splitlines() if "=" in line and line.startswith("  ")]
+    assert all(len(line.split(None, 1)) == 2 for line in lines), "every key has a doc line"
+
+
+def test_sigterm_stops_at_a_batch_boundary_with_a_checkpoint_and_the_run_resumes(tmp_path):
+    import os
+    import signal
+    import time
+
+    run = tmp_path / "stopped"
+    args = tiny(run, 100_000, "eval.interval=1000000", "logger.checkpoint_interval=1000000")
+    proc = subprocess.Popen([sys.executable, str(RECIPE), *args], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.DEVNULL, text=True)
+    deadline = time.time() + 240
+    while time.time() < deadline and not (run / "logs" / "scalars" / "loss_qvalue.csv").exists():
+        assert proc.poll() is None, "the recipe exited early"
+        time.sleep(0.2)
+    os.kill(proc.pid, signal.SIGTERM)
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 0 and "stopped (received SIGTERM)" in out
+    saved = load_checkpoint(run)["frames"]
+    assert saved >= 256 and saved % 128 == 0, "the checkpoint is of the last whole batch"
+    resumed = recipe().main([f"resume={run}", f"collector.total_frames={saved + 256}"])
+    assert resumed["frames"] == saved + 256
+
+
+def _cannot_record() -> str | None:
+    """Why this machine cannot write the video (no FFmpeg for torchcodec, no EGL), or None."""
+    try:
+        from torchcodec.encoders import VideoEncoder  # noqa: F401
+    except Exception as err:  # noqa: BLE001 - ImportError, or OSError without FFmpeg's libraries
+        return f"torchcodec cannot write MP4 here: {str(err).splitlines()[0]}"
+    code = ("import os; os.environ.setdefault('MUJOCO_GL', 'egl'); import mujoco; "
+            "m = mujoco.MjModel.from_xml_string('<mujoco/>'); mujoco.Renderer(m, 8, 8).close()")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    return None if out.returncode == 0 else f"no off-screen rendering (MUJOCO_GL=egl): {out.stderr[-300:]}"
+
+
+CANNOT_RECORD = _cannot_record()
+
+
+@pytest.mark.skipif(CANNOT_RECORD is not None, reason=str(CANNOT_RECORD))
+def test_eval_video_writes_an_mp4_of_one_deterministic_episode(tmp_path):
+    from torchcodec.decoders import VideoDecoder
+
+    summary = recipe().main(tiny(tmp_path, 256, "eval.video=true", "eval.max_steps=12"))
+    video = Path(summary["video"])
+    assert video == tmp_path / "logs" / "videos" / "eval_video_256.mp4"
+    decoder = VideoDecoder(str(video))
+    frames = decoder.metadata.num_frames
+    assert 2 <= frames <= 13, "the reset frame and one per step, at most eval.max_steps"
+    first, last = decoder[0], decoder[frames - 1]
+    assert first.shape == (3, 240, 320) and first.float().std() > 5, "a rendered scene, not a blank frame"
+    assert (first.float() - last.float()).abs().mean() > 0.5, "the robot moved"
