@@ -28,7 +28,8 @@ reward_curve.png and summary.json, as the PPO recipe. Resuming (resume=RUN) rest
 networks, target networks, optimisers, the envs' physics and episodes in progress and the
 generators; the replay buffer is not saved (at 1M transitions it would be gigabytes): the resumed
 run refills it with `collector.init_random_frames` frames of the restored policy, with its
-exploration noise, before the updates go on (those frames count towards the run's frames).
+exploration noise, before the updates go on (those frames count towards the run's frames; a run
+resumed inside its random phase finishes that phase with random actions).
 """
 
 from __future__ import annotations
@@ -68,6 +69,7 @@ from gnnpolicy.runs.hooks import (  # noqa: E402
     EpisodeLog,
     Evaluation,
     FirstCritic,
+    ReplayFill,
     ReplayWarmup,
     RNGState,
     TrainerCounters,
@@ -203,6 +205,9 @@ def load_config(argv):
          f"{cfg.collector.frames_per_batch} frames; it must be at least 1 / collector.frames_per_batch"),
         (cfg.buffer.batch_size >= 1 and cfg.buffer.size >= cfg.buffer.batch_size,
          f"buffer.size ({cfg.buffer.size}) must be at least buffer.batch_size ({cfg.buffer.batch_size}) >= 1"),
+        (min(cfg.buffer.size, cfg.collector.total_frames) >= cfg.collector.init_random_frames,
+         f"the replay buffer (buffer.size={cfg.buffer.size}, at most collector.total_frames) must hold "
+         f"collector.init_random_frames ({cfg.collector.init_random_frames}): the updates wait until it holds that many"),
         (cfg.collector.init_random_frames >= cfg.buffer.batch_size,
          f"collector.init_random_frames ({cfg.collector.init_random_frames}) must be at least buffer.batch_size "
          f"({cfg.buffer.batch_size}): the first update samples that many transitions"),
@@ -269,7 +274,7 @@ def build(cfg, device: torch.device) -> SimpleNamespace:
         buffer = TensorDictReplayBuffer(storage=storage, batch_size=cfg.buffer.batch_size)
     return SimpleNamespace(
         env=env, eval_env=eval_env, actor=actor, qvalue=qvalue, robot=robot(cfg)[2], spec=spec, loss=loss,
-        exploration=td3_exploration(actor, action_spec, cfg.td3.exploration_noise), stepper=stepper,
+        exploration=td3_exploration(actor, action_spec, cfg.td3.exploration_noise).to(device), stepper=stepper,
         target_updater=target_updater, buffer=buffer,
     )
 
@@ -287,7 +292,9 @@ def main(argv=None) -> dict:
     frames = 0 if checkpoint is None else checkpoint["frames"]
     collector = make_collector(
         env, run.exploration, frames_per_batch=cfg.collector.frames_per_batch, total_frames=total_frames - frames,
-        seed=cfg.seed + frames, device=device, init_random_frames=0 if checkpoint else cfg.collector.init_random_frames,
+        seed=cfg.seed + frames, device=device,
+        # A run resumed inside its random phase finishes it; after it, the restored policy refills the buffer.
+        init_random_frames=max(0, cfg.collector.init_random_frames - frames),
     )
     logger = make_logger(cfg.logger.backend, run_dir, resumed_at=None if checkpoint is None else frames,
                          video=cfg.eval.video)
@@ -299,9 +306,8 @@ def main(argv=None) -> dict:
 
     # ------------------------------------------------------------ the run's hooks
     ReplayWarmup(run.buffer, cfg.collector.init_random_frames).register(trainer)  # before the sampler
-    replay = ReplayBufferTrainer(run.buffer, flatten_tensordicts=True)
-    trainer.register_op("batch_process", replay.extend)
-    trainer.register_op("process_optim_batch", replay.sample)  # priorities: TD3Stepper updates them
+    ReplayFill(run.buffer).register(trainer)  # not ReplayBufferTrainer.extend: it marks every step truncated
+    trainer.register_op("process_optim_batch", ReplayBufferTrainer(run.buffer).sample)  # TD3Stepper updates priorities
     UpdateWeights(collector, update_weights_interval=1).register(trainer)
     episodes = EpisodeLog()
     episodes.register(trainer)

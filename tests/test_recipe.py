@@ -389,3 +389,12 @@ def test_a_checkpoint_is_written_every_interval_from_the_first(tmp_path):
     finally:
         hooks.save_checkpoint = save
     assert saved == [256, 512, 512], "every 256 frames, the last batch, and once more after the final evaluation"
+
+
+def test_the_target_kl_stop_ends_an_iterations_epochs(tmp_path):
+    recipe().main(tiny(tmp_path, 384, "optim.target_kl=1e-9", "optim.epochs=3"))
+    epochs, kls = [v for _, v in scalars(tmp_path, "train/epochs")], [v for _, v in scalars(tmp_path, "train/kl_approx")]
+    assert 1.0 in epochs, "an epoch's KL above the target ends the iteration after that epoch"
+    assert all(kl > 1e-9 for e, kl in zip(epochs, kls) if e < 3), "it stopped early only past the target"
+    recipe().main(tiny(tmp_path / "off", 256, "optim.target_kl=0", "optim.epochs=3"))
+    assert [v for _, v in scalars(tmp_path / "off", "train/epochs")] == [3.0, 3.0]

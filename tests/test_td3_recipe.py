@@ -98,6 +98,18 @@ def test_time_limit_targets_bootstrap_and_falls_do_not(tmp_path):
     assert target[0].item() == pytest.approx(1.5 + gamma * next_value[0].item(), rel=1e-5)
     assert abs(next_value[0].item()) > 1e-6, "the test needs a non-zero next value to tell the two apart"
 
+    # The replay buffer keeps the flags as they came (TorchRL's ReplayBufferTrainer.extend would
+    # mark every step truncated).
+    from gnnpolicy.runs.hooks import ReplayFill
+
+    batch = run.env.rollout(6, run.actor, break_when_any_done=False)  # [2 robots, 6 steps]
+    batch["next", "truncated"][0, 2] = True
+    flags = batch["next", "truncated"].clone()
+    ReplayFill(run.buffer)(batch)
+    stored = run.buffer.storage[:12]
+    assert torch.equal(stored["next", "truncated"], flags.reshape(12, 1))
+    assert torch.equal(batch["next", "truncated"], flags), "the collector's batch is left as it was"
+
 
 def test_a_crafted_checkpoint_is_refused_and_nothing_runs(tmp_path, capfd):
     class Payload:
@@ -126,6 +138,7 @@ def test_a_ppo_run_is_not_resumed_by_the_td3_recipe(tmp_path):
     ("optim.updates_per_frame=0.001", "gives no update per batch"),
     ("collector.init_random_frames=16", "must be at least buffer.batch_size"),
     ("model=cnn", "model='cnn'; allowed: ggnn, mlp"),
+    ("buffer.size=128", r"must hold collector.init_random_frames \(256\)"),
 ])
 def test_bad_overrides_are_clear(tmp_path, override, message):
     with pytest.raises(ValueError, match=message):
@@ -192,3 +205,37 @@ def test_eval_video_writes_an_mp4_of_one_deterministic_episode(tmp_path):
     first, last = decoder[0], decoder[frames - 1]
     assert first.shape == (3, 240, 320) and first.float().std() > 5, "a rendered scene, not a blank frame"
     assert (first.float() - last.float()).abs().mean() > 0.5, "the robot moved"
+
+
+def test_a_ggnn_run_killed_between_checkpoints_resumes_with_prioritised_replay(tmp_path):
+    from gnnpolicy.runs import hooks
+
+    r = recipe()
+    args = tiny(tmp_path, 768, "model=ggnn", "ggnn.hidden_size=16", "ggnn.num_steps=1", "ggnn.critic_steps=1",
+                "buffer.prioritized=true", "eval.interval=1000000")
+
+    class Killed(Exception):
+        pass
+
+    save = hooks.save_checkpoint
+
+    def save_then_die(state, path):
+        save(state, path)
+        if Path(path).name == "checkpoint.pt" and state["frames"] == 512:
+            raise Killed
+
+    hooks.save_checkpoint = save_then_die
+    try:
+        with pytest.raises(Killed):
+            r.main(args)
+    finally:
+        hooks.save_checkpoint = save
+    weights = load_checkpoint(tmp_path)["actor"]
+    summary = r.main([f"resume={tmp_path}"])
+    assert summary["frames"] == 768
+    # 8 updates after 256, 384, 512 before the kill; after it, 640 refills 128 of 256, 768 updates.
+    assert summary["updates"] == 32
+    steps = [f for f, _ in scalars(tmp_path, "loss_qvalue")]
+    assert steps == [256, 384, 512, 768]
+    assert not all(torch.equal(weights[k], v) for k, v in load_checkpoint(tmp_path)["actor"].items()
+                   if isinstance(v, torch.Tensor)), "the resumed run trained the actor"

@@ -7,7 +7,8 @@
 * :class:`Checkpointer` (``post_steps_log``, registered after the evaluation: a checkpoint
   holds the batch's evaluation too): the run's state in one atomic, weights-only file every
   ``interval`` frames, and :meth:`Checkpointer.restore` on resume.
-* :class:`ReplayWarmup` (``process_optim_batch``): no updates until a replay buffer holds
+* :class:`ReplayFill` (``batch_process``): each batch into a replay buffer, its flags as they
+  came; :class:`ReplayWarmup` (``process_optim_batch``): no updates until a replay buffer holds
   enough transitions (a resumed off-policy run refills its buffer first).
 
 The state adapters (:class:`TrainerCounters`, :class:`EnvState`, :class:`CollectorState`,
@@ -37,6 +38,7 @@ __all__ = [
     "Evaluation",
     "BestPolicy",
     "Checkpointer",
+    "ReplayFill",
     "ReplayWarmup",
     "FrameRate",
     "TrainerCounters",
@@ -277,6 +279,32 @@ class Checkpointer(TrainerHookBase):
         trainer.register_op("setup", self.start)
         trainer.register_op("post_steps_log", self)
         trainer.register_op("shutdown", self.freeze)  # before the Trainer shuts the collector down
+
+
+class ReplayFill(TrainerHookBase):
+    """Put each collected batch, flattened, into a replay buffer (``batch_process``), as it came.
+
+    TorchRL's ``ReplayBufferTrainer.extend`` (``flatten_tensordicts=True``) sets
+    ``batch["next", "truncated"][..., -1] = True`` to mark the batch's ends, but on the
+    collector's ``[num_envs, T, 1]`` flags that index is the trailing singleton: it marks every
+    transition truncated, in the collector's batch too. TD3Loss reads ``terminated`` only, but a
+    buffer whose flags are wrong misleads anything that reads them.
+    """
+
+    def __init__(self, buffer) -> None:
+        self.buffer = buffer
+
+    def __call__(self, batch) -> None:
+        self.buffer.extend(batch.reshape(-1))
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state_dict: Mapping) -> None:
+        pass
+
+    def register(self, trainer: Trainer, name: str = "replay_fill") -> None:
+        trainer.register_op("batch_process", self)
 
 
 class ReplayWarmup(TrainerHookBase):

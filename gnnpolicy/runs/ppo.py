@@ -96,6 +96,8 @@ class PPOStepper(OptimizationStepper):
         return None
 
     def end_epoch(self) -> None:
+        if not self._epoch_kl:  # an epoch the KL stop skipped: the Trainer still ends it
+            return
         self.epochs_run += 1
         self.last_kl = torch.stack(self._epoch_kl).mean().item()
         self._epoch_kl = []
