@@ -54,12 +54,10 @@ from torchrl.objectives import SoftUpdate, TD3Loss  # noqa: E402
 from torchrl.trainers import ReplayBufferTrainer, Trainer, UpdateWeights  # noqa: E402
 
 from gnnpolicy.collectors import make_collector  # noqa: E402
-from gnnpolicy.envs import CP_DISABLED_LEGS  # noqa: E402
-from gnnpolicy.envs.centipede_xml import check_num_legs  # noqa: E402
 from gnnpolicy.modules import MODELS  # noqa: E402
 from gnnpolicy.modules.td3 import OUTPUT_STAGES, make_td3_actor_critic, td3_exploration, td3_noise  # noqa: E402
 from gnnpolicy.nn.ggnn import ACTIVATIONS  # noqa: E402
-from gnnpolicy.runs import agent_spec, build_env, to_plain  # noqa: E402
+from gnnpolicy.runs import agent_spec, build_env, centipede, check_resumable  # noqa: E402
 from gnnpolicy.runs.finish import final_evaluation, final_video, write_summary  # noqa: E402
 from gnnpolicy.runs.hooks import (  # noqa: E402
     BestPolicy,
@@ -174,10 +172,7 @@ class Config:
 
 def robot(cfg) -> tuple[str, dict, str]:
     """The env id, its keyword arguments and the robot's name for ``cfg.env``."""
-    kwargs = {"num_legs": check_num_legs(cfg.env.legs)}
-    if cfg.env.disabled:
-        kwargs["disabled_legs"] = CP_DISABLED_LEGS
-    return "gnnpolicy/Centipede-v0", kwargs, f"{'Cp' if cfg.env.disabled else ''}Centipede-{cfg.env.legs}"
+    return centipede(cfg.env.legs, cfg.env.disabled)
 
 
 def load_config(argv):
@@ -223,15 +218,7 @@ def load_config(argv):
     _, _, robot_name = robot(cfg)
     if cfg.resume:
         run_dir = resumed_run_dir(cfg.resume)
-        now, saved = to_plain(agent(cfg)), checkpoint["agent"]
-        changed = [f"{key}: {saved.get(key)!r}, now {value!r}" for key, value in now.items()
-                   if (value != saved.get(key) if not isinstance(value, dict) else
-                       any(v != (saved.get(key) or {}).get(k) for k, v in value.items()))]
-        if changed:
-            raise ValueError("the run's robot and networks cannot change on resume: " + "; ".join(changed))
-        if checkpoint["frames"] >= cfg.collector.total_frames:
-            raise ValueError(f"the run already has {checkpoint['frames']} frames; pass collector.total_frames=N "
-                             f"with N > {checkpoint['frames']}")
+        check_resumable(checkpoint, agent(cfg), cfg.collector.total_frames)
     else:
         run_dir = new_run_dir(cfg.logger.dir or f"runs/td3_centipede/{cfg.model}-{robot_name}-s{cfg.seed}")
     return cfg, checkpoint, run_dir, device

@@ -398,3 +398,13 @@ def test_the_target_kl_stop_ends_an_iterations_epochs(tmp_path):
     assert all(kl > 1e-9 for e, kl in zip(epochs, kls) if e < 3), "it stopped early only past the target"
     recipe().main(tiny(tmp_path / "off", 256, "optim.target_kl=0", "optim.epochs=3"))
     assert [v for _, v in scalars(tmp_path / "off", "train/epochs")] == [3.0, 3.0]
+
+
+def test_the_reward_scale_scales_the_critics_targets_not_the_policy_objective(tmp_path):
+    one_step = ("optim.minibatch_size=128", "optim.epochs=1")  # the first losses: one minibatch, before any step
+    scaled = recipe().main(tiny(tmp_path / "a", 128, "loss.reward_scale=0.1", *one_step))["first_losses"]
+    plain = recipe().main(tiny(tmp_path / "b", 128, "loss.reward_scale=1.0", *one_step))["first_losses"]
+    # Advantages are normalised: the objective is the same; the critic's squared error is about
+    # 100x smaller (its first predictions are near 0, its targets 10x smaller).
+    assert scaled[0] == pytest.approx(plain[0], rel=1e-3, abs=1e-6)
+    assert scaled[1] == pytest.approx(plain[1] / 100, rel=0.2)

@@ -13,6 +13,8 @@
 
 from gnnpolicy.runs.agent import (
     Run,
+    centipede,
+    check_resumable,
     agent_spec,
     build_agent,
     build_env,
@@ -29,6 +31,8 @@ from gnnpolicy.runs.agent import (
 
 __all__ = [
     "Run",
+    "centipede",
+    "check_resumable",
     "agent_spec",
     "env_spec",
     "build_env",

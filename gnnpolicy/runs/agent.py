@@ -29,6 +29,8 @@ from gnnpolicy.utils.checkpoint import load_checkpoint
 
 __all__ = [
     "Run",
+    "centipede",
+    "check_resumable",
     "agent_spec",
     "env_spec",
     "build_env",
@@ -42,6 +44,33 @@ __all__ = [
     "load_collector_state",
     "to_plain",
 ]
+
+
+def centipede(legs: int, disabled: bool = False) -> tuple[str, dict, str]:
+    """The recipes' robot: ``(env_id, env_kwargs, name)`` of Centipede-``legs``, with NerveNet's
+    two back legs' motors removed when ``disabled`` (CpCentipede)."""
+    from gnnpolicy.envs import CP_DISABLED_LEGS
+    from gnnpolicy.envs.centipede_xml import check_num_legs
+
+    kwargs = {"num_legs": check_num_legs(legs)}
+    if disabled:
+        kwargs["disabled_legs"] = CP_DISABLED_LEGS
+    return "gnnpolicy/Centipede-v0", kwargs, f"{'Cp' if disabled else ''}Centipede-{legs}"
+
+
+def check_resumable(checkpoint: dict, agent_now: dict, total_frames: int) -> None:
+    """Raise unless a run whose checkpoint is ``checkpoint`` can go on with the robot and
+    networks ``agent_now`` (a recipe's agent spec: every key it gives must match the saved one)
+    up to ``total_frames``."""
+    now, saved = to_plain(agent_now), checkpoint["agent"]
+    changed = [f"{key}: {saved.get(key)!r}, now {value!r}" for key, value in now.items()
+               if (value != saved.get(key) if not isinstance(value, dict) else
+                   any(v != (saved.get(key) or {}).get(k) for k, v in value.items()))]
+    if changed:
+        raise ValueError("the run's robot and networks cannot change on resume: " + "; ".join(changed))
+    if checkpoint["frames"] >= total_frames:
+        raise ValueError(f"the run already has {checkpoint['frames']} frames; pass collector.total_frames=N "
+                         f"with N > {checkpoint['frames']}")
 
 
 def agent_spec(env: GraphEnv, actor: nn.Module, critic: nn.Module) -> dict:

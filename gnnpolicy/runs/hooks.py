@@ -376,37 +376,36 @@ class TrainerCounters:
         t._last_log, t._last_save = dict(state["last_log"]), state["last_save"]
 
 
-class EnvState:
-    """Every copy's physics, step counter and generator and the transforms' state
-    (:func:`gnnpolicy.runs.env_state`). After ``snapshot()`` it gives the state of that moment."""
+class _LiveState:
+    """The state of an object the collector owns, read live; after ``snapshot()``, the state of
+    that moment (the Trainer shuts the collector and its envs down when its loop ends)."""
 
-    def __init__(self, env) -> None:
-        self.env, self._snapshot = env, None
+    def __init__(self, target, read, write) -> None:
+        self.target, self._read, self._write, self._snapshot = target, read, write, None
 
     def snapshot(self) -> None:
-        self._snapshot = env_state(self.env)
+        self._snapshot = self._read(self.target)
 
     def state_dict(self) -> dict:
-        return self._snapshot if self._snapshot is not None else env_state(self.env)
+        return self._snapshot if self._snapshot is not None else self._read(self.target)
 
     def load_state_dict(self, state: Mapping) -> None:
-        load_env_state(self.env, state)
+        self._write(self.target, state)
 
 
-class CollectorState:
+class EnvState(_LiveState):
+    """Every copy's physics, step counter and generator and the transforms' state
+    (:func:`gnnpolicy.runs.env_state`)."""
+
+    def __init__(self, env) -> None:
+        super().__init__(env, env_state, load_env_state)
+
+
+class CollectorState(_LiveState):
     """The tensordict a one-process TorchRL ``Collector`` steps from next (the episodes in progress)."""
 
     def __init__(self, collector) -> None:
-        self.collector, self._snapshot = collector, None
-
-    def snapshot(self) -> None:
-        self._snapshot = collector_state(self.collector)
-
-    def state_dict(self) -> dict:
-        return self._snapshot if self._snapshot is not None else collector_state(self.collector)
-
-    def load_state_dict(self, state: Mapping) -> None:
-        load_collector_state(self.collector, state)
+        super().__init__(collector, collector_state, load_collector_state)
 
 
 class FirstCritic:
