@@ -38,7 +38,6 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch: see gnnpolicy/__init__.py
 os.environ.setdefault("MUJOCO_GL", "egl")  # off-screen rendering (eval.video), before mujoco
 
-import json  # noqa: E402
 import sys  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402
 from typing import Optional  # noqa: E402
@@ -56,7 +55,7 @@ from torchrl.trainers import Trainer, UpdateWeights  # noqa: E402
 from gnnpolicy.collectors import make_collector  # noqa: E402
 from gnnpolicy.modules import ACTION_DISTRIBUTIONS, MODELS  # noqa: E402
 from gnnpolicy.runs import agent_spec, build_agent, build_env, centipede, check_resumable  # noqa: E402
-from gnnpolicy.runs.finish import final_evaluation, final_video, write_summary  # noqa: E402
+from gnnpolicy.runs.finish import train_and_finish  # noqa: E402
 from gnnpolicy.runs.hooks import (  # noqa: E402
     BestPolicy,
     Checkpointer,
@@ -67,7 +66,6 @@ from gnnpolicy.runs.hooks import (  # noqa: E402
     FrameRate,
     RNGState,
     TrainerCounters,
-    stop_reason,
 )
 from gnnpolicy.runs.logger import check_video, make_logger  # noqa: E402
 from gnnpolicy.runs.ppo import LinearDecay, PPOBatch, PPOStepper  # noqa: E402
@@ -366,32 +364,15 @@ def main(argv=None) -> dict:
         collector.update_policy_weights_()  # workers hold copies of the policy
     run_dir.mkdir(parents=True, exist_ok=True)
 
-    # ------------------------------------------------------------------------ training
-    with trainer.stop_on_signal():
-        trainer.train()
-    if stop_reason(trainer):
-        print(f"stopped ({stop_reason(trainer)}) at {trainer.collected_frames} frames; "
-              f"continue with resume={run_dir}", flush=True)
-        return {"frames": trainer.collected_frames, "stopped": stop_reason(trainer)}
-
-    # ---------------------------------------------------------------------- final eval
-    # The final policy and the best one, on the same eval.final_episodes episodes.
-    final = final_evaluation(evaluation, best, lambda: build_env(run.spec, num_envs=cfg.eval.final_episodes,
-                                                                 seed=cfg.seed + 20_000),
-                             frames=trainer.collected_frames, seed=cfg.seed + 20_000, logger=logger)
-    checkpointer.save()  # with the final evaluation in its curve
-    video = None
-    if cfg.eval.video:
-        video = final_video(evaluation, lambda: build_env(run.spec, num_envs=1, seed=cfg.seed + 30_000), logger,
-                            frames=trainer.collected_frames)
-    summary = write_summary(run_dir, {
-        **final, "eval_episodes_during_training": cfg.env.eval_envs, "frames": trainer.collected_frames,
-        "fps": rate.rate(), "model": cfg.model, "critic": cfg.critic, "robot": run.robot, "env": env.env_id,
-        "env_kwargs": run.spec["env_kwargs"], "seed": cfg.seed, "device": str(device),
-        "video": None if video is None else str(video),
-        "first_losses": stepper.first_losses,
-    }, curve=evaluation.curve, train_curve=episodes.curve, title=f"PPO {cfg.model} on {run.robot}")
-    print(json.dumps({k: v for k, v in summary.items() if k not in ("curve", "train_curve")}), flush=True)
+    # ------------------------------------------- training, final evaluation, summary
+    summary = train_and_finish(
+        trainer, run_dir=run_dir, spec=run.spec, evaluation=evaluation, episodes=episodes, best=best,
+        checkpointer=checkpointer, logger=logger, rate=rate, seed=cfg.seed, final_episodes=cfg.eval.final_episodes,
+        video=cfg.eval.video, title=f"PPO {cfg.model} on {run.robot}", build_env=build_env,
+        summary=lambda: {"eval_episodes_during_training": cfg.env.eval_envs, "model": cfg.model, "critic": cfg.critic,
+                         "robot": run.robot, "env": env.env_id, "env_kwargs": run.spec["env_kwargs"], "seed": cfg.seed,
+                         "device": str(device), "first_losses": stepper.first_losses},
+    )
     env.close()
     run.eval_env.close()
     return summary

@@ -39,9 +39,7 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch: see gnnpolicy/__init__.py
 os.environ.setdefault("MUJOCO_GL", "egl")  # off-screen rendering (eval.video), before mujoco
 
-import json  # noqa: E402
 import sys  # noqa: E402
-import time  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402
 from types import SimpleNamespace  # noqa: E402
 
@@ -58,7 +56,7 @@ from gnnpolicy.modules import MODELS  # noqa: E402
 from gnnpolicy.modules.td3 import OUTPUT_STAGES, make_td3_actor_critic, td3_exploration, td3_noise  # noqa: E402
 from gnnpolicy.nn.ggnn import ACTIVATIONS  # noqa: E402
 from gnnpolicy.runs import agent_spec, build_env, centipede, check_resumable  # noqa: E402
-from gnnpolicy.runs.finish import final_evaluation, final_video, write_summary  # noqa: E402
+from gnnpolicy.runs.finish import train_and_finish  # noqa: E402
 from gnnpolicy.runs.hooks import (  # noqa: E402
     BestPolicy,
     Checkpointer,
@@ -67,11 +65,11 @@ from gnnpolicy.runs.hooks import (  # noqa: E402
     EpisodeLog,
     Evaluation,
     FirstCritic,
+    FrameRate,
     ReplayFill,
     ReplayWarmup,
     RNGState,
     TrainerCounters,
-    stop_reason,
 )
 from gnnpolicy.runs.logger import check_video, make_logger  # noqa: E402
 from gnnpolicy.runs.td3 import TD3Stepper  # noqa: E402
@@ -314,37 +312,24 @@ def main(argv=None) -> dict:
         "rng": RNGState(),
     }, constants)
     checkpointer.register(trainer)
+    rate = FrameRate()
+    rate.register(trainer)
     if checkpoint is not None:
         checkpointer.restore(checkpoint)
         collector.update_policy_weights_()
 
-    # ------------------------------------------------------------------------ training
-    start = time.perf_counter()
-    with trainer.stop_on_signal():
-        trainer.train()
-    fps = (trainer.collected_frames - frames) / (time.perf_counter() - start)
-    if stop_reason(trainer):
-        print(f"stopped ({stop_reason(trainer)}) at {trainer.collected_frames} frames; "
-              f"continue with resume={run_dir}", flush=True)
-        return {"frames": trainer.collected_frames, "stopped": stop_reason(trainer)}
-
-    # ---------------------------------------------------------------------- final eval
-    final = final_evaluation(evaluation, best, lambda: build_env(run.spec, num_envs=cfg.eval.final_episodes,
-                                                                 seed=cfg.seed + 20_000),
-                             frames=trainer.collected_frames, seed=cfg.seed + 20_000, logger=logger)
-    checkpointer.save()  # with the final evaluation in its curve
-    video = None
-    if cfg.eval.video:
-        video = final_video(evaluation, lambda: build_env(run.spec, num_envs=1, seed=cfg.seed + 30_000), logger,
-                            frames=trainer.collected_frames)
-    summary = write_summary(run_dir, {
-        **final, "eval_episodes_during_training": cfg.env.eval_envs, "frames": trainer.collected_frames, "fps": fps,
-        "updates": run.stepper._update_counter, "actor_updates": run.stepper.actor_updates,
-        "updates_per_second": run.stepper._update_counter / max(run.stepper.seconds, 1e-9), "model": cfg.model,
-        "robot": run.robot, "env": env.env_id, "env_kwargs": run.spec["env_kwargs"], "seed": cfg.seed,
-        "device": str(device), "video": None if video is None else str(video),
-    }, curve=evaluation.curve, train_curve=episodes.curve, title=f"TD3 {cfg.model} on {run.robot}")
-    print(json.dumps({k: v for k, v in summary.items() if k not in ("curve", "train_curve")}), flush=True)
+    # ------------------------------------------- training, final evaluation, summary
+    stepper = run.stepper
+    summary = train_and_finish(
+        trainer, run_dir=run_dir, spec=run.spec, evaluation=evaluation, episodes=episodes, best=best,
+        checkpointer=checkpointer, logger=logger, rate=rate, seed=cfg.seed, final_episodes=cfg.eval.final_episodes,
+        video=cfg.eval.video, title=f"TD3 {cfg.model} on {run.robot}", build_env=build_env,
+        summary=lambda: {"eval_episodes_during_training": cfg.env.eval_envs, "updates": stepper._update_counter,
+                         "actor_updates": stepper.actor_updates,
+                         "updates_per_second": stepper._update_counter / max(stepper.seconds, 1e-9),
+                         "model": cfg.model, "robot": run.robot, "env": env.env_id, "env_kwargs": run.spec["env_kwargs"],
+                         "seed": cfg.seed, "device": str(device)},
+    )
     env.close()
     run.eval_env.close()
     return summary

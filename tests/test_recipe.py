@@ -142,9 +142,14 @@ def test_best_policy_final_evaluation_and_diagnostics(tmp_path):
     sizes = []
     evaluate = hooks.evaluate
 
+    unchanged = []
+
     def counting_evaluate(env, policy, **kwargs):
         sizes.append(env.batch_size[0])
-        return evaluate(env, policy, **kwargs)
+        before = env.normalizer.count.clone()
+        out = evaluate(env, policy, **kwargs)
+        unchanged.append(env.normalizer.frozen and torch.equal(env.normalizer.count, before))
+        return out
 
     hooks.evaluate = counting_evaluate
     built, build_env = [], r.build_env
@@ -163,11 +168,9 @@ def test_best_policy_final_evaluation_and_diagnostics(tmp_path):
     else:
         assert best["frames"] == summary["curve"][training.index(max(training))][0]
         assert summary["best_eval_return_mean"] > summary["eval_return_mean"]
-    # The final evaluation does not change the statistics it evaluates with.
-    final_norm = built[-1].normalizer
-    assert final_norm.frozen
-    counts = [load_checkpoint(tmp_path)["normalizer"]["count"], best["normalizer"]["count"]]
-    assert any(torch.equal(final_norm.count, count) for count in counts)
+    # No evaluation changes the statistics it evaluates with.
+    assert all(unchanged) and len(unchanged) == 5
+    assert built[-1].normalizer.frozen
     with pytest.raises(ValueError, match=r"holds a policy \(best.pt\), not a training state"):
         r.main([f"resume={tmp_path / 'best.pt'}", "collector.total_frames=1024"])
     run = gnnpolicy.load_run(tmp_path, checkpoint="best.pt")

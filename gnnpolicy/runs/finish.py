@@ -5,13 +5,14 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Mapping
 from collections.abc import Callable
 from pathlib import Path
 
 from gnnpolicy.runs.hooks import BestPolicy, Evaluation
 from gnnpolicy.utils.plotting import plot_reward_curves
 
-__all__ = ["final_evaluation", "final_video", "write_summary"]
+__all__ = ["train_and_finish", "final_evaluation", "final_video", "write_summary"]
 
 
 def final_evaluation(evaluation: Evaluation, best: BestPolicy | None, make_env: Callable[[], object], *,
@@ -78,3 +79,33 @@ def write_summary(run_dir: str | os.PathLike, summary: dict, *, curve, train_cur
     full = {**summary, "curve": [list(p) for p in curve], "train_curve": [list(p) for p in train_curve]}
     (run_dir / "summary.json").write_text(json.dumps(full, indent=2))
     return full
+
+
+def train_and_finish(trainer, *, run_dir: str | os.PathLike, spec: dict, evaluation: Evaluation, episodes,
+                     best: BestPolicy, checkpointer, logger, rate, seed: int, final_episodes: int, video: bool,
+                     title: str, summary: Callable[[], Mapping], build_env: Callable) -> dict:
+    """What every recipe does from ``trainer.train()`` on: train until the run's frames or a
+    signal (``trainer.stop_on_signal()``: the checkpointer saves that batch, and the run says how
+    to go on); then the final and the best policy on the same ``final_episodes`` episodes
+    (seeded ``seed + 20_000``), the checkpoint again with that evaluation, the video
+    (``video``: one episode seeded ``seed + 30_000``), ``summary.json`` (what ``summary()``
+    gives after training, with the evaluations, frames, fps and video) and the figure. Returns the summary (or, when stopped,
+    ``{"frames", "stopped"}``)."""
+    from gnnpolicy.runs.hooks import stop_reason
+
+    with trainer.stop_on_signal():
+        trainer.train()
+    frames = int(trainer.collected_frames)
+    if stop_reason(trainer):
+        print(f"stopped ({stop_reason(trainer)}) at {frames} frames; continue with resume={run_dir}", flush=True)
+        return {"frames": frames, "stopped": stop_reason(trainer)}
+    final = final_evaluation(evaluation, best, lambda: build_env(spec, num_envs=final_episodes, seed=seed + 20_000),
+                             frames=frames, seed=seed + 20_000, logger=logger)
+    checkpointer.save()  # with the final evaluation in its curve
+    path = final_video(evaluation, lambda: build_env(spec, num_envs=1, seed=seed + 30_000), logger,
+                       frames=frames) if video else None
+    out = write_summary(run_dir, {**final, **summary(), "frames": frames, "fps": rate.rate(),
+                                  "video": None if path is None else str(path)},
+                        curve=evaluation.curve, train_curve=episodes.curve, title=title)
+    print(json.dumps({k: v for k, v in out.items() if k not in ("curve", "train_curve")}), flush=True)
+    return out
