@@ -1,12 +1,13 @@
 """Training speed of the TD3 recipe (GGNN and MLP) beside Stable-Baselines3's TD3 with its MLP
 policy, on the same Gymnasium Centipede-6, in one run (``pip install -e ".[bench]"``).
 
-    python benchmarks/td3_speed.py                     # 5000 frames each, one update per frame
-    python benchmarks/td3_speed.py --frames 2000 --only SB3 --only "model=mlp"
+    python benchmarks/td3_speed.py                     # 2048 frames each, 1024 of them random
+    python benchmarks/td3_speed.py --frames 4096 --only SB3 --only "model=mlp"
 
-Each trainer starts with 1000 random frames, then updates once per frame at batch 256 (SB3's
-defaults otherwise: MlpPolicy 400-300, one env, ``learning_starts`` set to those 1000 frames;
-the recipe's defaults otherwise: 8 envs, 1024 frames per batch, evaluation off). Frames per
+Each trainer starts with 1024 random frames, then updates once per frame at batch 256 (SB3's
+defaults otherwise: MlpPolicy 400-300, one env, ``learning_starts`` set to those 1024 frames;
+the recipe's defaults otherwise, 8 envs, but 256 frames per batch so that a short run has
+several rounds of updates, and evaluation off). Frames per
 second count collection and updates over the whole run, random frames included; updates per
 second count the time in the updates alone (SB3's ``train``, the recipe's ``TD3Stepper.step``).
 """
@@ -30,7 +31,7 @@ import gnnpolicy  # noqa: E402, F401
 from gnnpolicy.utils import import_recipe  # noqa: E402
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "td3_centipede.py"
-RANDOM_FRAMES = 1000
+RANDOM_FRAMES = 1024
 
 
 def sb3(frames: int) -> tuple[float, float, int]:
@@ -57,6 +58,7 @@ def recipe(frames: int, *overrides: str) -> tuple[float, float, int]:
     module = import_recipe(RECIPE)
     with tempfile.TemporaryDirectory() as run_dir:
         summary = module.main([f"collector.total_frames={frames}", f"collector.init_random_frames={RANDOM_FRAMES}",
+                               "collector.frames_per_batch=256",
                                "eval.interval=100000000", "eval.max_steps=1", "eval.final_episodes=1",
                                f"logger.dir={run_dir}", *overrides])
     return summary["fps"], summary["updates_per_second"], summary["updates"]
@@ -64,7 +66,7 @@ def recipe(frames: int, *overrides: str) -> tuple[float, float, int]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--frames", type=int, default=5000)
+    parser.add_argument("--frames", type=int, default=2048)
     parser.add_argument("--only", action="append", default=[], metavar="TEXT",
                         help="run only the trainers whose name contains TEXT (repeatable: any of them)")
     args = parser.parse_args()

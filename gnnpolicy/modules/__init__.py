@@ -27,6 +27,7 @@ from gnnpolicy.modules.td3 import (
     MLPDeterministicNet,
     MLPQNet,
     make_td3_actor_critic,
+    td3_exploration,
     td3_noise,
 )
 
@@ -54,5 +55,6 @@ __all__ = [
     "MLPDeterministicNet",
     "MLPQNet",
     "make_td3_actor_critic",
+    "td3_exploration",
     "td3_noise",
 ]
