@@ -5,11 +5,12 @@ import json, sys
 import torch
 torch.set_num_threads(1)
 import gnnpolicy
+from gnnpolicy.utils import load_checkpoint
 from gnnpolicy.modules import make_actor_critic
 from gnnpolicy.utils import evaluate
 
 run = sys.argv[1]
-ck = torch.load(f"{run}/checkpoint.pt", weights_only=False)
+ck = load_checkpoint(run)  # weights only: a checkpoint never runs code
 cfg = ck["config"]; seed = cfg["seed"]
 env = gnnpolicy.make_env("gnnpolicy/Centipede-v0", 20, normalize=cfg["env"]["normalize"], seed=seed + 20000, num_legs=6, num_threads=1)
 env.normalizer.load_state_dict(ck["normalizer"]); env.normalizer.freeze()
