@@ -71,7 +71,7 @@ def main() -> None:
                         help="run only the trainers whose name contains TEXT (repeatable: any of them)")
     args = parser.parse_args()
     trainers = [
-        ("SB3 TD3, MlpPolicy (its defaults, learning_starts=1000)", lambda: sb3(args.frames)),
+        (f"SB3 TD3, MlpPolicy (its defaults, learning_starts={RANDOM_FRAMES})", lambda: sb3(args.frames)),
         ("gnnpolicy recipe, model=ggnn (defaults: 4-step actor, 2-step critics)", lambda: recipe(args.frames, "model=ggnn")),
         ("gnnpolicy recipe, model=mlp (defaults: 256-256)", lambda: recipe(args.frames, "model=mlp")),
     ]
