@@ -8,7 +8,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from tensordict import TensorDict
 
 import gnnpolicy
 from gnnpolicy.utils import import_recipe, load_checkpoint, parse_overrides
