@@ -54,7 +54,17 @@ from torchrl.trainers import Trainer, UpdateWeights  # noqa: E402
 
 from gnnpolicy.collectors import make_collector  # noqa: E402
 from gnnpolicy.modules import ACTION_DISTRIBUTIONS, MODELS  # noqa: E402
-from gnnpolicy.runs import agent_spec, build_agent, build_env, centipede, check_resumable  # noqa: E402
+from gnnpolicy.runs import (  # noqa: E402
+    CRITIC_RULES,
+    agent_spec,
+    build_agent,
+    build_env,
+    centipede,
+    check_resumable,
+    load_run,
+    transfer_critic,
+    transfer_policy,
+)
 from gnnpolicy.runs.finish import train_and_finish  # noqa: E402
 from gnnpolicy.runs.hooks import (  # noqa: E402
     BestPolicy,
@@ -87,7 +97,7 @@ class EnvConfig:
     legs: int = 6  # number of legs, any integer >= 4
     disabled: bool = False  # CpCentipede: the two back legs' motors removed
     num_envs: int = 32  # robots stepped together; 64 steps each per batch (docs/results.md)
-    normalize: str = "element"  # observation normalisation: element | node_type
+    normalize: str = "element"  # observation normalisation: element | node_type | none
     eval_envs: int = 5  # episodes of each evaluation during training (one deterministic episode per env)
 
 
@@ -159,6 +169,8 @@ class Config:
     seed: int = 0  # seeds torch, numpy and the envs
     device: str = "auto"  # where the networks run: auto (cuda when present) | cpu | cuda
     resume: str = ""  # a run folder (or checkpoint file) to continue
+    init: str = ""  # start from a trained PPO run (folder: its checkpoint.pt; or a file, e.g. best.pt), moved to env's robot: transfer fine-tuning
+    init_critic: str = "mlpaa"  # with init, an MLP critic for another robot: mlpaa (NerveNet's rule) | fresh (untrained)
     env: EnvConfig = field(default_factory=EnvConfig)
     ggnn: GGNNConfig = field(default_factory=GGNNConfig)
     mlp: MLPConfig = field(default_factory=MLPConfig)
@@ -195,11 +207,15 @@ def load_config(argv):
                              "and cannot be resumed; start a new run")
         # The run goes on with its own config; overrides given now (e.g. more frames) win.
         cfg = OmegaConf.merge(parse_overrides(Config, []), checkpoint["config"], OmegaConf.from_dotlist(list(argv)))
+    elif cfg.init:
+        cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(source_networks(load_checkpoint(cfg.init), argv, cfg.init)))
     for key in ("model", "critic"):
         if cfg[key] not in MODELS:
             raise ValueError(f"{key}={cfg[key]!r} is not a model; allowed: {', '.join(MODELS)}")
     checks = [
-        (cfg.env.normalize in NORM_MODES, f"env.normalize={cfg.env.normalize!r}; allowed: {', '.join(NORM_MODES)}"),
+        (cfg.env.normalize in (*NORM_MODES, "none"),
+         f"env.normalize={cfg.env.normalize!r}; allowed: {', '.join(NORM_MODES)}, none"),
+        (cfg.init_critic in CRITIC_RULES, f"init_critic={cfg.init_critic!r}; allowed: {', '.join(CRITIC_RULES)}"),
         (cfg.policy.distribution in ACTION_DISTRIBUTIONS,
          f"policy.distribution={cfg.policy.distribution!r}; allowed: {', '.join(ACTION_DISTRIBUTIONS)}"),
         (min(cfg.env.num_envs, cfg.env.eval_envs, cfg.eval.final_episodes) >= 1,
@@ -235,11 +251,36 @@ def agent(cfg) -> dict:
     ggnn = {"hidden_size": cfg.ggnn.hidden_size}
     mlp = {"hidden_sizes": list(cfg.mlp.hidden_sizes)}
     return {
-        "env_id": env_id, "env_kwargs": env_kwargs, "normalize": cfg.env.normalize, "model": cfg.model,
+        "env_id": env_id, "env_kwargs": env_kwargs, "normalize": None if cfg.env.normalize == "none" else cfg.env.normalize,
+        "model": cfg.model,
         "actor_kwargs": {**policy, **ggnn, "num_steps": cfg.ggnn.num_steps} if cfg.model == "ggnn" else {**policy, **mlp},
         "critic": cfg.critic,
         "critic_kwargs": {**ggnn, "num_steps": cfg.ggnn.critic_steps} if cfg.critic == "ggnn" else mlp,
     }
+
+
+def source_networks(source: dict, argv, path: str) -> list[str]:
+    """The keys of ``init``'s networks and normalisation (``key=value``): a fine-tuned run keeps
+    them; a key given now that differs raises, naming both values."""
+    spec = source.get("agent")
+    if spec is None or spec.get("algorithm", "ppo") != "ppo":
+        raise ValueError(f"init={path} is not a PPO run of this recipe (its checkpoint holds "
+                         f"{'no agent' if spec is None else spec.get('algorithm') + ' networks'}); PPO fine-tunes PPO runs")
+    actor, critic = spec["actor_kwargs"], spec["critic_kwargs"]
+    keys = {"model": spec["model"], "critic": spec["critic"], "env.normalize": spec["normalize"] or "none",
+            "policy.distribution": actor["distribution"], "policy.init_log_std": actor["init_log_std"]}
+    for kind, kwargs, steps in ((spec["model"], actor, "ggnn.num_steps"), (spec["critic"], critic, "ggnn.critic_steps")):
+        if kind == "ggnn":
+            keys |= {"ggnn.hidden_size": kwargs["hidden_size"], steps: kwargs["num_steps"]}
+        else:
+            keys["mlp.hidden_sizes"] = list(kwargs["hidden_sizes"])
+    given = OmegaConf.from_dotlist([arg for arg in argv if arg.split("=")[0] in keys])
+    for key, value in keys.items():
+        now = OmegaConf.select(given, key)
+        if now is not None and (list(now) if OmegaConf.is_list(now) else now) != value:
+            raise ValueError(f"init={path} was trained with {key}={value}, and its weights need it; "
+                             f"{key}={now} was given")
+    return [f"{key}={value}" for key, value in keys.items()]
 
 
 def build(cfg, device: torch.device) -> SimpleNamespace:
@@ -248,7 +289,14 @@ def build(cfg, device: torch.device) -> SimpleNamespace:
     env, actor, critic = build_agent(spec, num_envs=cfg.env.num_envs, seed=cfg.seed)
     env.append_transform(StepCounter())  # episode lengths for the logs
     eval_env = build_env(spec, num_envs=cfg.env.eval_envs, seed=cfg.seed + 10_000)
-    eval_env.normalizer.freeze()
+    if eval_env.normalizer is not None:
+        eval_env.normalizer.freeze()
+    if cfg.init and not cfg.resume:  # transfer fine-tuning: the trained networks, moved to this robot
+        source = load_run(cfg.init)
+        actor.load_state_dict(transfer_policy(source.actor, env, normalizer=source.normalizer, freeze=False,
+                                              mlpaa=True).state_dict())
+        critic.load_state_dict(transfer_critic(source.critic, env, mlp=cfg.init_critic).state_dict())
+        source.env.close()
     actor, critic = actor.to(device), critic.to(device)
     loss_module = ClipPPOLoss(
         actor, critic, clip_epsilon=cfg.loss.clip_epsilon, entropy_bonus=cfg.loss.entropy_coeff > 0,
@@ -310,7 +358,7 @@ def main(argv=None) -> dict:
     # With one process the run resumes exactly (physics, episodes in progress); with workers the
     # workers' envs start new episodes (seeded anew) and only the statistics, networks and schedules go on.
     exact = cfg.collector.workers == 1
-    if checkpoint is not None and not exact:  # before the workers start: their first steps use them
+    if checkpoint is not None and not exact and env.normalizer is not None:  # before the workers start
         env.normalizer.load_state_dict(checkpoint["normalizer"])
     collector = make_collector(
         env, actor, frames_per_batch=cfg.collector.frames_per_batch, total_frames=total_frames - frames,
@@ -343,15 +391,17 @@ def main(argv=None) -> dict:
 
     def constants() -> dict:
         return {"config": OmegaConf.to_container(cfg), "agent": agent_spec(env, actor, run.critic),
-                "lr_schedule": list(schedule), "frames": int(trainer.collected_frames)}
+                "lr_schedule": list(schedule), "frames": int(trainer.collected_frames),
+                **({} if env.normalizer is not None else {"normalizer": {}})}
 
     best = BestPolicy(run_dir / "best.pt", {"actor": actor, "critic": run.critic}, constants)
     evaluation = Evaluation(run.eval_env, actor, interval=cfg.eval.interval, max_steps=cfg.eval.max_steps,
-                            statistics=env.normalizer.state_dict, best=best, stop_at=total_frames)
+                            statistics=None if env.normalizer is None else env.normalizer.state_dict, best=best,
+                            stop_at=total_frames)
     evaluation.register(trainer)
     components = {
-        "actor": actor, "critic": run.critic, "optimizer": run.optimizer, "normalizer": env.normalizer,
-        "sampler": run.buffer.sampler, "trainer": TrainerCounters(trainer), "evaluation": evaluation,
+        "actor": actor, "critic": run.critic, "optimizer": run.optimizer,
+        **({"normalizer": env.normalizer} if env.normalizer is not None else {}), "sampler": run.buffer.sampler, "trainer": TrainerCounters(trainer), "evaluation": evaluation,
         "episodes": episodes, "rng": RNGState(),
     }
     if exact:

@@ -2,7 +2,9 @@
 
 * :mod:`gnnpolicy.runs.agent`: a run's robot and networks as plain values (the ``agent`` of a
   checkpoint), built again (:func:`load_run`, :func:`load_policy`), moved to another robot
-  (:func:`transfer_policy`), and the env state an exact resume restores.
+  (:func:`transfer_policy`, :func:`transfer_critic`), and the env state an exact resume restores.
+* :mod:`gnnpolicy.runs.transfer`: a run's zero-shot return on another robot, and the frames
+  fine-tuning took to reach a return.
 * :mod:`gnnpolicy.runs.hooks`: ``torchrl.trainers.Trainer`` hooks that log training episodes,
   evaluate the policy and keep the best one (``best.pt``), write checkpoints, and hold updates
   back until a replay buffer is filled.
@@ -12,6 +14,7 @@
 """
 
 from gnnpolicy.runs.agent import (
+    CRITIC_RULES,
     Run,
     centipede,
     check_resumable,
@@ -26,10 +29,12 @@ from gnnpolicy.runs.agent import (
     load_policy,
     load_run,
     to_plain,
+    transfer_critic,
     transfer_policy,
 )
 
 __all__ = [
+    "CRITIC_RULES",
     "Run",
     "centipede",
     "check_resumable",
@@ -39,6 +44,7 @@ __all__ = [
     "build_agent",
     "load_run",
     "load_policy",
+    "transfer_critic",
     "transfer_policy",
     "env_state",
     "load_env_state",

@@ -22,8 +22,9 @@ from torch import nn
 
 from gnnpolicy.envs.robots import Segment
 from gnnpolicy.make import GraphEnv, make_env
-from gnnpolicy.modules.actor_critic import ACTOR_BUILDERS, make_actor_critic
+from gnnpolicy.modules.actor_critic import ACTOR_BUILDERS, CRITIC_BUILDERS, make_actor_critic
 from gnnpolicy.modules.td3 import make_td3_actor_critic
+from gnnpolicy.modules.transfer import graph_net, load_transferred, mlpaa_transfer
 from gnnpolicy.transforms import GraphObservationNorm
 from gnnpolicy.utils.checkpoint import load_checkpoint
 
@@ -38,6 +39,8 @@ __all__ = [
     "load_run",
     "load_policy",
     "transfer_policy",
+    "transfer_critic",
+    "CRITIC_RULES",
     "env_state",
     "load_env_state",
     "collector_state",
@@ -191,15 +194,16 @@ def _checkpoint_path(run, name: str):
 
 
 def transfer_policy(actor: nn.Module, env: GraphEnv, *, normalizer: GraphObservationNorm | None = None,
-                    freeze: bool = True) -> nn.Module:
+                    freeze: bool = True, mlpaa: bool = False) -> nn.Module:
     """The trained ``actor`` for the robot of ``env``: another size, disabled legs, or the same robot.
 
     Builds an actor of the same kind and sizes for ``env``'s graph and loads ``actor``'s weights
-    into it (a GGNN's weights are per node type, so they fit any robot of its type vocabulary).
-    With ``normalizer`` (the source env's), its statistics move to ``env``'s normaliser by
-    :meth:`GraphObservationNorm.transfer_to` (nodes by name, new nodes by type), frozen unless
-    ``freeze=False``; it is required when ``env`` normalises. An MLP actor moves only to the robot
-    it was trained on.
+    into it: a GGNN's weights are per node type, so they fit any robot of its type vocabulary;
+    an MLP's move to another robot only with ``mlpaa=True`` (NerveNet's MLPAA rule,
+    :mod:`gnnpolicy.modules.transfer`: weights of inputs and outputs the source lacked start at
+    zero). With ``normalizer`` (the source env's), its statistics move to ``env``'s normaliser by
+    :meth:`GraphObservationNorm.transfer_to` (nodes by name, new nodes the mean of their type's),
+    frozen unless ``freeze=False``; it is required when ``env`` normalises.
 
     Example:
         >>> import gnnpolicy
@@ -213,18 +217,54 @@ def transfer_policy(actor: nn.Module, env: GraphEnv, *, normalizer: GraphObserva
     if not hasattr(actor, "build_args"):
         raise TypeError("transfer_policy takes an actor made by gnnpolicy's builders (make_ggnn_actor, ...)")
     model, kwargs = actor.build_args
-    source_graph = actor.module[0].module.check.graph
-    if model != "ggnn" and not source_graph.same_robot(env.graph):
-        raise ValueError(
-            f"an {model} actor is tied to the robot it was built for, {source_graph.describe()}; "
-            f"{env.graph.describe()} is another. Only GGNN actors move between robots"
-        )
-    device = next(actor.parameters()).device
     if _algorithm(actor) == "td3":
         new = make_td3_actor_critic(model, env, **_tuples(kwargs))[0]
     else:
         new = ACTOR_BUILDERS[model](env, **_tuples(kwargs))
-    new.load_state_dict(actor.state_dict())
+    _move_weights(actor, new, model, mlpaa, "actor")
+    _move_statistics(env, normalizer, freeze)
+    return new.to(next(actor.parameters()).device)
+
+
+CRITIC_RULES = ("mlpaa", "fresh")
+
+
+def transfer_critic(critic: nn.Module, env: GraphEnv, *, mlp: str = "mlpaa") -> nn.Module:
+    """A trained PPO ``critic`` (state value) for the robot of ``env``, to fine-tune with.
+
+    A GGNN critic moves as the GGNN actor does. An MLP critic is tied to its robot's observation
+    size: ``mlp="mlpaa"`` moves it by NerveNet's MLPAA rule, ``mlp="fresh"`` starts a new,
+    untrained one for ``env`` (on the same robot the weights are kept either way). The
+    normaliser's statistics move with :func:`transfer_policy`.
+    """
+    if mlp not in CRITIC_RULES:
+        raise ValueError(f"mlp={mlp!r}: allowed {', '.join(CRITIC_RULES)}")
+    if not hasattr(critic, "build_args"):
+        raise TypeError("transfer_critic takes a critic made by gnnpolicy's builders (make_ggnn_critic, ...)")
+    kind, kwargs = critic.build_args
+    new = CRITIC_BUILDERS[kind](env, **_tuples(kwargs))
+    same_robot = graph_net(critic).check.graph.same_robot(env.graph)
+    if kind == "mlp" and mlp == "fresh" and not same_robot:
+        return new.to(next(critic.parameters()).device)
+    _move_weights(critic, new, kind, True, "critic")
+    return new.to(next(critic.parameters()).device)
+
+
+def _move_weights(source: nn.Module, target: nn.Module, kind: str, mlpaa: bool, role: str) -> None:
+    source_graph, target_graph = graph_net(source).check.graph, graph_net(target).check.graph
+    if kind == "ggnn" or source_graph.same_robot(target_graph):
+        load_transferred(target, source.state_dict(), what=f"the {kind} {role} for {target_graph.describe()}")
+    elif mlpaa:
+        mlpaa_transfer(source, target)
+    else:
+        raise ValueError(
+            f"an {kind} {role} is tied to the robot it was built for, {source_graph.describe()}; "
+            f"{target_graph.describe()} is another. GGNNs move between robots as they are; an MLP moves "
+            "by NerveNet's MLPAA rule with mlpaa=True"
+        )
+
+
+def _move_statistics(env: GraphEnv, normalizer: GraphObservationNorm | None, freeze: bool) -> None:
     if normalizer is None and env.normalizer is not None:
         raise ValueError(
             "env normalises its node features, but no statistics came with the policy: pass the source env's "
@@ -240,13 +280,15 @@ def transfer_policy(actor: nn.Module, env: GraphEnv, *, normalizer: GraphObserva
         env.normalizer.load_state_dict(normalizer.transfer_to(env.obs_map).state_dict())
         if freeze:
             env.normalizer.freeze()
-    return new.to(device)
+        else:
+            env.normalizer.unfreeze()
 
 
 def load_policy(run: str | os.PathLike | dict, env: GraphEnv, *, freeze: bool = True,
-                checkpoint: str = "checkpoint.pt") -> nn.Module:
+                checkpoint: str = "checkpoint.pt", mlpaa: bool = False) -> nn.Module:
     """A run's trained actor for ``env``'s robot, with the run's normaliser statistics moved to
-    ``env`` (frozen): one call for evaluation or transfer to another Centipede.
+    ``env`` (frozen): one call for evaluation or transfer to another Centipede (an MLP actor to
+    another robot with ``mlpaa=True``: :func:`transfer_policy`).
 
     Example:
         >>> env8 = gnnpolicy.make_env("gnnpolicy/Centipede-8-v0", num_envs=10)  # doctest: +SKIP
@@ -254,7 +296,7 @@ def load_policy(run: str | os.PathLike | dict, env: GraphEnv, *, freeze: bool = 
     """
     source = load_run(run, checkpoint=checkpoint)
     try:
-        return transfer_policy(source.actor, env, normalizer=source.normalizer, freeze=freeze)
+        return transfer_policy(source.actor, env, normalizer=source.normalizer, freeze=freeze, mlpaa=mlpaa)
     finally:
         source.env.close()
 

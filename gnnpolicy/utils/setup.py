@@ -54,8 +54,13 @@ def resumed_run_dir(resume: str | os.PathLike) -> Path:
 def import_recipe(path: str | os.PathLike):
     """A recipe file (``recipes/ppo_centipede.py``) imported as a module, for benchmarks and tests
     that build its parts (``recipe.build(cfg, device)``) or run it (``recipe.main([...])``).
-    It is registered under its file name, so its dataclasses resolve their annotations."""
-    path = Path(path)
+    It is registered under its file name, so its dataclasses resolve their annotations; a recipe
+    already imported from the same file is that module (a second copy would replace the first's
+    registration, and the first's configs would then fail their type checks)."""
+    path = Path(path).resolve()
+    loaded = sys.modules.get(path.stem)
+    if loaded is not None and getattr(loaded, "__file__", None) and Path(loaded.__file__).resolve() == path:
+        return loaded
     spec = importlib.util.spec_from_file_location(path.stem, path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module

@@ -1,0 +1,52 @@
+"""A trained run on another robot: its zero-shot return, and the frames fine-tuning needs to reach a return."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from gnnpolicy.runs.agent import Run, build_env, transfer_policy
+from gnnpolicy.utils.evaluation import evaluate
+
+__all__ = ["robot_spec", "zero_shot", "frames_to_reach"]
+
+
+def robot_spec(spec: dict, env_id: str, env_kwargs: dict) -> dict:
+    """The agent spec ``spec`` (of :func:`~gnnpolicy.runs.agent_spec`) with another robot: its
+    networks, normalisation and time limit, on ``env_id`` made with ``env_kwargs``."""
+    return {**spec, "env_id": env_id, "env_kwargs": dict(env_kwargs)}
+
+
+def zero_shot(run: Run, spec: dict, *, episodes: int = 100, max_steps: int = 1000, seed: int = 0,
+              mlpaa: bool = True) -> dict:
+    """``run``'s policy, moved as it is to the robot of ``spec`` (:func:`robot_spec`;
+    :func:`~gnnpolicy.transfer_policy`, an MLP by MLPAA when ``mlpaa``, the normaliser's
+    statistics carried over and frozen), on ``episodes`` deterministic episodes (one per env,
+    seeded ``seed``): ``{"return_mean", "return_std", "episodes", "returns"}``.
+
+    Example:
+        >>> run = gnnpolicy.load_run("runs/ppo_centipede/ggnn-mlp-critic-Centipede-6-s0")  # doctest: +SKIP
+        >>> spec = robot_spec(run.checkpoint["agent"], *gnnpolicy.runs.centipede(8)[:2])  # doctest: +SKIP
+        >>> zero_shot(run, spec)["return_mean"]  # doctest: +SKIP
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes={episodes}: at least 1")
+    env = build_env(spec, num_envs=episodes, seed=seed)
+    try:
+        actor = transfer_policy(run.actor, env, normalizer=run.normalizer, mlpaa=mlpaa)
+        returns = evaluate(env, actor, max_steps)
+    finally:
+        env.close()
+    return {"return_mean": returns.mean().item(), "return_std": returns.std().item() if episodes > 1 else 0.0,
+            "episodes": episodes, "returns": returns.tolist()}
+
+
+def frames_to_reach(curve: Sequence[Sequence[float]], target: float, start: float | None = None) -> int | None:
+    """The frames of the first evaluation in ``curve`` (``(frames, mean, ...)`` rows, in order)
+    whose mean return reaches ``target``; 0 when ``start`` (the return before any training, e.g.
+    the zero-shot one) already does; None when none does."""
+    if start is not None and start >= target:
+        return 0
+    for frames, mean, *_ in curve:
+        if mean >= target:
+            return int(frames)
+    return None

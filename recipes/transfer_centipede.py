@@ -1,0 +1,211 @@
+"""Morphology transfer: a trained Centipede policy on another Centipede, zero-shot, then fine-tuned with PPO.
+
+Rusinov's experiments 2 and 3 and NerveNet's Figure 4a: a policy of `recipes/ppo_centipede.py`
+moves without weight surgery to another size or to disabled legs (a GGNN's weights are per node
+type; an MLP moves by NerveNet's MLPAA rule: the weights of inputs and outputs the source lacked
+start at zero; the normaliser's statistics carry over by node name, a new node taking its type's
+mean; docs/transfer.md). Every key of `Config` below is a `key=value` override; `--help` lists
+them with their defaults:
+
+    python recipes/transfer_centipede.py checkpoint=runs/ppo_centipede/ggnn-mlp-critic-Centipede-6-s0 env.legs=8
+    python recipes/transfer_centipede.py checkpoint=RUN env.legs=8 env.disabled=true   # disability transfer
+    python recipes/transfer_centipede.py checkpoint=RUN env.legs=10 finetune.frames=0  # zero-shot only
+    python recipes/transfer_centipede.py resume=runs/transfer_centipede/ggnn-Centipede-6-to-Centipede-8-s0
+
+First the zero-shot evaluation: `zero_shot.episodes` deterministic episodes (100, as NerveNet)
+on the target robot (with `zero_shot.source=true`, the same on the source's own robot, for the
+share that carries over). Then, unless `finetune.frames=0`, PPO fine-tuning on the target robot
+from the transferred networks (the PPO recipe with `init=`; its networks, normalisation and
+losses; an MLP critic moved by MLPAA or started fresh: `finetune.critic`), evaluating every
+`eval.interval` frames. From scratch on the target is the PPO recipe itself (`env.legs=8`).
+
+Writes into the run folder (logger.dir; default runs/transfer_centipede/<model>-<source>-to-<target>-s<seed>):
+zero_shot.json, the fine-tuning run in finetune/ (as the PPO recipe writes it: logs, checkpoints,
+best.pt, its summary.json and reward curve), and summary.json: the zero-shot return (mean, std,
+episodes), the fine-tuned policy's final evaluation and curve, and `frames_to_target`, the
+fine-tuning frames until an evaluation first reached `finetune.target_return` (0 when the
+zero-shot return did; null when none did). Resuming (resume=RUN) continues the fine-tuning from
+its checkpoint (the PPO recipe's exact resume); the zero-shot result is kept.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch: see gnnpolicy/__init__.py
+os.environ.setdefault("MUJOCO_GL", "egl")  # off-screen rendering (eval.video), before mujoco
+
+import json  # noqa: E402
+import sys  # noqa: E402
+from dataclasses import dataclass, field  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from omegaconf import OmegaConf  # noqa: E402
+
+from gnnpolicy.runs import CRITIC_RULES, centipede, load_run  # noqa: E402
+from gnnpolicy.runs.transfer import frames_to_reach, robot_spec, zero_shot  # noqa: E402
+from gnnpolicy.utils import import_recipe, new_run_dir, parse_overrides, resumed_run_dir  # noqa: E402
+
+ppo = import_recipe(Path(__file__).with_name("ppo_centipede.py"))
+
+
+# ----------------------------------------------------------------------------- config
+@dataclass
+class EnvConfig:
+    legs: int = 8  # the target robot's number of legs, any integer >= 4
+    disabled: bool = False  # the target is a CpCentipede: its two back legs' motors removed
+    normalize: str = ""  # the source's (empty) | element | node_type | none: must be the source's (its weights need it)
+    num_envs: int = 32  # robots stepped together while fine-tuning
+    eval_envs: int = 5  # episodes of each evaluation while fine-tuning
+
+
+@dataclass
+class ZeroShotConfig:
+    episodes: int = 100  # deterministic episodes of the zero-shot evaluation (NerveNet: 100)
+    max_steps: int = 1000  # steps per episode
+    source: bool = False  # also evaluate the policy on its own robot, on as many episodes
+
+
+@dataclass
+class FinetuneConfig:
+    frames: int = 1_000_000  # PPO frames of fine-tuning on the target (0: the zero-shot evaluation only)
+    target_return: float = 2000.0  # frames_to_target: the frames until an evaluation reaches this return
+    critic: str = "mlpaa"  # an MLP critic for the target: mlpaa (NerveNet's rule) | fresh (untrained)
+
+
+@dataclass
+class CollectorConfig:
+    frames_per_batch: int = 2048  # frames per PPO iteration
+    workers: int = 1  # collector processes (TorchRL MultiSyncCollector)
+
+
+@dataclass
+class EvalConfig:
+    interval: int = 20_000  # frames between deterministic evaluations while fine-tuning (frames_to_target's resolution)
+    max_steps: int = 1000  # steps per evaluation episode
+    final_episodes: int = 20  # episodes of the evaluation at the end of the fine-tuning
+    video: bool = False  # an MP4 of one deterministic episode of the fine-tuned policy (needs the video extra)
+
+
+@dataclass
+class LoggerConfig:
+    backend: str = "csv"  # csv | tensorboard | wandb
+    dir: str = ""  # the run folder; default: runs/transfer_centipede/<model>-<source>-to-<target>-s<seed>
+    checkpoint_interval: int = 50_000  # frames between fine-tuning checkpoints (a kill loses at most this)
+
+
+@dataclass
+class Config:
+    checkpoint: str = ""  # the source: a run folder of recipes/ppo_centipede.py (its checkpoint.pt) or a checkpoint file (best.pt)
+    seed: int = 0  # seeds the evaluation episodes and the fine-tuning
+    device: str = "auto"  # where the networks run: auto | cpu | cuda
+    resume: str = ""  # a transfer run folder whose fine-tuning to continue
+    env: EnvConfig = field(default_factory=EnvConfig)
+    zero_shot: ZeroShotConfig = field(default_factory=ZeroShotConfig)
+    finetune: FinetuneConfig = field(default_factory=FinetuneConfig)
+    collector: CollectorConfig = field(default_factory=CollectorConfig)
+    loss: ppo.LossConfig = field(default_factory=ppo.LossConfig)
+    optim: ppo.OptimConfig = field(default_factory=ppo.OptimConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
+
+
+def load_config(argv):
+    """The config and the run folder; every check runs here, before anything is written."""
+    cfg = parse_overrides(Config, argv)
+    if cfg.resume:
+        run_dir = resumed_run_dir(cfg.resume)
+        if not (run_dir / "zero_shot.json").exists():
+            raise ValueError(f"{run_dir} holds no zero_shot.json: it is not a transfer run (or it stopped before its "
+                             "zero-shot evaluation ended); start it again")
+        saved = json.loads((run_dir / "zero_shot.json").read_text())["config"]
+        cfg = OmegaConf.merge(parse_overrides(Config, []), saved, OmegaConf.from_dotlist(list(argv)))
+        return cfg, run_dir
+    if not cfg.checkpoint:
+        raise ValueError("checkpoint=RUN is required: the run folder (or checkpoint file) of the policy to transfer")
+    checks = [
+        (cfg.zero_shot.episodes >= 1, f"zero_shot.episodes={cfg.zero_shot.episodes}: at least 1"),
+        (cfg.finetune.frames >= 0, f"finetune.frames={cfg.finetune.frames}: 0 or more"),
+        (cfg.finetune.critic in CRITIC_RULES, f"finetune.critic={cfg.finetune.critic!r}; allowed: {', '.join(CRITIC_RULES)}"),
+    ]
+    for ok, message in checks:
+        if not ok:
+            raise ValueError(message)
+    return cfg, None
+
+
+def finetune_overrides(cfg, run_dir: Path) -> list[str]:
+    """The PPO recipe's overrides for the fine-tuning run (``init=`` the source)."""
+    passed = {section: OmegaConf.to_container(cfg[section]) for section in ("loss", "optim", "eval")}
+    args = [f"{section}.{key}={'null' if value is None else value}" for section, values in passed.items()
+            for key, value in values.items()]
+    args += [f"collector.{key}={value}" for key, value in OmegaConf.to_container(cfg.collector).items()]
+    args += [f"env.{key}={cfg.env[key]}" for key in ("legs", "disabled", "num_envs", "eval_envs")]
+    args += [f"env.normalize={cfg.env.normalize}"] if cfg.env.normalize else []
+    return args + [f"init={cfg.checkpoint}", f"init_critic={cfg.finetune.critic}", f"seed={cfg.seed}",
+                   f"device={cfg.device}", f"collector.total_frames={cfg.finetune.frames}",
+                   f"logger.backend={cfg.logger.backend}", f"logger.checkpoint_interval={cfg.logger.checkpoint_interval}",
+                   f"logger.dir={run_dir / 'finetune'}"]
+
+
+def main(argv=None) -> dict:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    cfg, resumed = load_config(argv)
+
+    # ------------------------------------------------------------ the zero-shot evaluation
+    if resumed is None:
+        source = load_run(cfg.checkpoint)
+        spec = source.checkpoint["agent"]
+        env_id, env_kwargs, target = centipede(cfg.env.legs, cfg.env.disabled)
+        if cfg.env.normalize and cfg.env.normalize != (spec["normalize"] or "none"):
+            raise ValueError(f"{cfg.checkpoint} was trained with env.normalize={spec['normalize'] or 'none'}, and its "
+                             f"weights need it; env.normalize={cfg.env.normalize} was given")
+        source_robot = _robot_name(spec)
+        source.env.close()
+        run_dir = new_run_dir(cfg.logger.dir or
+                              f"runs/transfer_centipede/{spec['model']}-{source_robot}-to-{target}-s{cfg.seed}")
+        result = {"config": OmegaConf.to_container(cfg), "source": str(cfg.checkpoint), "source_robot": source_robot,
+                  "robot": target, "model": spec["model"], "normalize": spec["normalize"] or "none",
+                  "zero_shot": zero_shot(source, robot_spec(spec, env_id, env_kwargs), episodes=cfg.zero_shot.episodes,
+                                         max_steps=cfg.zero_shot.max_steps, seed=cfg.seed + 40_000)}
+        if cfg.zero_shot.source:
+            result["source_zero_shot"] = zero_shot(source, spec, episodes=cfg.zero_shot.episodes,
+                                                   max_steps=cfg.zero_shot.max_steps, seed=cfg.seed + 40_000)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "zero_shot.json").write_text(json.dumps(result, indent=2))
+        print(f"zero-shot on {target}: {result['zero_shot']['return_mean']:.1f} +- "
+              f"{result['zero_shot']['return_std']:.1f} over {cfg.zero_shot.episodes} episodes", flush=True)
+    else:
+        run_dir = resumed
+        result = json.loads((run_dir / "zero_shot.json").read_text())
+
+    # ------------------------------------------------------------ fine-tuning on the target
+    finetuned = {}
+    if cfg.finetune.frames > 0:
+        overrides = finetune_overrides(cfg, run_dir)
+        if resumed is not None and (run_dir / "finetune" / "checkpoint.pt").exists():
+            overrides = [f"resume={run_dir / 'finetune'}", f"collector.total_frames={cfg.finetune.frames}"]
+        finetuned = ppo.main(overrides)
+        if finetuned.get("stopped"):
+            print(f"continue with resume={run_dir}", flush=True)
+            return finetuned
+    summary = {**{k: v for k, v in result.items() if k != "config"}, **finetuned,
+               "finetune_frames": cfg.finetune.frames, "target_return": cfg.finetune.target_return,
+               "frames_to_target": frames_to_reach(finetuned.get("curve", []), cfg.finetune.target_return,
+                                                   start=result["zero_shot"]["return_mean"])}
+    for key in ("zero_shot", "source_zero_shot"):  # each episode's return stays in zero_shot.json
+        if key in summary:
+            summary[key] = {k: v for k, v in summary[key].items() if k != "returns"}
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    print(json.dumps({k: v for k, v in summary.items() if k not in ("curve", "train_curve")}), flush=True)
+    return summary
+
+
+def _robot_name(spec: dict) -> str:
+    """The Centipede of an agent spec, by the recipes' names (CpCentipede-8, ...)."""
+    kwargs = spec["env_kwargs"]
+    return f"{'Cp' if kwargs.get('disabled_legs') else ''}Centipede-{kwargs['num_legs']}"
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,158 @@
+"""Rusinov's transfer study end to end: size and disability transfer under three observation normalisations.
+
+For each experiment (6to8: Centipede-6 to -8, 8to6, 6toCp8: to CpCentipede-8), each
+normalisation (element, node_type, none) and each seed, it trains the source with
+`recipes/ppo_centipede.py`, trains the target from scratch with the same recipe, and transfers
+the source with `recipes/transfer_centipede.py` (zero-shot, then PPO fine-tuning). Then one
+figure per experiment (as the report's Figures 3-5: fine-tuned against from scratch, per
+normalisation, the zero-shot return at frame 0) and a table (study.md, study.json): zero-shot
+return and the frames to `target_return`, fine-tuned and from scratch.
+
+    python recipes/transfer_study.py                                       # everything (many hours on 2 cores)
+    python recipes/transfer_study.py experiments=[6to8] normalize=[element,none] seeds=[0,1]
+    python recipes/transfer_study.py source_frames=200000 finetune_frames=200000 extra=[env.num_envs=16]
+
+Every run goes into its own folder under `dir`; a run whose summary.json exists is kept, a run
+stopped part way (killed, or a signal) is resumed, so running the same command again continues
+the study. `extra` are overrides for every PPO run (source, from scratch and fine-tuning).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch: see gnnpolicy/__init__.py
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import json  # noqa: E402
+import sys  # noqa: E402
+from dataclasses import dataclass, field  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from gnnpolicy.runs.transfer import frames_to_reach  # noqa: E402
+from gnnpolicy.utils import import_recipe, parse_overrides, plot_reward_curves  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+ppo = import_recipe(HERE / "ppo_centipede.py")
+transfer = import_recipe(HERE / "transfer_centipede.py")
+
+EXPERIMENTS = {  # name: (source legs, target legs, target disabled)
+    "6to8": (6, 8, False),
+    "8to6": (8, 6, False),
+    "6toCp8": (6, 8, True),
+}
+NORMALIZATIONS = ("element", "node_type", "none")
+
+
+@dataclass
+class Config:
+    experiments: list[str] = field(default_factory=lambda: list(EXPERIMENTS))  # any of 6to8, 8to6, 6toCp8
+    normalize: list[str] = field(default_factory=lambda: list(NORMALIZATIONS))  # any of element, node_type, none
+    seeds: list[int] = field(default_factory=lambda: [0])  # a source, a from-scratch and a transfer run each
+    model: str = "ggnn"  # the policy of every run: ggnn | mlp (moved by MLPAA)
+    source_frames: int = 1_000_000  # PPO frames of each source run
+    finetune_frames: int = 1_000_000  # PPO frames on the target, fine-tuned and from scratch alike
+    target_return: float = 2000.0  # the return whose first evaluation counts the frames to it
+    zero_shot_episodes: int = 100  # episodes of each zero-shot evaluation
+    eval_interval: int = 20_000  # frames between evaluations on the target (the resolution of frames to target)
+    extra: list[str] = field(default_factory=list)  # overrides for every PPO run, e.g. [env.num_envs=16]
+    dir: str = "runs/transfer_study"  # where the runs, figures and table go
+
+
+def check(cfg) -> None:
+    for name, values, allowed in (("experiments", cfg.experiments, EXPERIMENTS), ("normalize", cfg.normalize, NORMALIZATIONS)):
+        wrong = [v for v in values if v not in allowed]
+        if wrong or not values:
+            raise ValueError(f"{name}={list(values)}: allowed values are {', '.join(allowed)} (at least one)")
+    if cfg.model not in ("ggnn", "mlp"):
+        raise ValueError(f"model={cfg.model!r}; allowed: ggnn, mlp")
+    if not cfg.seeds:
+        raise ValueError("seeds=[]: give at least one seed")
+
+
+def run(main, run_dir: Path, args: list[str]) -> dict:
+    """One run: kept when finished, resumed when stopped part way, started otherwise."""
+    if (run_dir / "summary.json").exists():
+        return json.loads((run_dir / "summary.json").read_text())
+    resumable = (run_dir / "zero_shot.json").exists() if main is transfer.main else (run_dir / "checkpoint.pt").exists()
+    summary = main([f"resume={run_dir}"] if resumable else [*args, f"logger.dir={run_dir}"])
+    if summary.get("stopped"):
+        raise SystemExit(f"stopped in {run_dir}; run the same command again to go on")
+    return summary
+
+
+def ppo_args(cfg, legs: int, disabled: bool, normalize: str, seed: int, frames: int) -> list[str]:
+    return [f"model={cfg.model}", f"env.legs={legs}", f"env.disabled={disabled}", f"env.normalize={normalize}",
+            f"seed={seed}", f"collector.total_frames={frames}", f"eval.interval={cfg.eval_interval}", *cfg.extra]
+
+
+def mean_curve(curves: list[list]) -> list[tuple[float, float, float]]:
+    """Seeds' ``(frames, mean, std)`` curves as one: the mean over seeds at the frames all share,
+    with the spread between seeds (the one seed's own std with one seed)."""
+    if len(curves) == 1:
+        return [tuple(point[:3]) for point in curves[0]]
+    shared = sorted(set.intersection(*({p[0] for p in c} for c in curves)))
+    means = np.array([[dict((p[0], p[1]) for p in c)[f] for f in shared] for c in curves])
+    return list(zip(shared, means.mean(0), means.std(0)))
+
+
+def main(argv=None) -> dict:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    cfg = parse_overrides(Config, argv)
+    check(cfg)
+    root = Path(cfg.dir)
+    rows, figures = [], []
+    for name in cfg.experiments:
+        source_legs, legs, disabled = EXPERIMENTS[name]
+        target = f"{'Cp' if disabled else ''}Centipede-{legs}"
+        curves = {}
+        for normalize in cfg.normalize:
+            finetuned, scratch = [], []
+            for seed in cfg.seeds:
+                source_dir = root / "sources" / f"{cfg.model}-Centipede-{source_legs}-{normalize}-s{seed}"
+                run(ppo.main, source_dir, ppo_args(cfg, source_legs, False, normalize, seed, cfg.source_frames))
+                scratch.append(run(ppo.main, root / "scratch" / f"{cfg.model}-{target}-{normalize}-s{seed}",
+                                   ppo_args(cfg, legs, disabled, normalize, seed, cfg.finetune_frames)))
+                moved = [f"checkpoint={source_dir}", f"env.legs={legs}", f"env.disabled={disabled}", f"seed={seed}",
+                         f"finetune.frames={cfg.finetune_frames}", f"finetune.target_return={cfg.target_return}",
+                         f"zero_shot.episodes={cfg.zero_shot_episodes}", f"eval.interval={cfg.eval_interval}",
+                         *[arg for arg in cfg.extra if arg.split("=")[0].split(".")[0] in ("env", "collector", "loss", "optim", "eval", "logger")]]
+                finetuned.append(run(transfer.main, root / "transfer" / f"{cfg.model}-{name}-{normalize}-s{seed}", moved))
+            zero = [s["zero_shot"]["return_mean"] for s in finetuned]
+            curves[f"fine-tuned, {normalize}"] = [(0, float(np.mean(zero)), float(np.std(zero)))] + (
+                mean_curve([s["curve"] for s in finetuned]) if cfg.finetune_frames else [])
+            curves[f"from scratch, {normalize}"] = mean_curve([s["curve"] for s in scratch])
+            rows.append({
+                "experiment": name, "normalize": normalize, "seeds": list(cfg.seeds), "zero_shot": zero,
+                "frames_to_target_finetuned": [s["frames_to_target"] for s in finetuned],
+                "frames_to_target_scratch": [frames_to_reach(s["curve"], cfg.target_return) for s in scratch],
+                "final_finetuned": [s.get("eval_return_mean") for s in finetuned],
+                "final_scratch": [s["eval_return_mean"] for s in scratch],
+            })
+        figure = root / f"{name}.png"
+        plot_reward_curves(curves, figure, title=f"{cfg.model} {name}: fine-tuned vs from scratch on {target}",
+                           xlabel="environment frames on the target")
+        figures.append(str(figure))
+    (root / "study.json").write_text(json.dumps({"target_return": cfg.target_return, "rows": rows}, indent=2))
+    (root / "study.md").write_text(table(rows, cfg.target_return))
+    print(table(rows, cfg.target_return), flush=True)
+    return {"rows": rows, "figures": figures}
+
+
+def table(rows: list[dict], target: float) -> str:
+    def cell(values):
+        return ", ".join("-" if v is None else f"{v:.0f}" for v in values)
+
+    lines = [f"| experiment | normalisation | zero-shot return | frames to {target:.0f}, fine-tuned | "
+             f"frames to {target:.0f}, from scratch | final, fine-tuned | final, from scratch |",
+             "|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['experiment']} | {r['normalize']} | {cell(r['zero_shot'])} | {cell(r['frames_to_target_finetuned'])} | "
+              f"{cell(r['frames_to_target_scratch'])} | {cell(r['final_finetuned'])} | {cell(r['final_scratch'])} |"
+              for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,241 @@
+"""Morphology transfer: policies on other Centipedes, MLPAA, the errors, and recipes/transfer_centipede.py."""
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+import gnnpolicy
+from gnnpolicy.modules.transfer import graph_net, load_transferred, mlpaa_transfer
+from gnnpolicy.runs import centipede, load_run, transfer_critic, transfer_policy
+from gnnpolicy.runs.transfer import frames_to_reach
+from gnnpolicy.utils import import_recipe
+
+ROOT = Path(__file__).resolve().parents[1]
+TARGETS = [(4, False, 10), (8, False, 22), (10, False, 28), (8, True, 18)]
+
+
+def robot(legs, disabled=False, num_envs=2, normalize="element"):
+    env_id, kwargs, _ = centipede(legs, disabled)
+    return gnnpolicy.make_env(env_id, num_envs=num_envs, normalize=normalize, seed=0, **kwargs)
+
+
+def randomise(module):
+    with torch.no_grad():
+        for p in module.parameters():
+            p.normal_(0, 0.3)
+    return module
+
+
+@pytest.mark.parametrize("model", ["ggnn", "mlp"])
+@pytest.mark.parametrize("legs,disabled,actions", TARGETS)
+def test_a_centipede_6_policy_acts_on_other_centipedes(model, legs, disabled, actions):
+    env6 = robot(6)
+    actor6 = randomise(gnnpolicy.make_ggnn_actor(env6, num_steps=2) if model == "ggnn" else gnnpolicy.make_mlp_actor(env6))
+    with torch.no_grad():
+        env6.rollout(3, actor6)
+    env = robot(legs, disabled)
+    moved = transfer_policy(actor6, env, normalizer=env6.normalizer, mlpaa=True)
+    td = moved(env.reset())
+    assert td["action"].shape == (2, actions) and td["loc"].isfinite().all()
+    assert bool(env.action_spec.is_in(td["loc"]))
+    critic = transfer_critic(randomise(gnnpolicy.make_mlp_critic(env6)), env)
+    assert critic(env.reset())["state_value"].shape == (2, 1)
+
+
+def _feature_names(net):
+    graph, width = net.check.graph, net.check.in_features
+    return [(graph.node_names[int(i) // width], int(i) % width) for i in net.flat.flat_index]
+
+
+def test_mlpaa_keeps_what_both_robots_have_and_starts_the_rest_at_zero():
+    env6, env8 = robot(6), robot(8, disabled=True)
+    actor6 = randomise(gnnpolicy.make_mlp_actor(env6))
+    actor8 = mlpaa_transfer(actor6, gnnpolicy.make_mlp_actor(env8))
+    net6, net8 = graph_net(actor6), graph_net(actor8)
+    first6, first8 = net6.net[0], net8.net[0]
+    columns6 = {name: j for j, name in enumerate(_feature_names(net6))}
+    new_columns = 0
+    for j, name in enumerate(_feature_names(net8)):
+        if name in columns6:
+            assert torch.equal(first8.weight[:, j], first6.weight[:, columns6[name]])
+        else:
+            assert not first8.weight[:, j].any()
+            new_columns += 1
+    assert new_columns == 6 * 8  # legs 6 and 7 and body_3's two joints: 6 nodes of 8 features
+    torch.testing.assert_close(first8.bias, first6.bias)
+    torch.testing.assert_close(net8.net[2].weight, net6.net[2].weight)  # hidden layers copied
+    motors6 = [env6.graph.node_names[i] for i in env6.graph.actuator_nodes]
+    for k, i in enumerate(env8.graph.actuator_nodes.tolist()):
+        name = env8.graph.node_names[i]
+        last6, last8 = net6.net[-1], net8.net[-1]
+        if name in motors6:
+            assert torch.equal(last8.weight[k], last6.weight[motors6.index(name)])
+            assert net8.log_std[k] == net6.log_std[motors6.index(name)]
+        else:  # a new motor: zero weights and bias, the mean log-std
+            assert not last8.weight[k].any() and last8.bias[k] == 0
+            torch.testing.assert_close(net8.log_std[k], net6.log_std.mean())
+
+
+def test_under_mlpaa_the_shared_motors_act_as_on_the_source_robot():
+    """With zero weights on the new inputs, the shared motors' actions do not depend on the new
+    nodes, and equal the source's on the same shared observation."""
+    env6, env8 = robot(6, normalize=None), robot(8, normalize=None)
+    actor6 = randomise(gnnpolicy.make_mlp_actor(env6))
+    actor8 = transfer_policy(actor6, env8, mlpaa=True)
+    names6, names8 = env6.graph.node_names, env8.graph.node_names
+    obs6 = torch.randn(3, env6.graph.num_nodes, env6.obs_map.num_features) * env6.obs_map.mask
+    obs8 = torch.randn(3, env8.graph.num_nodes, env8.obs_map.num_features) * env8.obs_map.mask
+    for i, name in enumerate(names6):
+        obs8[:, names8.index(name)] = obs6[:, i]
+    loc6, _ = graph_net(actor6)(obs6)
+    loc8, _ = graph_net(actor8)(obs8)
+    motors8 = [names8[i] for i in env8.graph.actuator_nodes]
+    for k, i in enumerate(env6.graph.actuator_nodes.tolist()):
+        torch.testing.assert_close(loc8[:, motors8.index(names6[i])], loc6[:, k])
+
+
+def test_weights_that_do_not_fit_are_refused_by_name():
+    env6, env8 = robot(6), robot(8)
+    narrow = gnnpolicy.make_ggnn_actor(env6, hidden_size=32)
+    with pytest.raises(ValueError, match=r"do not fit the ggnn actor.*shapes differ \(.*saved \(128, 32\), here \(256, 64\)"):
+        load_transferred(gnnpolicy.make_ggnn_actor(env8), narrow.state_dict(), what="the ggnn actor")
+    with pytest.raises(ValueError, match="an mlp actor is tied to the robot it was built for, Centipede-6.*mlpaa=True"):
+        transfer_policy(gnnpolicy.make_mlp_actor(env6), env8, normalizer=env6.normalizer)
+    with pytest.raises(ValueError, match="MLPAA keeps the hidden layers: the source MLP has hidden sizes \\[64, 64\\]"):
+        mlpaa_transfer(gnnpolicy.make_mlp_actor(env6), gnnpolicy.make_mlp_actor(env8, hidden_sizes=(32, 32)))
+    # a robot with node types the GGNN has no weights for
+    cheetah = gnnpolicy.make_env("HalfCheetah-v5", num_envs=1, normalize=None)
+    with pytest.raises(ValueError, match="node types"):
+        transfer_policy(gnnpolicy.make_ggnn_actor(robot(6, normalize=None)), cheetah)
+
+
+def test_a_fresh_mlp_critic_is_untrained_and_a_ggnn_critic_carries_over():
+    env6, env8 = robot(6), robot(8)
+    mlp6 = randomise(gnnpolicy.make_mlp_critic(env6))
+    fresh = transfer_critic(mlp6, env8, mlp="fresh")
+    assert graph_net(fresh).net[0].weight.abs().max() < 1  # orthogonal init, not the randomised source
+    ggnn6 = randomise(gnnpolicy.make_ggnn_critic(env6, num_steps=2))
+    ggnn8 = transfer_critic(ggnn6, env8)
+    for key, value in ggnn6.state_dict().items():
+        if isinstance(value, torch.Tensor):
+            assert torch.equal(ggnn8.state_dict()[key], value)
+    with pytest.raises(ValueError, match="mlp='copy': allowed mlpaa, fresh"):
+        transfer_critic(mlp6, env8, mlp="copy")
+
+
+def test_frames_to_reach():
+    curve = [(2048, 10.0, 1.0), (4096, 120.0, 1.0), (6144, 90.0, 1.0)]
+    assert frames_to_reach(curve, 100.0) == 4096
+    assert frames_to_reach(curve, 100.0, start=150.0) == 0
+    assert frames_to_reach(curve, 500.0) is None
+
+
+# ------------------------------------------------------------------------------- the recipes
+def _ppo_tiny(run_dir, *extra):
+    return ["collector.total_frames=256", "collector.frames_per_batch=128", "env.num_envs=2", "optim.minibatch_size=64",
+            "optim.epochs=1", "eval.interval=128", "env.eval_envs=2", "eval.max_steps=20", "eval.final_episodes=2",
+            "logger.checkpoint_interval=128", "optim.compile=false", f"logger.dir={run_dir}", *extra]
+
+
+@pytest.fixture(scope="module")
+def sources(tmp_path_factory):
+    """Tiny Centipede-4 PPO runs: a GGNN, an MLP, and a GGNN without normalisation."""
+    ppo = import_recipe(ROOT / "recipes" / "ppo_centipede.py")
+    root = tmp_path_factory.mktemp("sources")
+    runs = {"ggnn": ("env.legs=4",), "mlp": ("env.legs=4", "model=mlp"),
+            "none": ("env.legs=4", "env.normalize=none")}
+    for name, extra in runs.items():
+        ppo.main(_ppo_tiny(root / name, *extra))
+    return root
+
+
+def transfer(source, run_dir, *extra):
+    recipe = import_recipe(ROOT / "recipes" / "transfer_centipede.py")
+    return recipe.main([*([f"checkpoint={source}"] if source else []), "env.legs=6", "zero_shot.episodes=3", "zero_shot.max_steps=20",
+                        "collector.frames_per_batch=128", "env.num_envs=2", "optim.minibatch_size=64", "optim.epochs=1",
+                        "eval.interval=128", "env.eval_envs=2", "eval.max_steps=20", "eval.final_episodes=2",
+                        "logger.checkpoint_interval=128", "optim.compile=false", f"logger.dir={run_dir}", *extra])
+
+
+def test_transfer_recipe_zero_shot_then_finetune_then_resume(sources, tmp_path):
+    run_dir = tmp_path / "t"
+    summary = transfer(sources / "ggnn", run_dir, "finetune.frames=256", "finetune.target_return=-1e9",
+                       "zero_shot.source=true", "optim.anneal_lr=false")  # a constant rate: the run can go on
+    saved = json.loads((run_dir / "summary.json").read_text())
+    assert saved["zero_shot"]["episodes"] == 3 and saved["source_zero_shot"]["episodes"] == 3
+    assert saved["source_robot"] == "Centipede-4" and saved["robot"] == "Centipede-6"
+    assert summary["frames"] == 256 and saved["frames_to_target"] == 0  # the zero-shot return already reached it
+    assert len(json.loads((run_dir / "zero_shot.json").read_text())["zero_shot"]["returns"]) == 3
+    finetuned = load_run(run_dir / "finetune")
+    assert finetuned.env.graph.num_actions == 16 and finetuned.frames == 256
+    recipe = import_recipe(ROOT / "recipes" / "transfer_centipede.py")
+    resumed = recipe.main([f"resume={run_dir}", "finetune.frames=512"])
+    assert resumed["frames"] == 512 and resumed["zero_shot"] == saved["zero_shot"]
+
+
+def test_finetuning_starts_from_the_transferred_weights(sources, tmp_path):
+    ppo = import_recipe(ROOT / "recipes" / "ppo_centipede.py")
+    cfg, _, _, _ = ppo.load_config(_ppo_tiny(tmp_path / "f", "env.legs=6", f"init={sources / 'mlp'}"))
+    assert cfg.model == "mlp" and cfg.env.normalize == "element"
+    run = ppo.build(cfg, torch.device("cpu"))
+    assert not run.env.normalizer.frozen  # the statistics go on updating on the target
+    source = load_run(sources / "mlp")
+    expected = transfer_policy(source.actor, run.env, normalizer=source.normalizer, mlpaa=True, freeze=False)
+    for key, value in expected.state_dict().items():
+        if isinstance(value, torch.Tensor):
+            assert torch.equal(run.actor.state_dict()[key], value)
+
+
+def test_zero_shot_only_and_no_normalisation(sources, tmp_path):
+    summary = transfer(sources / "none", tmp_path / "z", "finetune.frames=0", "env.disabled=true")
+    assert summary["normalize"] == "none" and summary["robot"] == "CpCentipede-6" and "curve" not in summary
+    assert not (tmp_path / "z" / "finetune").exists()
+
+
+def test_transfer_errors_name_what_differs(sources, tmp_path):
+    with pytest.raises(ValueError, match="checkpoint=RUN is required"):
+        transfer("", tmp_path / "e0")
+    with pytest.raises(ValueError, match="was trained with env.normalize=element, and its weights need it; "
+                                         "env.normalize=node_type was given"):
+        transfer(sources / "ggnn", tmp_path / "e1", "env.normalize=node_type")
+    ppo = import_recipe(ROOT / "recipes" / "ppo_centipede.py")
+    with pytest.raises(ValueError, match="was trained with model=ggnn, and its weights need it; model=mlp was given"):
+        ppo.load_config(_ppo_tiny(tmp_path / "e2", f"init={sources / 'ggnn'}", "model=mlp"))
+    with pytest.raises(ValueError, match="finetune.critic='copy'; allowed: mlpaa, fresh"):
+        transfer(sources / "ggnn", tmp_path / "e3", "finetune.critic=copy")
+    with pytest.raises(ValueError, match="holds no zero_shot.json"):
+        transfer(sources / "ggnn", tmp_path / "e4", f"resume={sources / 'ggnn'}")
+
+
+def test_transfer_help_lists_every_key(capsys):
+    recipe = import_recipe(ROOT / "recipes" / "transfer_centipede.py")
+    with pytest.raises(SystemExit) as exit_:
+        recipe.main(["--help"])
+    assert exit_.value.code == 0
+    text = capsys.readouterr().out
+    for key in ("checkpoint=", "env.legs=8", "zero_shot.episodes=100", "finetune.frames=", "finetune.target_return=",
+                "finetune.critic='mlpaa'", "eval.interval=20000"):
+        assert key in text
+    assert all("  " in line.strip() for line in text.splitlines()[2:] if line.strip())  # a doc on every key
+
+
+def test_the_transfer_study_runs_end_to_end_and_continues(tmp_path):
+    study = import_recipe(ROOT / "recipes" / "transfer_study.py")
+    extra = ["collector.frames_per_batch=128", "env.num_envs=2", "optim.minibatch_size=64", "optim.epochs=1",
+             "env.eval_envs=2", "eval.max_steps=20", "eval.final_episodes=2", "logger.checkpoint_interval=128",
+             "optim.compile=false"]
+    args = ["experiments=[6toCp8]", "normalize=[element,none]", "seeds=[0]", "source_frames=256",
+            "finetune_frames=256", "zero_shot_episodes=2", "eval_interval=128", "target_return=-1e9",
+            f"dir={tmp_path}", f"extra=[{','.join(extra)}]"]
+    out = study.main(args)
+    assert [(r["experiment"], r["normalize"]) for r in out["rows"]] == [("6toCp8", "element"), ("6toCp8", "none")]
+    assert all(r["frames_to_target_finetuned"] == [0] and r["frames_to_target_scratch"] == [128] for r in out["rows"])
+    assert (tmp_path / "6toCp8.png").stat().st_size > 0 and "| 6toCp8 | none |" in (tmp_path / "study.md").read_text()
+    assert json.loads((tmp_path / "transfer" / "ggnn-6toCp8-none-s0" / "summary.json").read_text())["robot"] == "CpCentipede-8"
+    mtime = (tmp_path / "sources" / "ggnn-Centipede-6-element-s0" / "summary.json").stat().st_mtime
+    assert study.main(args)["rows"] == out["rows"]  # finished runs are kept, not run again
+    assert (tmp_path / "sources" / "ggnn-Centipede-6-element-s0" / "summary.json").stat().st_mtime == mtime
+    with pytest.raises(ValueError, match="experiments=\\['6to10'\\]: allowed values are 6to8, 8to6, 6toCp8"):
+        study.main(["experiments=[6to10]"])
