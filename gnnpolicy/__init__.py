@@ -7,6 +7,10 @@ import os as _os
 # BatchedMujocoEnv and cost 40% of its speed. OpenMP reads this when torch is first imported,
 # so it only helps where gnnpolicy is imported before torch; set it in the shell otherwise.
 _os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+# The reaching tasks render camera images off-screen; without a display, EGL is the backend that
+# starts (MuJoCo reads MUJOCO_GL when it is first imported, so again only before mujoco).
+if "MUJOCO_GL" not in _os.environ and not _os.environ.get("DISPLAY"):
+    _os.environ["MUJOCO_GL"] = "egl"
 
 __version__ = "0.1.0"
 
@@ -36,6 +40,7 @@ _EXPORTS = {
     "load_run": "gnnpolicy.runs",
     "load_policy": "gnnpolicy.runs",
     "transfer_policy": "gnnpolicy.runs",
+    "transfer_critic": "gnnpolicy.runs",
 }
 
 __all__ = sorted(_EXPORTS)

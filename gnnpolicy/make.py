@@ -28,7 +28,8 @@ def _gym_spec(env_id: str):
         raise ValueError(
             f"unknown env id {env_id!r} ({err}). gnnpolicy's ids: gnnpolicy/Centipede-N-v0 and "
             "gnnpolicy/CpCentipede-N-v0 for N in 4..40, gnnpolicy/Centipede-v0 with num_legs=N for "
-            "any N >= 4; Gymnasium's MuJoCo ids such as 'Ant-v5' work too"
+            "any N >= 4, gnnpolicy/PlanarReach-v0 and gnnpolicy/ArmReach-v0 (reaching with camera images); "
+            "Gymnasium's MuJoCo ids such as 'Ant-v5' work too"
         ) from None
 
 
@@ -144,7 +145,10 @@ def make_env(
 
     Args:
         env_id: ``gnnpolicy/Centipede-N-v0``, ``gnnpolicy/CpCentipede-N-v0``,
-            ``gnnpolicy/Centipede-v0`` (with ``num_legs=``), or a Gymnasium MuJoCo id (v5).
+            ``gnnpolicy/Centipede-v0`` (with ``num_legs=``), the reaching tasks
+            ``gnnpolicy/PlanarReach-v0`` and ``gnnpolicy/ArmReach-v0`` (their ``pixels``,
+            ``joints``, ``target`` and ``state`` stay in the tensordict; the graph reads
+            ``joints``), or a Gymnasium MuJoCo id (v5).
         num_envs: number of robots stepped together; the batch size is ``[num_envs]``.
         normalize: ``"element"``, ``"node_type"`` or ``None``.
         graph_kwargs: keyword arguments of :meth:`RobotGraph.from_mujoco`.
@@ -186,13 +190,14 @@ def make_env(
     graph_kwargs = {"name": getattr(base.envs[0], "robot_name", robot_name(env_id)), **given_graph_kwargs}
     graph = make_graph(env_id, base.model, **graph_kwargs)
     obs_map = ObservationMap.from_layout(base.model, graph, facts.layout if layout is None else layout)
-    obs_size = base.observation_spec["observation"].shape[-1]
+    graph_input = getattr(base.envs[0], "GRAPH_INPUT", "observation")  # the reaching tasks': "joints"
+    obs_size = base.observation_spec[graph_input].shape[-1]
     if obs_map.obs_size != obs_size:
         raise ValueError(
             f"{env_id} observations have {obs_size} values but the layout describes "
             f"{obs_map.obs_size}; pass the layout that matches the env's keyword arguments"
         )
-    transforms = [GraphObservation(obs_map)]
+    transforms = [GraphObservation(obs_map, in_key=graph_input)]
     if normalize is not None:
         transforms.append(GraphObservationNorm(obs_map, normalize))
     transforms.append(RewardSum())

@@ -1,4 +1,4 @@
-"""Robots and tasks: NerveNet's Centipede-N and the batched TorchRL environment."""
+"""Robots and tasks: NerveNet's Centipede-N, the reaching arms of CNN-GN, and the batched TorchRL environment."""
 
 from gymnasium.envs.registration import register, registry
 
@@ -28,6 +28,12 @@ _ENTRY_POINT = "gnnpolicy.envs.centipede:CentipedeEnv"
 _COMMON = {"entry_point": _ENTRY_POINT, "max_episode_steps": 1000, "reward_threshold": 6000.0}
 
 
+_REACH = {  # id: (entry point, time limit)
+    "gnnpolicy/PlanarReach-v0": ("gnnpolicy.envs.reach:PlanarReachEnv", 300),
+    "gnnpolicy/ArmReach-v0": ("gnnpolicy.envs.reach:ArmReachEnv", 500),
+}
+
+
 def register_envs() -> None:
     """Register the Centipede environments with Gymnasium (idempotent).
 
@@ -36,6 +42,8 @@ def register_envs() -> None:
     """
     if "gnnpolicy/Centipede-v0" in registry:
         return
+    for env_id, (entry_point, steps) in _REACH.items():
+        register(id=env_id, entry_point=entry_point, max_episode_steps=steps)
     register(id="gnnpolicy/Centipede-v0", **_COMMON)
     for n in (*_TOO_FEW_LEGS, *CENTIPEDE_LEGS):
         register(id=f"gnnpolicy/Centipede-{n}-v0", kwargs={"num_legs": n}, **_COMMON)

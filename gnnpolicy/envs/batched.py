@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import os
+import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 
 import mujoco
 import numpy as np
 import torch
+from gymnasium import spaces
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 from gymnasium.utils import seeding
 from tensordict import TensorDict, TensorDictBase
@@ -33,6 +35,11 @@ class BatchedMujocoEnv(EnvBase):
 
     The time limit is a truncation (``truncated=True``, ``terminated=False``), so GAE and
     TD losses bootstrap through it. Sub-envs are reset by TorchRL's partial ``_reset`` mask.
+
+    A ``Dict`` observation space (the reaching tasks) gives one key per entry; ``pixels``
+    (uint8 camera images, ``[num_envs, H, W, C]``, TorchRL's pixel convention) are rendered in the
+    batched step on the worker threads, one ``mujoco.Renderer`` per thread (an EGL context is
+    current on one thread only), the calling thread's made first, here.
 
     Args:
         make_env: a callable that returns a new (unwrapped) Gymnasium ``MujocoEnv``.
@@ -78,15 +85,33 @@ class BatchedMujocoEnv(EnvBase):
         self._chunks = list(zip(bounds[:-1].tolist(), bounds[1:].tolist()))
         self._batch_step = getattr(type(first), "batch_step", None)
 
-        obs_size = int(np.prod(first.observation_space.shape))
-        self._obs = np.zeros((num_envs, obs_size))
+        self._dict_obs = isinstance(first.observation_space, spaces.Dict)
+        if self._dict_obs:
+            self._obs_spaces = dict(first.observation_space.spaces)
+            self._obs = {k: np.zeros((num_envs, *space.shape), dtype=space.dtype) for k, space in self._obs_spaces.items()}
+            if "pixels" in self._obs_spaces:
+                self._renderers: dict[int, mujoco.Renderer] = {}  # by thread
+                self._thread_renderer()  # the first context, made on this thread before the workers
+                for env in self.envs:
+                    env.renderer_provider = self._thread_renderer
+            observation_spec = Composite(
+                {k: (Bounded(0, 255, shape=(num_envs, *space.shape), dtype=torch.uint8, device=self.device)
+                     if space.dtype == np.uint8 else
+                     Unbounded(shape=(num_envs, *space.shape), dtype=torch.float32, device=self.device))
+                 for k, space in self._obs_spaces.items()},
+                shape=(num_envs,),
+            )
+        else:
+            obs_size = int(np.prod(first.observation_space.shape))
+            self._obs = np.zeros((num_envs, obs_size))
+            observation_spec = Composite(
+                observation=Unbounded(shape=(num_envs, obs_size), dtype=torch.float32, device=self.device),
+                shape=(num_envs,),
+            )
         self._elapsed = np.zeros(num_envs, dtype=np.int64)
         low, high = first.action_space.low, first.action_space.high
         self._action_low, self._action_high = low.astype(np.float64), high.astype(np.float64)
-        self.observation_spec = Composite(
-            observation=Unbounded(shape=(num_envs, obs_size), dtype=torch.float32, device=self.device),
-            shape=(num_envs,),
-        )
+        self.observation_spec = observation_spec
         self.action_spec = Bounded(
             low=torch.as_tensor(low).expand(num_envs, -1),
             high=torch.as_tensor(high).expand(num_envs, -1),
@@ -99,6 +124,16 @@ class BatchedMujocoEnv(EnvBase):
         self.done_spec = Composite(
             done=flag.clone(), terminated=flag.clone(), truncated=flag.clone(), shape=(num_envs,)
         )
+
+    def _thread_renderer(self):
+        """This thread's renderer of the copies' (identical) model."""
+        renderer = self._renderers.get(threading.get_ident())
+        if renderer is None:
+            from gnnpolicy.envs.reach import gl_renderer
+
+            first = self.envs[0]
+            renderer = self._renderers[threading.get_ident()] = gl_renderer(first.model, first.image_size)
+        return renderer
 
     @property
     def model(self):
@@ -123,7 +158,8 @@ class BatchedMujocoEnv(EnvBase):
             "xipos": torch.from_numpy(np.stack([env.data.xipos for env in self.envs])),
             "cfrc_ext": torch.from_numpy(np.stack([env.data.cfrc_ext for env in self.envs])),
             "elapsed": torch.from_numpy(self._elapsed.copy()),
-            "obs": torch.from_numpy(np.asarray(self._obs, dtype=np.float64).copy()),
+            "obs": ({k: torch.from_numpy(v.copy()) for k, v in self._obs.items()} if self._dict_obs
+                    else torch.from_numpy(np.asarray(self._obs, dtype=np.float64).copy())),
             "rng": [env.np_random.bit_generator.state for env in self.envs],
         }
 
@@ -143,8 +179,11 @@ class BatchedMujocoEnv(EnvBase):
             env.data.xipos[:] = state["xipos"][i].numpy()
             env.data.cfrc_ext[:] = state["cfrc_ext"][i].numpy()
             env.np_random.bit_generator.state = state["rng"][i]
+            if hasattr(env, "restore_from_data"):  # state an env keeps beside mjData (a target)
+                env.restore_from_data()
         self._elapsed[:] = state["elapsed"].numpy()
-        self._obs = state["obs"].numpy().copy()
+        self._obs = ({k: v.numpy().copy() for k, v in state["obs"].items()} if self._dict_obs
+                     else state["obs"].numpy().copy())
 
     def run_chunks(self, fn: Callable[[int, int], object]) -> list:
         """Call ``fn(start, stop)`` on each thread's contiguous slice of the envs."""
@@ -166,7 +205,7 @@ class BatchedMujocoEnv(EnvBase):
                 return [self.envs[i].step(actions[i])[:3] for i in range(start, stop)]
 
             results = [r for chunk in self.run_chunks(step) for r in chunk]
-            obs = np.stack([r[0] for r in results])
+            obs = self._stack([r[0] for r in results])
             reward = np.array([r[1] for r in results], dtype=np.float64)
             terminated = np.array([r[2] for r in results], dtype=bool)
         self._obs = obs
@@ -182,7 +221,12 @@ class BatchedMujocoEnv(EnvBase):
             range(self.num_envs) if mask is None else mask.reshape(-1).nonzero().reshape(-1).tolist()
         )
         for i in indices:
-            self._obs[i] = self.envs[i].reset()[0]
+            obs = self.envs[i].reset()[0]
+            if self._dict_obs:
+                for k, v in obs.items():
+                    self._obs[k][i] = v
+            else:
+                self._obs[i] = obs
             self._elapsed[i] = 0
         flags = np.zeros(self.num_envs, dtype=bool)
         return self._output(self._obs, terminated=flags, truncated=flags)
@@ -191,8 +235,13 @@ class BatchedMujocoEnv(EnvBase):
         def flag(x):
             return torch.from_numpy(np.ascontiguousarray(x)).reshape(self.num_envs, 1)
 
-        out = {
-            "observation": torch.from_numpy(np.asarray(obs, dtype=np.float32)),
+        if self._dict_obs:
+            # copies: a later partial reset writes into these arrays
+            out = {k: torch.from_numpy(np.array(v, dtype=np.uint8 if v.dtype == np.uint8 else np.float32))
+                   for k, v in obs.items()}
+        else:
+            out = {"observation": torch.from_numpy(np.asarray(obs, dtype=np.float32))}
+        out |= {
             "terminated": flag(terminated),
             "truncated": flag(truncated),
             "done": flag(terminated | truncated),
@@ -200,6 +249,11 @@ class BatchedMujocoEnv(EnvBase):
         if reward is not None:
             out["reward"] = torch.from_numpy(np.asarray(reward, dtype=np.float32)).reshape(-1, 1)
         return TensorDict(out, batch_size=self.batch_size, device=self.device)
+
+    def _stack(self, observations: list):
+        if self._dict_obs:
+            return {k: np.stack([o[k] for o in observations]) for k in self._obs_spaces}
+        return np.stack(observations)
 
     def _set_seed(self, seed: int | None) -> None:
         if seed is None:
@@ -209,7 +263,27 @@ class BatchedMujocoEnv(EnvBase):
             env.np_random, _ = seeding.np_random(seed + i)
             env.action_space.seed(seed + i)
 
+    def _close_renderers(self) -> None:
+        """Close each thread's renderer on its own thread (its EGL context is current there only)."""
+        renderers = getattr(self, "_renderers", None)
+        if not renderers:
+            return
+
+        def close_own(barrier=None):
+            if barrier is not None:
+                barrier.wait(timeout=30)  # every worker holds one task: each thread closes its own
+            renderer = renderers.pop(threading.get_ident(), None)
+            if renderer is not None:
+                renderer.close()
+
+        if self._pool is not None:
+            barrier = threading.Barrier(self.num_threads - 1)
+            for future in [self._pool.submit(close_own, barrier) for _ in range(self.num_threads - 1)]:
+                future.result()
+        close_own()
+
     def close(self, *, raise_if_closed: bool = True) -> None:
+        self._close_renderers()
         if self._pool is not None:
             self._pool.shutdown(wait=True)
             self._pool = None

@@ -28,8 +28,9 @@ class Segment:
 
     ``field`` is a per-qpos field (``qpos``, ``sin_qpos``, ``cos_qpos``), a per-dof field
     (``qvel``, ``qfrc_actuator``, ``qfrc_constraint``), a per-body field (``cfrc_ext``,
-    ``cinert``, ``cvel``; ``start``/``stop`` count bodies) or ``global``: ``size`` values that
-    belong to no joint (a target position, say), given to the root node.
+    ``cinert``, ``cvel``; ``start``/``stop`` count bodies), ``global``: ``size`` values that
+    belong to no joint (a target position, say), given to the root node, or ``broadcast``:
+    ``size`` values given to every joint's node (an arm's end-effector position).
     """
 
     field: str

@@ -54,7 +54,8 @@ class ObservationMap:
         """Assign every entry of an observation laid out as ``layout`` to its nodes.
 
         Joint quantities go to the joint's node; body quantities to the nodes of the body's
-        joints (:attr:`RobotGraph.body_nodes`); ``global`` entries to the root. Entries of the
+        joints (:attr:`RobotGraph.body_nodes`); ``global`` entries to the root, ``broadcast``
+        entries to every joint's node. Entries of the
         world body go nowhere (they are constant). ``graph`` must be the graph of ``model``.
         """
         layout = check_layout(layout)
@@ -79,8 +80,12 @@ class ObservationMap:
             elif seg.field == "global":
                 features[0].extend(range(offset, offset + seg.size))
                 offset += seg.size
+            elif seg.field == "broadcast":  # e.g. the end effector's position, to every joint's node
+                for node in features[1:] if graph.num_nodes > 1 else features:
+                    node.extend(range(offset, offset + seg.size))
+                offset += seg.size
             else:
-                allowed = sorted(_QPOS_FIELDS | _DOF_FIELDS | set(_BODY_FIELDS) | {"global"})
+                allowed = sorted(_QPOS_FIELDS | _DOF_FIELDS | set(_BODY_FIELDS) | {"global", "broadcast"})
                 raise ValueError(f"unknown segment field {seg.field!r}; allowed: {allowed}")
         width = max(len(f) for f in features)
         index = torch.full((graph.num_nodes, width), offset, dtype=torch.long)

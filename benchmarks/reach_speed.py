@@ -1,0 +1,102 @@
+"""Steps per second of the reaching tasks, batched with camera images, beside a raw render loop
+and MuJoCo's own rollout, in one run.
+
+    python benchmarks/reach_speed.py              # both robots, num_envs 1 and 20
+    python benchmarks/reach_speed.py --steps 500
+
+For each robot: (1) a raw loop of ``mujoco.Renderer`` renders of the task's scene at the image
+size on one thread (``update_scene`` + ``render``, the buffer sized to the image, no shadows);
+(2) ``gnnpolicy.make_env`` with images, random actions, at ``num_envs`` 1 and 20 (env steps per
+second, every step rendering one image per env); (3) the same env without images against
+``mujoco.rollout`` of the same model with the same number of threads (physics steps per second,
+an env step being ``frame_skip`` physics steps).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+import gnnpolicy  # noqa: F401  (sets MUJOCO_GL=egl where there is no display, before mujoco)
+import mujoco
+import numpy as np
+import torch
+from mujoco import rollout
+
+from gnnpolicy.envs.reach import ArmReachEnv, PlanarReachEnv, gl_renderer
+
+ROBOTS = {"gnnpolicy/PlanarReach-v0": PlanarReachEnv, "gnnpolicy/ArmReach-v0": ArmReachEnv}
+
+
+def raw_renders(env_class, size: int, seconds: float = 3.0) -> float:
+    env = env_class(image_size=size, pixels=False)
+    env.reset(seed=0)
+    renderer = gl_renderer(env.model, size)
+    count, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        renderer.update_scene(env.data, camera="top")
+        renderer.render()
+        count += 1
+    rate = count / (time.perf_counter() - start)
+    renderer.close()
+    return rate
+
+
+def env_steps(env_id: str, num_envs: int, steps: int, **kwargs) -> float:
+    env = gnnpolicy.make_env(env_id, num_envs=num_envs, normalize=None, seed=0, **kwargs)
+    td = env.reset()
+    action = env.action_spec.rand()
+    for _ in range(5):  # warm-up
+        td["action"] = action
+        _, td = env.step_and_maybe_reset(td)
+    start = time.perf_counter()
+    for _ in range(steps):
+        td["action"] = env.action_spec.rand()
+        _, td = env.step_and_maybe_reset(td)
+    rate = steps * num_envs / (time.perf_counter() - start)
+    env.close()
+    return rate
+
+
+def rollout_rate(env_class, num_envs: int, threads: int, physics_steps: int) -> float:
+    env = env_class(pixels=False)
+    env.reset(seed=0)
+    model, datas = env.model, [mujoco.MjData(env.model) for _ in range(threads)]
+    state = np.zeros((num_envs, mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS)))
+    for i in range(num_envs):
+        mujoco.mj_getState(model, env.data, state[i], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    control = np.random.default_rng(0).uniform(-1, 1, (num_envs, physics_steps, model.nu))
+    with rollout.Rollout(nthread=threads) as runner:
+        runner.rollout([model] * num_envs, datas, state, control)  # warm-up
+        start = time.perf_counter()
+        runner.rollout([model] * num_envs, datas, state, control)
+        return num_envs * physics_steps / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=int, default=300, help="env steps per measurement")
+    parser.add_argument("--size", type=int, default=100, help="image size")
+    args = parser.parse_args()
+    threads = min(os.cpu_count() or 1, 20)
+    rows = []
+    for env_id, env_class in ROBOTS.items():
+        raw = raw_renders(env_class, args.size)
+        one = env_steps(env_id, 1, args.steps, image_size=args.size)
+        twenty = env_steps(env_id, 20, args.steps, image_size=args.size)
+        physics = env_steps(env_id, 20, args.steps, pixels=False) * 5
+        raw_physics = rollout_rate(env_class, 20, threads, args.steps * 5)
+        rows.append((env_id, raw, one, twenty, twenty / raw, physics, raw_physics, physics / raw_physics))
+    print(f"\n# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
+          f"mujoco {mujoco.__version__}, MUJOCO_GL={os.environ.get('MUJOCO_GL')}; {args.size}x{args.size} images")
+    print("| robot | raw renders/s (1 thread) | env steps/s, 1 env | env steps/s, 20 envs | 20 envs / raw renders "
+          f"| physics steps/s, 20 envs, no images | mujoco.rollout, {threads} threads | share |")
+    print("|---|---|---|---|---|---|---|---|")
+    for env_id, raw, one, twenty, ratio, physics, raw_physics, share in rows:
+        print(f"| {env_id} | {raw:.0f} | {one:.0f} | {twenty:.0f} | {ratio:.2f}x | {physics:.0f} | {raw_physics:.0f} | {share:.0%} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,209 @@
+"""The reaching tasks (gnnpolicy/PlanarReach-v0, gnnpolicy/ArmReach-v0): images, kinematics, reward,
+time limit, a scripted controller, graphs, checkers, the batched env and bad input."""
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+import torch
+from gymnasium.utils.env_checker import check_env
+from torchrl.envs.utils import check_env_specs
+
+import gnnpolicy
+from gnnpolicy.envs import reach
+from gnnpolicy.envs.reach import ArmReachEnv, PlanarReachEnv
+from gnnpolicy.envs.reach_xml import IIWA_FLANGE, IIWA_JOINTS, arm_reach_xml
+
+IDS = ["gnnpolicy/PlanarReach-v0", "gnnpolicy/ArmReach-v0"]
+
+
+def _egl_or_skip():
+    try:
+        reach.gl_renderer(mujoco.MjModel.from_xml_string(arm_reach_xml(8)), 8).close()
+    except RuntimeError as err:
+        pytest.skip(f"no off-screen GL context here (MUJOCO_GL): {err}")
+
+
+@pytest.fixture(autouse=True)
+def _gl():
+    _egl_or_skip()
+
+
+def planar_ik(env):
+    """Joint velocities toward the analytic inverse kinematics of the target (the nearer elbow)."""
+    l1, l2 = env.links
+    x, y = env.target
+    c2 = np.clip((x * x + y * y - l1 * l1 - l2 * l2) / (2 * l1 * l2), -1, 1)
+    steps = []
+    for sign in (1, -1):
+        q2 = sign * np.arccos(c2)
+        q1 = np.arctan2(y, x) - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2))
+        steps.append(np.angle(np.exp(1j * (np.array([q1, q2]) - env.data.qpos[:2]))))
+    return np.clip(3 * min(steps, key=lambda d: np.abs(d).sum()), -1, 1)
+
+
+def arm_dls(env):
+    """Damped least squares on the end effector's position over the six commanded joints."""
+    jac = np.zeros((3, env.model.nv))
+    mujoco.mj_jacSite(env.model, env.data, jac, None, env.model.site("end_effector").id)
+    j = jac[:, :6]
+    error = np.array([*env.target, 0.0]) - env.end_effector
+    return np.clip(j.T @ np.linalg.solve(j @ j.T + 0.01 * np.eye(3), 2 * error), env.action_space.low,
+                   env.action_space.high)
+
+
+@pytest.mark.parametrize("env_id,controller,joints", [(IDS[0], planar_ik, 4), (IDS[1], arm_dls, 15)])
+def test_observations_and_a_scripted_controller_reaches_most_targets(env_id, controller, joints):
+    env = gym.make(env_id)
+    obs, _ = env.reset(seed=0)
+    assert obs["pixels"].shape == (100, 100, 1) and obs["pixels"].dtype == np.uint8
+    assert obs["joints"].shape == (joints,) and obs["target"].shape == (2,)
+    reached, returns = 0, []
+    for episode in range(8):
+        env.reset(seed=episode)
+        total, done = 0.0, False
+        while not done:
+            _, reward, terminated, truncated, _ = env.step(controller(env.unwrapped))
+            total += reward
+            done = terminated or truncated
+        reached += terminated
+        returns.append(total)
+    assert reached >= 7, returns
+    env.close()
+
+
+def test_images_show_the_arm_and_the_target():
+    env = PlanarReachEnv()
+    env.reset(seed=0, options={"target": (-0.6, 0.3)})
+    before = env.pixels().astype(int)
+    env.step(np.array([1.0, 1.0]))
+    moved = env.pixels().astype(int)
+    assert np.abs(moved - before).sum() > 0  # the arm moved
+    env.set_target((0.3, -0.6))
+    after = env.pixels().astype(int)
+    assert np.abs(after - moved).sum() > 0  # the target moved
+    # the target's pixel (world (0.3, -0.6) through the top camera) is brighter than the floor's
+    half = 1.1  # the camera sees +-1.1 m of the 1 m reach (reach_xml)
+    row, col = int((half + 0.6) / (2 * half) * 100), int((0.3 + half) / (2 * half) * 100)
+    assert after[row, col, 0] > after[2, 2, 0] + 50
+    env.close()
+
+
+def test_end_effector_is_the_forward_kinematics_of_the_joint_angles():
+    planar = PlanarReachEnv(pixels=False)
+    planar.reset(seed=1)
+    for _ in range(5):
+        planar.step(planar.action_space.sample())
+        np.testing.assert_allclose(planar.end_effector[:2], planar.end_effector_fk, atol=1e-9)
+    arm = ArmReachEnv(pixels=False)
+    arm.reset(seed=1)
+    for _ in range(5):
+        arm.step(arm.action_space.sample())
+    position, rotation = np.zeros(3), np.eye(3)
+    for (offset, axis, _), q in zip(IIWA_JOINTS, arm.data.qpos):
+        position = position + rotation @ np.array([0, 0, offset])
+        axis = np.array([float(a) for a in axis.split()])
+        rotation = rotation @ _rotation(axis, q)
+    position = position + rotation @ np.array([0, 0, IIWA_FLANGE])
+    np.testing.assert_allclose(arm.end_effector, position, atol=1e-9)
+    assert arm.observation_space["joints"].shape == (15,)
+    np.testing.assert_allclose(arm._numeric()["joints"][12:], arm.end_effector)
+
+
+def _rotation(axis, angle):
+    x, y, z = axis
+    k = np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]])
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+
+
+@pytest.mark.parametrize("env_class,controller,bonus", [(PlanarReachEnv, planar_ik, 300.0), (ArmReachEnv, arm_dls, 10.0)])
+def test_reaching_gives_the_bonus_and_ends_the_episode(env_class, controller, bonus):
+    env = env_class(pixels=False)
+    env.reset(seed=0)
+    for _ in range(200):
+        _, reward, terminated, truncated, info = env.step(controller(env))
+        assert not truncated  # the time limit is Gymnasium's registration (next test)
+        if terminated:
+            break
+        assert reward == pytest.approx(-info["distance"]) and info["distance"] > env.THRESHOLD
+    assert terminated and info["is_success"] and info["distance"] <= env.THRESHOLD
+    assert reward == pytest.approx(bonus - info["distance"])
+
+
+@pytest.mark.parametrize("env_id,limit", [(IDS[0], 300), (IDS[1], 500)])
+def test_the_time_limit_truncates(env_id, limit):
+    assert gym.spec(env_id).max_episode_steps == limit
+    env = gnnpolicy.make_env(env_id, num_envs=2, seed=0, max_episode_steps=4, normalize=None)
+    td = env.rollout(4, break_when_any_done=False)
+    assert td["next", "truncated"][:, -1].all() and not td["next", "terminated"].any()
+    env.close()
+
+
+def test_the_graphs_of_both_arms():
+    planar = gnnpolicy.make_graph(IDS[0], self_loops=True, broadcast_from="last")
+    assert planar.node_names == ("root", "joint_1", "joint_2") and planar.num_actions == 2
+    arm = gnnpolicy.make_graph(IDS[1], self_loops=True, broadcast_from="last")
+    assert arm.node_names[1:] == tuple(f"joint_{i}" for i in range(1, 8)) and arm.num_actions == 6
+    edges = set(map(tuple, arm.edge_index.T.tolist()))
+    assert all((n, n) in edges for n in range(arm.num_nodes))  # self loops
+    last = arm.num_nodes - 1
+    assert all((last, n) in edges for n in range(arm.num_nodes) if n != last)  # from the last joint
+    env = gnnpolicy.make_env(IDS[1], num_envs=1, normalize=None)
+    assert env.obs_map.mask[1:7].sum(1).tolist() == [5] * 6  # angle, velocity, end effector (x, y, z)
+    env.close()
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_the_env_checkers_pass(env_id):
+    check_env(gym.make(env_id).unwrapped, skip_render_check=True)
+    env = gnnpolicy.make_env(env_id, num_envs=3, seed=0)
+    check_env_specs(env)
+    td = env.rollout(3, break_when_any_done=False)
+    assert td["next", "pixels"].shape == (3, 3, 100, 100, 1) and td["next", "pixels"].dtype == torch.uint8
+    assert {"joints", "target", "state", "node_obs"} <= set(td["next"].keys())
+    actor = gnnpolicy.make_ggnn_actor(env)
+    assert actor(env.reset())["action"].shape == (3, env.graph.num_actions)
+    env.close()
+    rgb = gym.make(env_id, render_mode="rgb_array", width=64, height=48)
+    rgb.reset(seed=0)
+    assert rgb.render().shape == (48, 64, 3)
+    rgb.close()
+
+
+def test_the_batched_env_renders_on_its_threads_and_resumes_its_targets():
+    env = gnnpolicy.make_env(IDS[0], num_envs=4, seed=0, num_threads=2, normalize=None)
+    td = env.rollout(2, break_when_any_done=False)
+    single = PlanarReachEnv()
+    single.set_state(env.base_env.envs[3].data.qpos.copy(), env.base_env.envs[3].data.qvel.copy())
+    single.set_target(env.base_env.envs[3].target)
+    assert torch.equal(td["next", "pixels"][3, -1], torch.from_numpy(single.pixels()))  # a worker thread's image
+    state = env.base_env.get_sim_state()
+    targets = [e.target.copy() for e in env.base_env.envs]
+    env.reset()
+    env.base_env.set_sim_state(state)
+    assert all(np.array_equal(e.target, t) for e, t in zip(env.base_env.envs, targets))
+    env.close()
+    single.close()
+
+
+def test_bad_input_is_named():
+    with pytest.raises(ValueError, match="image_size must be a positive integer"):
+        PlanarReachEnv(image_size=0)
+    env = PlanarReachEnv(pixels=False)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"target \[2.0, 0.0\] is outside the arm's reach: within 1.00 m"):
+        env.set_target((2.0, 0.0))
+    with pytest.raises(ValueError, match="outside the arm's reach: on the ground 0.35 to 0.85 m"):
+        ArmReachEnv(pixels=False).reset(seed=0, options={"target": (0.1, 0.0)})
+    with pytest.raises(ValueError, match="unknown env id 'gnnpolicy/PlanarReach-v9'.*PlanarReach-v0"):
+        gnnpolicy.make_env("gnnpolicy/PlanarReach-v9")
+
+
+def test_no_gl_backend_names_mujoco_gl(monkeypatch):
+    def fail(*args, **kwargs):
+        raise mujoco.FatalError("an OpenGL platform library has not been loaded")
+
+    monkeypatch.setattr(mujoco.Renderer, "__init__", fail)
+    env = PlanarReachEnv()
+    with pytest.raises(RuntimeError, match="no off-screen GL context.*MUJOCO_GL"):
+        env.reset(seed=0)
