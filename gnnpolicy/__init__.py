@@ -2,14 +2,16 @@
 
 import importlib as _importlib
 import os as _os
+import sys as _sys
 
 # Spinning OpenMP workers (torch's intra-op threads) take the cores from the MuJoCo threads of
 # BatchedMujocoEnv and cost 40% of its speed. OpenMP reads this when torch is first imported,
 # so it only helps where gnnpolicy is imported before torch; set it in the shell otherwise.
 _os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-# The reaching tasks render camera images off-screen; without a display, EGL is the backend that
-# starts (MuJoCo reads MUJOCO_GL when it is first imported, so again only before mujoco).
-if "MUJOCO_GL" not in _os.environ and not _os.environ.get("DISPLAY"):
+# The reaching tasks render camera images off-screen on worker threads: on Linux that is EGL
+# (GLFW, mujoco's default, wants the main thread and a display; MuJoCo reads MUJOCO_GL when it is
+# first imported, so again only before mujoco). Elsewhere mujoco's own default stays.
+if "MUJOCO_GL" not in _os.environ and _sys.platform.startswith("linux"):
     _os.environ["MUJOCO_GL"] = "egl"
 
 __version__ = "0.1.0"

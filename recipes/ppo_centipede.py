@@ -238,7 +238,8 @@ def load_config(argv):
     _, _, robot_name = robot(cfg)
     if cfg.resume:
         run_dir = resumed_run_dir(cfg.resume)
-        check_resumable(checkpoint, agent(cfg), cfg.collector.total_frames)
+        check_resumable(checkpoint, agent(cfg), cfg.collector.total_frames,
+                        finished=(run_dir / "summary.json").exists())
     else:
         run_dir = new_run_dir(cfg.logger.dir or f"runs/ppo_centipede/{cfg.model}-{cfg.critic}-critic-{robot_name}-s{cfg.seed}")
     return cfg, checkpoint, run_dir, device

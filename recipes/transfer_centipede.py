@@ -16,7 +16,7 @@ First the zero-shot evaluation: `zero_shot.episodes` deterministic episodes (100
 on the target robot (with `zero_shot.source=true`, the same on the source's own robot, for the
 share that carries over). Then, unless `finetune.frames=0`, PPO fine-tuning on the target robot
 from the transferred networks (the PPO recipe with `init=`; its networks, normalisation and
-losses; an MLP critic moved by MLPAA or started fresh: `finetune.critic`), evaluating every
+losses unless given now; an MLP critic moved by MLPAA or started fresh: `finetune.critic`), evaluating every
 `eval.interval` frames. From scratch on the target is the PPO recipe itself (`env.legs=8`).
 
 Writes into the run folder (logger.dir; default runs/transfer_centipede/<model>-<source>-to-<target>-s<seed>):
@@ -36,6 +36,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch: see gnnpoli
 os.environ.setdefault("MUJOCO_GL", "egl")  # off-screen rendering (eval.video), before mujoco
 
 import json  # noqa: E402
+import shutil  # noqa: E402
 import sys  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -154,14 +155,22 @@ def main(argv=None) -> dict:
 
     # ------------------------------------------------------------ the zero-shot evaluation
     if resumed is None:
+        cfg.checkpoint = str(Path(cfg.checkpoint).resolve())  # a resume from another folder finds it
         source = load_run(cfg.checkpoint)
         spec = source.checkpoint["agent"]
+        # The fine-tuning's losses are the source's (its critic learnt that value scale), unless given now.
+        given = {arg.split("=")[0] for arg in argv}
+        for key, value in (source.config.get("loss") or {}).items():
+            if f"loss.{key}" not in given and key in cfg.loss:
+                cfg.loss[key] = value
         env_id, env_kwargs, target = centipede(cfg.env.legs, cfg.env.disabled)
         if cfg.env.normalize and cfg.env.normalize != (spec["normalize"] or "none"):
             raise ValueError(f"{cfg.checkpoint} was trained with env.normalize={spec['normalize'] or 'none'}, and its "
                              f"weights need it; env.normalize={cfg.env.normalize} was given")
         source_robot = _robot_name(spec)
         source.env.close()
+        print(f"zero-shot: {cfg.zero_shot.episodes} deterministic episodes of {spec['model']} from {source_robot} "
+              f"on {target}{' and on ' + source_robot if cfg.zero_shot.source else ''}", flush=True)
         run_dir = new_run_dir(cfg.logger.dir or
                               f"runs/transfer_centipede/{spec['model']}-{source_robot}-to-{target}-s{cfg.seed}")
         result = {"config": OmegaConf.to_container(cfg), "source": str(cfg.checkpoint), "source_robot": source_robot,
@@ -183,8 +192,13 @@ def main(argv=None) -> dict:
     finetuned = {}
     if cfg.finetune.frames > 0:
         overrides = finetune_overrides(cfg, run_dir)
-        if resumed is not None and (run_dir / "finetune" / "checkpoint.pt").exists():
-            overrides = [f"resume={run_dir / 'finetune'}", f"collector.total_frames={cfg.finetune.frames}"]
+        if (run_dir / "finetune" / "checkpoint.pt").exists():
+            # the PPO run goes on from its checkpoint; the shared keys given now go with it
+            shared = ("loss.", "optim.", "eval.", "collector.", "logger.backend", "logger.checkpoint_interval")
+            overrides = [f"resume={run_dir / 'finetune'}", f"collector.total_frames={cfg.finetune.frames}",
+                         *[arg for arg in argv if arg.startswith(shared)]]
+        elif (run_dir / "finetune").exists():  # stopped before its first checkpoint: under one interval lost
+            shutil.rmtree(run_dir / "finetune")
         finetuned = ppo.main(overrides)
         if finetuned.get("stopped"):
             print(f"continue with resume={run_dir}", flush=True)

@@ -25,6 +25,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch: see gnnpoli
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import json  # noqa: E402
+import shutil  # noqa: E402
 import sys  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -70,13 +71,21 @@ def check(cfg) -> None:
         raise ValueError(f"model={cfg.model!r}; allowed: ggnn, mlp")
     if not cfg.seeds:
         raise ValueError("seeds=[]: give at least one seed")
+    if cfg.source_frames < 1 or cfg.finetune_frames < 1:
+        raise ValueError(f"source_frames={cfg.source_frames}, finetune_frames={cfg.finetune_frames}: both at least 1")
+    # every override is checked now, not after hours of runs: against both recipes' keys
+    parse_overrides(ppo.Config, list(cfg.extra))
+    parse_overrides(transfer.Config, transfer_extra(cfg))
 
 
 def run(main, run_dir: Path, args: list[str]) -> dict:
-    """One run: kept when finished, resumed when stopped part way, started otherwise."""
+    """One run: kept when finished, resumed when stopped part way, started again when stopped
+    before its first checkpoint (less than one checkpoint interval lost)."""
     if (run_dir / "summary.json").exists():
         return json.loads((run_dir / "summary.json").read_text())
     resumable = (run_dir / "zero_shot.json").exists() if main is transfer.main else (run_dir / "checkpoint.pt").exists()
+    if not resumable and run_dir.exists():
+        shutil.rmtree(run_dir)
     summary = main([f"resume={run_dir}"] if resumable else [*args, f"logger.dir={run_dir}"])
     if summary.get("stopped"):
         raise SystemExit(f"stopped in {run_dir}; run the same command again to go on")
@@ -86,6 +95,13 @@ def run(main, run_dir: Path, args: list[str]) -> dict:
 def ppo_args(cfg, legs: int, disabled: bool, normalize: str, seed: int, frames: int) -> list[str]:
     return [f"model={cfg.model}", f"env.legs={legs}", f"env.disabled={disabled}", f"env.normalize={normalize}",
             f"seed={seed}", f"collector.total_frames={frames}", f"eval.interval={cfg.eval_interval}", *cfg.extra]
+
+
+def transfer_extra(cfg) -> list[str]:
+    """The ``extra`` overrides the transfer recipe shares with the PPO recipe (the networks and
+    the normalisation are the source's)."""
+    sections = ("env.num_envs", "env.eval_envs", "collector.", "loss.", "optim.", "eval.", "logger.")
+    return [arg for arg in cfg.extra if arg.startswith(sections)]
 
 
 def mean_curve(curves: list[list]) -> list[tuple[float, float, float]]:
@@ -118,7 +134,7 @@ def main(argv=None) -> dict:
                 moved = [f"checkpoint={source_dir}", f"env.legs={legs}", f"env.disabled={disabled}", f"seed={seed}",
                          f"finetune.frames={cfg.finetune_frames}", f"finetune.target_return={cfg.target_return}",
                          f"zero_shot.episodes={cfg.zero_shot_episodes}", f"eval.interval={cfg.eval_interval}",
-                         *[arg for arg in cfg.extra if arg.split("=")[0].split(".")[0] in ("env", "collector", "loss", "optim", "eval", "logger")]]
+                         *transfer_extra(cfg)]
                 finetuned.append(run(transfer.main, root / "transfer" / f"{cfg.model}-{name}-{normalize}-s{seed}", moved))
             zero = [s["zero_shot"]["return_mean"] for s in finetuned]
             curves[f"fine-tuned, {normalize}"] = [(0, float(np.mean(zero)), float(np.std(zero)))] + (

@@ -1,6 +1,8 @@
 """The reaching tasks (gnnpolicy/PlanarReach-v0, gnnpolicy/ArmReach-v0): images, kinematics, reward,
 time limit, a scripted controller, graphs, checkers, the batched env and bad input."""
 
+import os
+
 import gymnasium as gym
 import mujoco
 import numpy as np
@@ -17,16 +19,16 @@ from gnnpolicy.envs.reach_xml import IIWA_FLANGE, IIWA_JOINTS, arm_reach_xml
 IDS = ["gnnpolicy/PlanarReach-v0", "gnnpolicy/ArmReach-v0"]
 
 
-def _egl_or_skip():
+@pytest.fixture
+def gl():
+    """Skips a test that renders where no off-screen GL context starts, unless the CI asks that
+    they run (GNNPOLICY_REQUIRE_GL=1, set by .ci/run): then it fails."""
     try:
         reach.gl_renderer(mujoco.MjModel.from_xml_string(arm_reach_xml(8)), 8).close()
     except RuntimeError as err:
+        if os.environ.get("GNNPOLICY_REQUIRE_GL") == "1":
+            raise
         pytest.skip(f"no off-screen GL context here (MUJOCO_GL): {err}")
-
-
-@pytest.fixture(autouse=True)
-def _gl():
-    _egl_or_skip()
 
 
 def planar_ik(env):
@@ -53,7 +55,7 @@ def arm_dls(env):
 
 
 @pytest.mark.parametrize("env_id,controller,joints", [(IDS[0], planar_ik, 4), (IDS[1], arm_dls, 15)])
-def test_observations_and_a_scripted_controller_reaches_most_targets(env_id, controller, joints):
+def test_observations_and_a_scripted_controller_reaches_most_targets(gl, env_id, controller, joints):
     env = gym.make(env_id)
     obs, _ = env.reset(seed=0)
     assert obs["pixels"].shape == (100, 100, 1) and obs["pixels"].dtype == np.uint8
@@ -72,20 +74,23 @@ def test_observations_and_a_scripted_controller_reaches_most_targets(env_id, con
     env.close()
 
 
-def test_images_show_the_arm_and_the_target():
-    env = PlanarReachEnv()
-    env.reset(seed=0, options={"target": (-0.6, 0.3)})
+@pytest.mark.parametrize("env_class,target,action", [(PlanarReachEnv, (0.3, -0.6), 1.0), (ArmReachEnv, (-0.3, -0.6), 1.0)])
+def test_images_show_the_arm_and_the_target(gl, env_class, target, action):
+    env = env_class()
+    env.reset(seed=0, options={"target": (-0.4, 0.45)})
     before = env.pixels().astype(int)
-    env.step(np.array([1.0, 1.0]))
+    for _ in range(3):
+        env.step(np.full(env.action_space.shape, action, dtype=np.float32))
     moved = env.pixels().astype(int)
     assert np.abs(moved - before).sum() > 0  # the arm moved
-    env.set_target((0.3, -0.6))
+    env.set_target(target)
     after = env.pixels().astype(int)
     assert np.abs(after - moved).sum() > 0  # the target moved
-    # the target's pixel (world (0.3, -0.6) through the top camera) is brighter than the floor's
-    half = 1.1  # the camera sees +-1.1 m of the 1 m reach (reach_xml)
-    row, col = int((half + 0.6) / (2 * half) * 100), int((0.3 + half) / (2 * half) * 100)
+    # the target's pixel (through the top camera, which sees +-1.1 m) is brighter than the floor's
+    half = 1.1
+    row, col = int((half - target[1]) / (2 * half) * 100), int((target[0] + half) / (2 * half) * 100)
     assert after[row, col, 0] > after[2, 2, 0] + 50
+    assert env.model.vis.global_.offwidth == 100 and env.model.vis.quality.offsamples == 0  # the buffer is the image
     env.close()
 
 
@@ -97,10 +102,15 @@ def test_end_effector_is_the_forward_kinematics_of_the_joint_angles():
         np.testing.assert_allclose(planar.end_effector[:2], planar.end_effector_fk, atol=1e-9)
     arm = ArmReachEnv(pixels=False)
     arm.reset(seed=1)
+    # the iiwa 14's published chain: 0.36 + 0.42 + 0.40 + 0.081 + 0.045 m straight up at q = 0
+    arm.set_state(np.zeros(6), np.zeros(6))
+    np.testing.assert_allclose(arm.end_effector, [0, 0, 1.306], atol=1e-9)
+    arm.set_state(np.array(arm.HOME), np.zeros(6))  # home: (0, pi/4, 0, -pi/2, 0, 0)
+    np.testing.assert_allclose(arm.end_effector, [0.6689, 0, 0.2850], atol=1e-4)
     for _ in range(5):
         arm.step(arm.action_space.sample())
     position, rotation = np.zeros(3), np.eye(3)
-    for (offset, axis, _), q in zip(IIWA_JOINTS, arm.data.qpos):
+    for (offset, axis, _), q in zip(IIWA_JOINTS, [*arm.data.qpos, 0.0]):  # joint 7 locked at 0
         position = position + rotation @ np.array([0, 0, offset])
         axis = np.array([float(a) for a in axis.split()])
         rotation = rotation @ _rotation(axis, q)
@@ -133,28 +143,34 @@ def test_reaching_gives_the_bonus_and_ends_the_episode(env_class, controller, bo
 @pytest.mark.parametrize("env_id,limit", [(IDS[0], 300), (IDS[1], 500)])
 def test_the_time_limit_truncates(env_id, limit):
     assert gym.spec(env_id).max_episode_steps == limit
-    env = gnnpolicy.make_env(env_id, num_envs=2, seed=0, max_episode_steps=4, normalize=None)
+    registered = gnnpolicy.make_env(env_id, num_envs=1, normalize=None, pixels=False)
+    assert registered.base_env.max_episode_steps == limit  # make_env applies the registered limit
+    registered.close()
+    env = gnnpolicy.make_env(env_id, num_envs=2, seed=0, max_episode_steps=4, normalize=None, pixels=False)
     td = env.rollout(4, break_when_any_done=False)
     assert td["next", "truncated"][:, -1].all() and not td["next", "terminated"].any()
     env.close()
 
 
-def test_the_graphs_of_both_arms():
-    planar = gnnpolicy.make_graph(IDS[0], self_loops=True, broadcast_from="last")
-    assert planar.node_names == ("root", "joint_1", "joint_2") and planar.num_actions == 2
-    arm = gnnpolicy.make_graph(IDS[1], self_loops=True, broadcast_from="last")
-    assert arm.node_names[1:] == tuple(f"joint_{i}" for i in range(1, 8)) and arm.num_actions == 6
-    edges = set(map(tuple, arm.edge_index.T.tolist()))
-    assert all((n, n) in edges for n in range(arm.num_nodes))  # self loops
-    last = arm.num_nodes - 1
-    assert all((last, n) in edges for n in range(arm.num_nodes) if n != last)  # from the last joint
-    env = gnnpolicy.make_env(IDS[1], num_envs=1, normalize=None)
-    assert env.obs_map.mask[1:7].sum(1).tolist() == [5] * 6  # angle, velocity, end effector (x, y, z)
+@pytest.mark.parametrize("env_id,joints", [(IDS[0], 2), (IDS[1], 6)])
+def test_the_graphs_of_both_arms(env_id, joints):
+    graph = gnnpolicy.make_graph(env_id, self_loops=True, broadcast_from="last")
+    # a root for the fixed base, then one node per commanded joint, the last one the end's
+    assert graph.node_names == ("root", *(f"joint_{i}" for i in range(1, joints + 1)))
+    assert graph.num_actions == joints and graph.actuator_nodes.tolist() == list(range(1, joints + 1))
+    edges = set(map(tuple, graph.edge_index.T.tolist()))
+    assert all((n, n) in edges for n in range(graph.num_nodes))  # self loops
+    last = graph.num_nodes - 1
+    assert all((last, n) in edges for n in range(graph.num_nodes) if n != last)  # from the last joint
+    assert (1, 2) in edges and (2, 1) in edges  # the chain
+    env = gnnpolicy.make_env(env_id, num_envs=1, normalize=None, pixels=False)
+    per_node = 5 if joints == 6 else 2  # angle, velocity (and the end effector's x, y, z)
+    assert env.obs_map.mask.sum(1).tolist() == [0] + [per_node] * joints
     env.close()
 
 
 @pytest.mark.parametrize("env_id", IDS)
-def test_the_env_checkers_pass(env_id):
+def test_the_env_checkers_pass(gl, env_id):
     check_env(gym.make(env_id).unwrapped, skip_render_check=True)
     env = gnnpolicy.make_env(env_id, num_envs=3, seed=0)
     check_env_specs(env)
@@ -170,9 +186,10 @@ def test_the_env_checkers_pass(env_id):
     rgb.close()
 
 
-def test_the_batched_env_renders_on_its_threads_and_resumes_its_targets():
+def test_the_batched_env_renders_on_its_threads_and_resumes_its_targets(gl):
     env = gnnpolicy.make_env(IDS[0], num_envs=4, seed=0, num_threads=2, normalize=None)
     td = env.rollout(2, break_when_any_done=False)
+    assert len(env.base_env._renderers) == 2  # this thread's and the worker's
     single = PlanarReachEnv()
     single.set_state(env.base_env.envs[3].data.qpos.copy(), env.base_env.envs[3].data.qvel.copy())
     single.set_target(env.base_env.envs[3].target)
@@ -184,6 +201,13 @@ def test_the_batched_env_renders_on_its_threads_and_resumes_its_targets():
     assert all(np.array_equal(e.target, t) for e, t in zip(env.base_env.envs, targets))
     env.close()
     single.close()
+
+
+def test_targets_are_never_reached_at_the_start():
+    for env in (PlanarReachEnv(pixels=False), ArmReachEnv(pixels=False)):
+        for seed in range(200):
+            env.reset(seed=seed)
+            assert env.distance() > env.THRESHOLD
 
 
 def test_bad_input_is_named():

@@ -78,6 +78,25 @@ def test_mlpaa_keeps_what_both_robots_have_and_starts_the_rest_at_zero():
             torch.testing.assert_close(net8.log_std[k], net6.log_std.mean())
 
 
+def test_an_mlpaa_critic_keeps_its_value_output_and_the_shared_inputs():
+    env6, env8 = robot(6, normalize=None), robot(8, normalize=None)
+    critic6 = randomise(gnnpolicy.make_mlp_critic(env6))
+    critic8 = transfer_critic(critic6, env8)
+    net6, net8 = graph_net(critic6), graph_net(critic8)
+    torch.testing.assert_close(net8.net[-1].weight, net6.net[-1].weight)  # the one value output
+    torch.testing.assert_close(net8.net[-1].bias, net6.net[-1].bias)
+    # on a target observation whose new nodes are zero and whose shared nodes are the source's,
+    # the value is the source's
+    names6, names8 = env6.graph.node_names, env8.graph.node_names
+    obs6 = torch.randn(3, env6.graph.num_nodes, env6.obs_map.num_features) * env6.obs_map.mask
+    obs8 = torch.zeros(3, env8.graph.num_nodes, env8.obs_map.num_features)
+    for i, name in enumerate(names6):
+        obs8[:, names8.index(name)] = obs6[:, i]
+    torch.testing.assert_close(net8(obs8), net6(obs6))
+    obs8[:, names8.index("ankle_7")] = 5.0  # a new node's inputs have zero weights
+    torch.testing.assert_close(net8(obs8), net6(obs6))
+
+
 def test_under_mlpaa_the_shared_motors_act_as_on_the_source_robot():
     """With zero weights on the new inputs, the shared motors' actions do not depend on the new
     nodes, and equal the source's on the same shared observation."""
@@ -107,7 +126,8 @@ def test_weights_that_do_not_fit_are_refused_by_name():
         mlpaa_transfer(gnnpolicy.make_mlp_actor(env6), gnnpolicy.make_mlp_actor(env8, hidden_sizes=(32, 32)))
     # a robot with node types the GGNN has no weights for
     cheetah = gnnpolicy.make_env("HalfCheetah-v5", num_envs=1, normalize=None)
-    with pytest.raises(ValueError, match="node types"):
+    with pytest.raises(ValueError, match=r"weights for the node types \['root', 'lefthip', .*has the node types "
+                                         r"\['root', 'bthigh'"):
         transfer_policy(gnnpolicy.make_ggnn_actor(robot(6, normalize=None)), cheetah)
 
 

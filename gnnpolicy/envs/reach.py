@@ -3,7 +3,7 @@ top-down grayscale camera image in every observation.
 
 ``PlanarReachEnv`` (``gnnpolicy/PlanarReach-v0``): a planar two-link arm reaches a target in its
 disc; ``ArmReachEnv`` (``gnnpolicy/ArmReach-v0``): a 7-DoF arm of the iiwa 14's kinematics
-reaches a target on the ground with its first six joints (the seventh is held). Both command
+reaches a target on the ground with its first six joints (the seventh is locked). Both command
 joint velocities; reward ``-distance(end effector, target)`` every step, plus ``bonus`` and
 termination once within ``threshold``; the time limit (300 / 500 steps) is Gymnasium's
 registration, a truncation. Facts and choices: docs/reach.md.
@@ -15,7 +15,8 @@ Observation (a ``Dict`` space):
 * ``joints``: per controlled joint its angle, then per joint its velocity (then, for the 7-DoF
   arm, the end-effector position), the graph observation's input (:attr:`OBSERVATION_LAYOUT`);
 * ``target``: the target's ``(x, y)``;
-* ``state``: the full numeric state (``joints`` and ``target``, and the end effector's position).
+* ``state``: the full numeric state (``joints`` and ``target``; the 7-DoF arm's ``joints`` hold
+  the end effector's position).
 """
 
 from __future__ import annotations
@@ -67,7 +68,8 @@ def gl_renderer(model: mujoco.MjModel, size: int) -> mujoco.Renderer:
     try:
         return ThreadRenderer(model, size, size)
     except Exception as err:  # mujoco raises various errors when no GL context can be made
-        backend = getattr(getattr(mujoco, "GLContext", None), "__module__", "?").rsplit(".", 1)[-1]
+        context = getattr(mujoco, "GLContext", None)
+        backend = context.__module__.rsplit(".", 1)[-1] if context is not None and context.__module__ != "mujoco.gl_context" else "no"
         raise RuntimeError(
             f"no off-screen GL context could be made for the camera images: mujoco loaded its {backend!r} GL "
             f"backend (MUJOCO_GL is {os.environ.get('MUJOCO_GL', 'unset')!r} now; mujoco reads it when first "
@@ -108,8 +110,9 @@ class ReachEnv(MujocoEnv):
 
     def _initialize_simulation(self):
         model = self._compiled
-        model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
-        model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
+        if self.render_mode is not None:  # watching: Gymnasium's viewer needs its own size; else the image's
+            model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
+            model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
         return model, mujoco.MjData(model)
 
     # ---------------------------------------------------------------- what a subclass gives
@@ -131,11 +134,11 @@ class ReachEnv(MujocoEnv):
         """The end effector's world position (x, y, z)."""
         return self.data.site_xpos[self._ee].copy()
 
-    def distance(self) -> float:
-        """From the end effector to the target (the target at z = 0 for the 7-DoF arm; in the
-        plane for the planar arm)."""
-        ee = self.end_effector
-        return float(np.linalg.norm(ee[:2] - self.target) if self.PLANAR else np.linalg.norm(ee - [*self.target, 0.0]))
+    def distance(self, target=None) -> float:
+        """From the end effector to the target (or to ``target``): at z = 0 for the 7-DoF arm, in
+        the plane for the planar arm."""
+        ee, target = self.end_effector, self.target if target is None else target
+        return float(np.linalg.norm(ee[:2] - target) if self.PLANAR else np.linalg.norm(ee - [*target, 0.0]))
 
     PLANAR = True
 
@@ -180,12 +183,15 @@ class ReachEnv(MujocoEnv):
 
     def reset_model(self):
         self.set_state(self.init_qpos.copy(), np.zeros(self.model.nv))
-        self.set_target(self.sample_target())
+        target = self.sample_target()
+        while self.distance(target) <= self.THRESHOLD:  # reached at the start: a bonus for nothing
+            target = self.sample_target()
+        self.set_target(target)
         return self._get_obs()
 
     def set_target(self, target) -> None:
         """Put the target at ``(x, y)``; raises when the arm cannot reach it."""
-        target = np.asarray(target, dtype=np.float64).reshape(-1)
+        target = np.array(target, dtype=np.float64).reshape(-1)
         if target.shape != (2,) or not self.reachable(target):
             raise ValueError(f"target {target.tolist()} is outside the arm's reach: {self.reach_description}")
         self.target = target
@@ -231,7 +237,8 @@ class ReachEnv(MujocoEnv):
 class PlanarReachEnv(ReachEnv):
     """The planar two-link arm (links 0.5 m and 0.5 m, base at the origin), joint velocities
     within +-1 rad/s, from the fixed start (0, 0) (stretched along +x) to a target drawn
-    uniformly in the disc it reaches; +300 and the end within 0.2 m; 300 steps.
+    uniformly in the disc it reaches (redrawn when within 0.2 m of the start); +300 and the end
+    within 0.2 m; 300 steps.
 
     Example:
         >>> import gymnasium as gym
@@ -278,7 +285,8 @@ class PlanarReachEnv(ReachEnv):
 class ArmReachEnv(ReachEnv):
     """The 7-DoF arm (the iiwa 14's chain of capsules, base at the origin) from its home posture
     ``(0, pi/4, 0, -pi/2, 0, 0, 0)``, the first six joints in velocity within the datasheet's
-    speeds, to a target on the ground drawn uniformly in the ring 0.35 to 0.85 m around the base;
+    speeds (the seventh, which does not move the end effector's position, locked at 0), to a
+    target on the ground drawn uniformly in the ring 0.35 to 0.85 m around the base;
     +10 and the end within 0.2 m; 500 steps. ``joints`` ends with the end effector's position,
     which the graph observation gives to every joint's node.
 
@@ -293,12 +301,11 @@ class ArmReachEnv(ReachEnv):
     BONUS = 10.0
     THRESHOLD = 0.2
     PLANAR = False
-    HOME = (0.0, np.pi / 4, 0.0, -np.pi / 2, 0.0, 0.0, 0.0)
+    HOME = (0.0, np.pi / 4, 0.0, -np.pi / 2, 0.0, 0.0)  # joints 1-6 of the iiwa's home; joint 7 is locked at 0
     RING = (0.35, 0.85)
     #: ``joints``: six angles, six velocities, then the end effector's (x, y, z) for every node.
     OBSERVATION_LAYOUT = (Segment("qpos", 0, 6), Segment("qvel", 0, 6), Segment("broadcast", size=3))
-    #: The base, and the joints, whose weights a GNN shares (joint_7, held, is a node without
-    #: features and without a motor).
+    #: The base (no features), and the joints, whose weights a GNN shares.
     NODE_TYPE_VOCABULARY = ("root", "joint")
 
     def __init__(self, image_size: int = 100, pixels: bool = True, render_mode: str | None = None,

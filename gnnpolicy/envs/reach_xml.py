@@ -44,7 +44,7 @@ def _scene(image_size: int, half_width: float, height: float, body: str, actuato
   <option timestep="0.01" integrator="implicitfast"/>
   <visual>
     <global offwidth="{image_size}" offheight="{image_size}"/>
-    <quality shadowsize="0"/>
+    <quality shadowsize="0" offsamples="0"/>
     <headlight ambient="0.6 0.6 0.6" diffuse="0.3 0.3 0.3" specular="0 0 0"/>{extra_visual}
   </visual>
   <default>
@@ -90,16 +90,17 @@ def planar_reach_xml(image_size: int = 100, links: tuple[float, float] = PLANAR_
 def arm_reach_xml(image_size: int = 100) -> str:
     """The 7-DoF arm: the iiwa 14's chain (joints alternating about z and y, its offsets, masses
     and ranges) of capsules, gravity compensated, the first six joints in velocity servos within
-    the datasheet's speeds, the seventh unactuated and held at 0 by a stiff spring; seen from above."""
+    the datasheet's speeds, the seventh locked at 0 (link 7 and the flange fixed to link 6); seen from above."""
     _check_size(image_size)
     body = '    <body name="base" pos="0 0 0">\n      <geom type="cylinder" size="0.1 0.05" pos="0 0 0.05" mass="5"/>\n'
     indent = "      "
     for i, ((offset, axis, limit), mass) in enumerate(zip(IIWA_JOINTS, IIWA_MASSES), start=1):
         length = IIWA_JOINTS[i][0] if i < len(IIWA_JOINTS) else IIWA_FLANGE
-        held = 'damping="0.5"' if i < 7 else 'stiffness="200" damping="20"'  # joint 7: no motor, a spring
-        body += (f'{indent}<body name="link{i}" pos="0 0 {offset}" gravcomp="1">\n'
-                 f'{indent}  <joint name="joint_{i}" type="hinge" axis="{axis}" range="{-limit} {limit}" '
-                 f'limited="true" {held} armature="0.1"/>\n'
+        # joint 7 does not move the end effector's position: it is locked at 0 (no joint in the
+        # model), so the graph has one node per commanded joint
+        joint = (f'{indent}  <joint name="joint_{i}" type="hinge" axis="{axis}" range="{-limit} {limit}" '
+                 f'limited="true" damping="0.5" armature="0.1"/>\n') if i < 7 else ""
+        body += (f'{indent}<body name="link{i}" pos="0 0 {offset}" gravcomp="1">\n{joint}'
                  f'{indent}  <geom type="capsule" fromto="0 0 0 0 0 {length}" size="{0.06 if i < 6 else 0.045}" mass="{mass}"/>\n')
         indent += "  "
     body += f'{indent}<site name="end_effector" pos="0 0 {IIWA_FLANGE}" size="0.02"/>\n'

@@ -61,17 +61,18 @@ def centipede(legs: int, disabled: bool = False) -> tuple[str, dict, str]:
     return "gnnpolicy/Centipede-v0", kwargs, f"{'Cp' if disabled else ''}Centipede-{legs}"
 
 
-def check_resumable(checkpoint: dict, agent_now: dict, total_frames: int) -> None:
+def check_resumable(checkpoint: dict, agent_now: dict, total_frames: int, *, finished: bool = True) -> None:
     """Raise unless a run whose checkpoint is ``checkpoint`` can go on with the robot and
     networks ``agent_now`` (a recipe's agent spec: every key it gives must match the saved one)
-    up to ``total_frames``."""
+    up to ``total_frames``. A run stopped after its last batch's checkpoint but before its end
+    (``finished=False``: no ``summary.json``) may resume at its own total, to finish."""
     now, saved = to_plain(agent_now), checkpoint["agent"]
     changed = [f"{key}: {saved.get(key)!r}, now {value!r}" for key, value in now.items()
                if (value != saved.get(key) if not isinstance(value, dict) else
                    any(v != (saved.get(key) or {}).get(k) for k, v in value.items()))]
     if changed:
         raise ValueError("the run's robot and networks cannot change on resume: " + "; ".join(changed))
-    if checkpoint["frames"] >= total_frames:
+    if checkpoint["frames"] > total_frames or (checkpoint["frames"] == total_frames and finished):
         raise ValueError(f"the run already has {checkpoint['frames']} frames; pass collector.total_frames=N "
                          f"with N > {checkpoint['frames']}")
 
@@ -252,6 +253,12 @@ def transfer_critic(critic: nn.Module, env: GraphEnv, *, mlp: str = "mlpaa") -> 
 
 def _move_weights(source: nn.Module, target: nn.Module, kind: str, mlpaa: bool, role: str) -> None:
     source_graph, target_graph = graph_net(source).check.graph, graph_net(target).check.graph
+    if kind == "ggnn" and tuple(source_graph.type_vocabulary) != tuple(target_graph.type_vocabulary):
+        raise ValueError(
+            f"the {role}'s GGNN has weights for the node types {list(source_graph.type_vocabulary)} "
+            f"({source_graph.name or 'its robot'}); {target_graph.describe()} has the node types "
+            f"{list(target_graph.type_vocabulary)}: a GGNN moves only between robots of one type vocabulary"
+        )
     if kind == "ggnn" or source_graph.same_robot(target_graph):
         load_transferred(target, source.state_dict(), what=f"the {kind} {role} for {target_graph.describe()}")
     elif mlpaa:

@@ -93,8 +93,9 @@ def train_and_finish(trainer, *, run_dir: str | os.PathLike, spec: dict, evaluat
     ``{"frames", "stopped"}``)."""
     from gnnpolicy.runs.hooks import stop_reason
 
-    with trainer.stop_on_signal():
-        trainer.train()
+    if trainer.collected_frames < trainer.total_frames:  # else: resumed after its last batch, to finish
+        with trainer.stop_on_signal():
+            trainer.train()
     frames = int(trainer.collected_frames)
     if stop_reason(trainer):
         print(f"stopped ({stop_reason(trainer)}) at {frames} frames; continue with resume={run_dir}", flush=True)
