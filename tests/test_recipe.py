@@ -411,3 +411,16 @@ def test_the_reward_scale_scales_the_critics_targets_not_the_policy_objective(tm
     # 100x smaller (its first predictions are near 0, its targets 10x smaller).
     assert scaled[0] == pytest.approx(plain[0], rel=1e-3, abs=1e-6)
     assert scaled[1] == pytest.approx(plain[1] / 100, rel=0.2)
+
+
+def test_a_run_stopped_after_its_last_checkpoint_finishes_on_resume(tmp_path):
+    """Killed during its final evaluation: the checkpoint holds every frame, summary.json is not
+    written; resuming at the same total finishes the run, and a finished run refuses it."""
+    r = recipe()
+    first = r.main(tiny(tmp_path, 256))
+    (tmp_path / "summary.json").unlink()
+    summary = r.main([f"resume={tmp_path}"])
+    assert summary["frames"] == 256 and (tmp_path / "summary.json").exists()
+    assert summary["eval_return_mean"] == pytest.approx(first["eval_return_mean"])  # the same final policy and episodes
+    with pytest.raises(ValueError, match="the run already has 256 frames; pass collector.total_frames=N"):
+        r.main([f"resume={tmp_path}"])
