@@ -43,11 +43,18 @@ def sb3_fps(frames: int, **ppo_kwargs) -> float:
     return frames / (time.perf_counter() - start)
 
 
+EPOCHS: dict[str, float] = {}  # a recipe row's mean epochs per iteration (the target-KL stop ends some early)
+
+
 def recipe_fps(frames: int, *overrides: str, path: Path = RECIPE) -> float:
     recipe = import_recipe(path)
     with tempfile.TemporaryDirectory() as run_dir:
         summary = recipe.main([f"collector.total_frames={frames}", "eval.interval=100000000",
                                "eval.max_steps=1", f"logger.dir={run_dir}", *overrides])
+        epochs = next(Path(run_dir).rglob("epochs.csv"), None)
+        if epochs is not None:
+            values = [float(line.split(",")[1]) for line in epochs.read_text().splitlines() if line]
+            EPOCHS[f"{path.name} {' '.join(overrides)}"] = sum(values) / len(values)
     return summary["fps"]
 
 
@@ -82,6 +89,8 @@ def main() -> None:
     print("|---|---|")
     for name, fps in rows:
         print(f"| {name} | {fps:.0f} |")
+    for name, epochs in EPOCHS.items():
+        print(f"mean epochs per iteration, {name}: {epochs:.2f}")
 
 
 if __name__ == "__main__":
