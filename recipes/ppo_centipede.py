@@ -170,7 +170,7 @@ class Config:
     device: str = "auto"  # where the networks run: auto (cuda when present) | cpu | cuda
     resume: str = ""  # a run folder (or checkpoint file) to continue
     init: str = ""  # start from a trained PPO run (folder: its checkpoint.pt; or a file, e.g. best.pt), moved to env's robot: transfer fine-tuning
-    init_critic: str = "mlpaa"  # with init, an MLP critic for another robot: mlpaa (NerveNet's rule) | fresh (untrained)
+    init_critic: str = "fresh"  # with init, an MLP critic for another robot: fresh (untrained; fine-tuned better, docs/results.md) | mlpaa (NerveNet's rule)
     env: EnvConfig = field(default_factory=EnvConfig)
     ggnn: GGNNConfig = field(default_factory=GGNNConfig)
     mlp: MLPConfig = field(default_factory=MLPConfig)

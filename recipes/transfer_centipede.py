@@ -71,7 +71,7 @@ class ZeroShotConfig:
 class FinetuneConfig:
     frames: int = 1_000_000  # PPO frames of fine-tuning on the target (0: the zero-shot evaluation only)
     target_return: float = 2000.0  # frames_to_target: the frames until an evaluation reaches this return
-    critic: str = "mlpaa"  # an MLP critic for the target: mlpaa (NerveNet's rule) | fresh (untrained)
+    critic: str = "fresh"  # an MLP critic for the target: fresh (untrained; fine-tuned better, docs/results.md) | mlpaa (NerveNet's rule)
 
 
 @dataclass

@@ -40,7 +40,7 @@ def test_a_centipede_6_policy_acts_on_other_centipedes(model, legs, disabled, ac
     td = moved(env.reset())
     assert td["action"].shape == (2, actions) and td["loc"].isfinite().all()
     assert bool(env.action_spec.is_in(td["loc"]))
-    critic = transfer_critic(randomise(gnnpolicy.make_mlp_critic(env6)), env)
+    critic = transfer_critic(randomise(gnnpolicy.make_mlp_critic(env6)), env, mlp="mlpaa")
     assert critic(env.reset())["state_value"].shape == (2, 1)
 
 
@@ -81,7 +81,7 @@ def test_mlpaa_keeps_what_both_robots_have_and_starts_the_rest_at_zero():
 def test_an_mlpaa_critic_keeps_its_value_output_and_the_shared_inputs():
     env6, env8 = robot(6, normalize=None), robot(8, normalize=None)
     critic6 = randomise(gnnpolicy.make_mlp_critic(env6))
-    critic8 = transfer_critic(critic6, env8)
+    critic8 = transfer_critic(critic6, env8, mlp="mlpaa")
     net6, net8 = graph_net(critic6), graph_net(critic8)
     torch.testing.assert_close(net8.net[-1].weight, net6.net[-1].weight)  # the one value output
     torch.testing.assert_close(net8.net[-1].bias, net6.net[-1].bias)
@@ -236,7 +236,7 @@ def test_transfer_help_lists_every_key(capsys):
     assert exit_.value.code == 0
     text = capsys.readouterr().out
     for key in ("checkpoint=", "env.legs=8", "zero_shot.episodes=100", "finetune.frames=", "finetune.target_return=",
-                "finetune.critic='mlpaa'", "eval.interval=20000"):
+                "finetune.critic='fresh'", "eval.interval=20000"):
         assert key in text
     assert all("  " in line.strip() for line in text.splitlines()[2:] if line.strip())  # a doc on every key
 

@@ -230,12 +230,12 @@ def transfer_policy(actor: nn.Module, env: GraphEnv, *, normalizer: GraphObserva
 CRITIC_RULES = ("mlpaa", "fresh")
 
 
-def transfer_critic(critic: nn.Module, env: GraphEnv, *, mlp: str = "mlpaa") -> nn.Module:
+def transfer_critic(critic: nn.Module, env: GraphEnv, *, mlp: str = "fresh") -> nn.Module:
     """A trained PPO ``critic`` (state value) for the robot of ``env``, to fine-tune with.
 
     A GGNN critic moves as the GGNN actor does. An MLP critic is tied to its robot's observation
-    size: ``mlp="mlpaa"`` moves it by NerveNet's MLPAA rule, ``mlp="fresh"`` starts a new,
-    untrained one for ``env`` (on the same robot the weights are kept either way). The
+    size: ``mlp="fresh"`` (the default: it fine-tuned better in docs/results.md, "Transfer")
+    starts a new, untrained one for ``env``, ``mlp="mlpaa"`` moves it by NerveNet's MLPAA rule (on the same robot the weights are kept either way). The
     normaliser's statistics move with :func:`transfer_policy`.
     """
     if mlp not in CRITIC_RULES:
