@@ -10,3 +10,20 @@ import torch  # noqa: E402
 @pytest.fixture(autouse=True)
 def _seed():
     torch.manual_seed(0)
+
+
+@pytest.fixture
+def gl():
+    """Skips a test that renders where no off-screen GL context starts, unless the CI asks that
+    such tests run (GNNPOLICY_REQUIRE_GL=1, set by .ci/run): then it fails."""
+    import mujoco
+
+    from gnnpolicy.envs import reach
+    from gnnpolicy.envs.reach_xml import arm_reach_xml
+
+    try:
+        reach.gl_renderer(mujoco.MjModel.from_xml_string(arm_reach_xml(8)), 8).close()
+    except RuntimeError as err:
+        if os.environ.get("GNNPOLICY_REQUIRE_GL") == "1":
+            raise
+        pytest.skip(f"no off-screen GL context here (MUJOCO_GL): {err}")

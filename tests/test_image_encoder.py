@@ -1,15 +1,10 @@
 """CNN-GN's image encoder: shapes, its errors, and that its auxiliary step learns where the target is."""
 
-import os
-
-import mujoco
 import numpy as np
 import pytest
 import torch
 
-from gnnpolicy.envs import reach
 from gnnpolicy.envs.reach import PlanarReachEnv
-from gnnpolicy.envs.reach_xml import arm_reach_xml
 from gnnpolicy.nn import EncoderStep, ImageEncoder, TargetHead
 
 
@@ -22,13 +17,7 @@ def test_shapes_and_the_papers_flattened_size():
         encoder(torch.rand(4, 100, 100, 1))
 
 
-def test_the_auxiliary_step_learns_where_the_target_is():
-    try:
-        reach.gl_renderer(mujoco.MjModel.from_xml_string(arm_reach_xml(8)), 8).close()
-    except RuntimeError as err:
-        if os.environ.get("GNNPOLICY_REQUIRE_GL") == "1":
-            raise
-        pytest.skip(f"no off-screen GL context here (MUJOCO_GL): {err}")
+def test_the_auxiliary_step_learns_where_the_target_is(gl):
     torch.manual_seed(0)
     env = PlanarReachEnv(image_size=64)
     rng = np.random.default_rng(0)

@@ -1,8 +1,6 @@
 """The reaching tasks (gnnpolicy/PlanarReach-v0, gnnpolicy/ArmReach-v0): images, kinematics, reward,
 time limit, a scripted controller, graphs, checkers, the batched env and bad input."""
 
-import os
-
 import gymnasium as gym
 import mujoco
 import numpy as np
@@ -12,23 +10,10 @@ from gymnasium.utils.env_checker import check_env
 from torchrl.envs.utils import check_env_specs
 
 import gnnpolicy
-from gnnpolicy.envs import reach
 from gnnpolicy.envs.reach import ArmReachEnv, PlanarReachEnv
-from gnnpolicy.envs.reach_xml import IIWA_FLANGE, IIWA_JOINTS, arm_reach_xml
+from gnnpolicy.envs.reach_xml import IIWA_FLANGE, IIWA_JOINTS
 
 IDS = ["gnnpolicy/PlanarReach-v0", "gnnpolicy/ArmReach-v0"]
-
-
-@pytest.fixture
-def gl():
-    """Skips a test that renders where no off-screen GL context starts, unless the CI asks that
-    they run (GNNPOLICY_REQUIRE_GL=1, set by .ci/run): then it fails."""
-    try:
-        reach.gl_renderer(mujoco.MjModel.from_xml_string(arm_reach_xml(8)), 8).close()
-    except RuntimeError as err:
-        if os.environ.get("GNNPOLICY_REQUIRE_GL") == "1":
-            raise
-        pytest.skip(f"no off-screen GL context here (MUJOCO_GL): {err}")
 
 
 def planar_ik(env):
