@@ -121,9 +121,10 @@ def load_config(argv):
                              "zero-shot evaluation ended); start it again")
         saved = json.loads((run_dir / "zero_shot.json").read_text())["config"]
         cfg = OmegaConf.merge(parse_overrides(Config, []), saved, OmegaConf.from_dotlist(list(argv)))
-        return cfg, run_dir
-    if not cfg.checkpoint:
-        raise ValueError("checkpoint=RUN is required: the run folder (or checkpoint file) of the policy to transfer")
+    else:
+        run_dir = None
+        if not cfg.checkpoint:
+            raise ValueError("checkpoint=RUN is required: the run folder (or checkpoint file) of the policy to transfer")
     checks = [
         (cfg.zero_shot.episodes >= 1, f"zero_shot.episodes={cfg.zero_shot.episodes}: at least 1"),
         (cfg.finetune.frames >= 0, f"finetune.frames={cfg.finetune.frames}: 0 or more"),
@@ -132,7 +133,7 @@ def load_config(argv):
     for ok, message in checks:
         if not ok:
             raise ValueError(message)
-    return cfg, None
+    return cfg, run_dir
 
 
 def finetune_overrides(cfg, run_dir: Path) -> list[str]:
