@@ -37,6 +37,8 @@ _EXPORTS = {
     "make_mlp_actor": "gnnpolicy.modules",
     "make_mlp_critic": "gnnpolicy.modules",
     "make_td3_actor_critic": "gnnpolicy.modules",
+    "make_reach_actor_critic": "gnnpolicy.modules",
+    "ImageFeatures": "gnnpolicy.transforms",
     "make_collector": "gnnpolicy.collectors",
     "Run": "gnnpolicy.runs",
     "load_run": "gnnpolicy.runs",

@@ -50,7 +50,6 @@ from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacem
 from torchrl.envs import StepCounter  # noqa: E402
 from torchrl.objectives import ClipPPOLoss  # noqa: E402
 from torchrl.objectives.value import GAE  # noqa: E402
-from torchrl.trainers import Trainer, UpdateWeights  # noqa: E402
 
 from gnnpolicy.collectors import make_collector  # noqa: E402
 from gnnpolicy.modules import ACTION_DISTRIBUTIONS, MODELS  # noqa: E402
@@ -71,14 +70,12 @@ from gnnpolicy.runs.hooks import (  # noqa: E402
     Checkpointer,
     CollectorState,
     EnvState,
-    EpisodeLog,
     Evaluation,
-    FrameRate,
     RNGState,
     TrainerCounters,
 )
 from gnnpolicy.runs.logger import check_video, make_logger  # noqa: E402
-from gnnpolicy.runs.ppo import LinearDecay, PPOBatch, PPOStepper  # noqa: E402
+from gnnpolicy.runs.ppo import LinearDecay, ppo_trainer  # noqa: E402
 from gnnpolicy.transforms import NORM_MODES  # noqa: E402
 from gnnpolicy.utils import (  # noqa: E402
     check_logger,
@@ -367,29 +364,16 @@ def main(argv=None) -> dict:
     )
     logger = make_logger(cfg.logger.backend, run_dir, resumed_at=None if checkpoint is None else frames,
                          video=cfg.eval.video)
-    prep = PPOBatch(run.advantage, run.buffer, reward_scale=cfg.loss.reward_scale)
-    rate = FrameRate()
-    stepper = PPOStepper(run.update, target_kl=cfg.optim.target_kl, extra=lambda: {
-        "train/explained_variance": prep.explained_variance, "train/action_scale": prep.action_scale,
-        "train/fps": rate.rate()})
-    trainer = Trainer(
-        collector=collector, total_frames=total_frames, frame_skip=1, loss_module=run.loss_module,
-        optim_steps_per_batch=cfg.collector.frames_per_batch // cfg.optim.minibatch_size,
-        num_epochs=cfg.optim.epochs, optimization_stepper=stepper, logger=logger, log_interval=0,
-        auto_log_optim_steps=False,
+    schedule = lr_schedule(cfg, checkpoint, argv)
+    parts = ppo_trainer(
+        collector, run.loss_module, run.update, run.advantage, run.buffer, total_frames=total_frames,
+        frames_per_batch=cfg.collector.frames_per_batch, minibatch_size=cfg.optim.minibatch_size,
+        epochs=cfg.optim.epochs, target_kl=cfg.optim.target_kl, reward_scale=cfg.loss.reward_scale, logger=logger,
+        lr_schedule=(lambda trainer: LinearDecay(trainer, run.optimizer, *schedule)) if cfg.optim.anneal_lr else None,
     )
+    trainer, stepper, episodes, rate = parts.trainer, parts.stepper, parts.episodes, parts.rate
 
     # ------------------------------------------------------------ the run's hooks
-    schedule = lr_schedule(cfg, checkpoint, argv)
-    if cfg.optim.anneal_lr:
-        LinearDecay(trainer, run.optimizer, *schedule).register(trainer)
-    prep.register(trainer)  # GAE once per iteration, as in NerveNet and SB3
-    trainer.register_op("process_optim_batch", lambda batch: run.buffer.sample())  # after the stepper's KL gate
-    rate.register(trainer)
-    UpdateWeights(collector, update_weights_interval=1).register(trainer)
-    episodes = EpisodeLog()
-    episodes.register(trainer)
-
     def constants() -> dict:
         return {"config": OmegaConf.to_container(cfg), "agent": agent_spec(env, actor, run.critic),
                 "lr_schedule": list(schedule), "frames": int(trainer.collected_frames),

@@ -25,13 +25,13 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch: see gnnpoli
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import json  # noqa: E402
-import shutil  # noqa: E402
 import sys  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from gnnpolicy.runs.study import keep_or_resume, mean_curve  # noqa: E402
 from gnnpolicy.runs.transfer import frames_to_reach  # noqa: E402
 from gnnpolicy.utils import import_recipe, parse_overrides, plot_reward_curves  # noqa: E402
 
@@ -79,17 +79,9 @@ def check(cfg) -> None:
 
 
 def run(main, run_dir: Path, args: list[str]) -> dict:
-    """One run: kept when finished, resumed when stopped part way, started again when stopped
-    before its first checkpoint (less than one checkpoint interval lost)."""
-    if (run_dir / "summary.json").exists():
-        return json.loads((run_dir / "summary.json").read_text())
-    resumable = (run_dir / "zero_shot.json").exists() if main is transfer.main else (run_dir / "checkpoint.pt").exists()
-    if not resumable and run_dir.exists():
-        shutil.rmtree(run_dir)
-    summary = main([f"resume={run_dir}"] if resumable else [*args, f"logger.dir={run_dir}"])
-    if summary.get("stopped"):
-        raise SystemExit(f"stopped in {run_dir}; run the same command again to go on")
-    return summary
+    """One run, kept when finished and resumed when stopped part way (a transfer run once its
+    zero-shot evaluation is written)."""
+    return keep_or_resume(main, run_dir, args, resume_file="zero_shot.json" if main is transfer.main else "checkpoint.pt")
 
 
 def ppo_args(cfg, legs: int, disabled: bool, normalize: str, seed: int, frames: int) -> list[str]:
@@ -102,16 +94,6 @@ def transfer_extra(cfg) -> list[str]:
     the normalisation are the source's)."""
     sections = ("env.num_envs", "env.eval_envs", "collector.", "loss.", "optim.", "eval.", "logger.")
     return [arg for arg in cfg.extra if arg.startswith(sections)]
-
-
-def mean_curve(curves: list[list]) -> list[tuple[float, float, float]]:
-    """Seeds' ``(frames, mean, std)`` curves as one: the mean over seeds at the frames all share,
-    with the spread between seeds (the one seed's own std with one seed)."""
-    if len(curves) == 1:
-        return [tuple(point[:3]) for point in curves[0]]
-    shared = sorted(set.intersection(*({p[0] for p in c} for c in curves)))
-    means = np.array([[dict((p[0], p[1]) for p in c)[f] for f in shared] for c in curves])
-    return list(zip(shared, means.mean(0), means.std(0)))
 
 
 def main(argv=None) -> dict:

@@ -87,6 +87,11 @@ class ReachEnv(MujocoEnv):
     #: the task's bonus and threshold, set by each subclass
     BONUS: float = 0.0
     THRESHOLD: float = 0.2
+    #: The camera of the run videos (gnnpolicy.runs.video): the one above the scene.
+    VIDEO_CAMERA = "top"
+    #: The largest distance of a target from the base: ``target / TARGET_RADIUS`` is in the unit
+    #: disc, the image encoder's normalised label.
+    TARGET_RADIUS: float = 1.0
 
     def __init__(self, xml: str, controlled: int, *, image_size: int = 100, pixels: bool = True,
                  render_mode: str | None = None, width: int = 480, height: int = 480):
@@ -251,6 +256,7 @@ class PlanarReachEnv(ReachEnv):
     BONUS = 300.0
     THRESHOLD = 0.2
     PLANAR = True
+    TARGET_RADIUS = float(sum(PLANAR_LINKS))
     #: ``joints``: the two angles, then the two velocities: one node per joint.
     OBSERVATION_LAYOUT = (Segment("qpos"), Segment("qvel"))
     #: The base (the graph's root, no features) and the joints, whose weights a GNN shares.
@@ -303,6 +309,7 @@ class ArmReachEnv(ReachEnv):
     PLANAR = False
     HOME = (0.0, np.pi / 4, 0.0, -np.pi / 2, 0.0, 0.0)  # joints 1-6 of the iiwa's home; joint 7 is locked at 0
     RING = (0.35, 0.85)
+    TARGET_RADIUS = RING[1]
     #: ``joints``: six angles, six velocities, then the end effector's (x, y, z) for every node.
     OBSERVATION_LAYOUT = (Segment("qpos", 0, 6), Segment("qvel", 0, 6), Segment("broadcast", size=3))
     #: The base (no features), and the joints, whose weights a GNN shares.

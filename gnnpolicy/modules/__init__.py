@@ -1,5 +1,5 @@
 """Actor and critic builders for TorchRL's losses: PPO's (stochastic actor, state value) and TD3's
-(deterministic actor, Q value)."""
+(deterministic actor, Q value), and the reaching tasks' CNN-GN and its baselines."""
 
 from gnnpolicy.modules.actor_critic import (
     ACTION_DISTRIBUTIONS,
@@ -18,6 +18,15 @@ from gnnpolicy.modules.actor_critic import (
     make_ggnn_critic,
     make_mlp_actor,
     make_mlp_critic,
+)
+from gnnpolicy.modules.reach import (
+    OUTPUT_MODELS,
+    REACH_MODELS,
+    ReachPolicyNet,
+    ReachValueNet,
+    make_reach_actor_critic,
+    reach_encoder,
+    without_encoder,
 )
 from gnnpolicy.modules.td3 import (
     OUTPUT_STAGES,
@@ -48,6 +57,13 @@ __all__ = [
     "make_ggnn_critic",
     "make_mlp_actor",
     "make_mlp_critic",
+    "OUTPUT_MODELS",
+    "REACH_MODELS",
+    "ReachPolicyNet",
+    "ReachValueNet",
+    "make_reach_actor_critic",
+    "reach_encoder",
+    "without_encoder",
     "OUTPUT_STAGES",
     "BoundedOutput",
     "GGNNDeterministicNet",

@@ -30,6 +30,9 @@ class ImageEncoder(nn.Module):
         self.conv = ConvNet(in_features=in_channels, num_cells=[6, 16], kernel_sizes=5, strides=1,
                             activation_class=nn.ReLU, norm_class=nn.MaxPool2d,
                             norm_kwargs={"kernel_size": 2, "stride": 2})
+        # channels-last convolutions ran 1.6x to 1.9x faster on the CPU here (oneDNN), at these
+        # few channels: docs/results.md, "CNN-GN: speed".
+        self.conv.to(memory_format=torch.channels_last)
         side = ((image_size - 4) // 2 - 4) // 2
         self.flat_size = 16 * side * side
         self.fc = nn.Linear(self.flat_size, features)
@@ -40,7 +43,7 @@ class ImageEncoder(nn.Module):
             raise ValueError(f"the encoder reads images [..., {self.in_channels}, {self.image_size}, {self.image_size}] "
                              f"(channels first, as TorchRL's ToTensorImage writes them), got {tuple(image.shape)}")
         batch = image.shape[:-3]
-        out = self.conv(image.reshape(-1, *image.shape[-3:]))
+        out = self.conv(image.reshape(-1, *image.shape[-3:]).contiguous(memory_format=torch.channels_last))
         return torch.relu(self.fc(out)).reshape(*batch, self.features)
 
     def reset_parameters(self) -> None:

@@ -23,6 +23,7 @@ from torch import nn
 from gnnpolicy.envs.robots import Segment
 from gnnpolicy.make import GraphEnv, make_env
 from gnnpolicy.modules.actor_critic import ACTOR_BUILDERS, CRITIC_BUILDERS, make_actor_critic
+from gnnpolicy.modules.reach import REACH_MODELS, make_reach_actor_critic
 from gnnpolicy.modules.td3 import make_td3_actor_critic
 from gnnpolicy.modules.transfer import graph_net, load_transferred, mlpaa_transfer
 from gnnpolicy.transforms import GraphObservationNorm
@@ -137,15 +138,25 @@ def build_env(spec: dict, *, num_envs: int = 1, seed: int | None = None, device=
     )
 
 
-def build_agent(spec: dict, *, num_envs: int = 1, seed: int | None = None, device=None):
+def build_agent(spec: dict, *, num_envs: int = 1, seed: int | None = None, device=None,
+                num_threads: int | None = None):
     """``(env, actor, critic)`` built from an :func:`agent_spec` (untrained)."""
-    env = build_env(spec, num_envs=num_envs, seed=seed, device=device)
+    env = build_env(spec, num_envs=num_envs, seed=seed, device=device, num_threads=num_threads)
     if spec.get("algorithm", "ppo") == "td3":
         actor, critic = make_td3_actor_critic(spec["model"], env, **_tuples(spec["actor_kwargs"]))
+        return env, actor, critic
+    if spec["model"] in REACH_MODELS and _is_reaching_task(env):  # CNN-GN and its baselines ("mlp" is one too)
+        actor, critic = make_reach_actor_critic(spec["model"], env, **_tuples(spec["actor_kwargs"]))
         return env, actor, critic
     actor, critic = make_actor_critic(spec["model"], env, spec["critic"], actor_kwargs=_tuples(spec["actor_kwargs"]),
                                       critic_kwargs=_tuples(spec["critic_kwargs"]))
     return env, actor, critic
+
+
+def _is_reaching_task(env: GraphEnv) -> bool:
+    from gnnpolicy.envs.reach import ReachEnv
+
+    return isinstance(env.base_env.envs[0], ReachEnv)
 
 
 @dataclass

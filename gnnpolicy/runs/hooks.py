@@ -53,12 +53,14 @@ __all__ = [
 class EpisodeLog(TrainerHookBase):
     """Log the episodes that ended in a collected batch: ``train/episode_reward`` (mean return),
     ``train/episode_length`` (with TorchRL's ``StepCounter`` on the env) and ``train/falls`` (the
-    share that ended by termination, not at the time limit). Keeps ``curve``, a list of
+    share that ended by termination, not at the time limit; ``terminated_name``: another name for
+    it, ``"success_rate"`` where termination is success). Keeps ``curve``, a list of
     ``(frames, mean, std)``, for the run's figure. Reads ``("next", "episode_reward")``
     (TorchRL's ``RewardSum``, on every :func:`gnnpolicy.make_env` env)."""
 
-    def __init__(self) -> None:
+    def __init__(self, terminated_name: str = "falls") -> None:
         self.curve: list[tuple[int, float, float]] = []
+        self.terminated_name = terminated_name
         self._trainer: Trainer | None = None
 
     def __call__(self, batch) -> dict | None:
@@ -68,7 +70,7 @@ class EpisodeLog(TrainerHookBase):
         returns = batch["next", "episode_reward"][done]
         self.curve.append((self._trainer.collected_frames, returns.mean().item(), returns.std(correction=0).item()))
         out = {"train/episode_reward": self.curve[-1][1],
-               "train/falls": batch["next", "terminated"].squeeze(-1)[done].float().mean().item()}
+               f"train/{self.terminated_name}": batch["next", "terminated"].squeeze(-1)[done].float().mean().item()}
         if ("next", "step_count") in batch.keys(True):
             out["train/episode_length"] = batch["next", "step_count"][done].float().mean().item()
         return out

@@ -10,15 +10,17 @@ passed ``target_kl``, and logs the iteration's means.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from types import SimpleNamespace
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.trainers import OptimizationStepper, Trainer
+from torchrl.trainers import OptimizationStepper, Trainer, UpdateWeights
 
+from gnnpolicy.runs.hooks import EpisodeLog, FrameRate
 from gnnpolicy.utils.update import GradientStep
 
-__all__ = ["PPOBatch", "LinearDecay", "PPOStepper"]
+__all__ = ["PPOBatch", "LinearDecay", "PPOStepper", "ppo_trainer"]
 
 
 class LinearDecay:
@@ -126,3 +128,37 @@ class PPOStepper(OptimizationStepper):
         trainer.register_op("process_optim_batch", self.gate)
         trainer.register_op("post_epoch", self.end_epoch)
         trainer.register_op("post_optim_complete_log", self.log)
+
+
+def ppo_trainer(collector, loss_module, update: GradientStep, advantage, buffer, *, total_frames: int,
+                frames_per_batch: int, minibatch_size: int, epochs: int, target_kl: float, reward_scale: float, logger,
+                lr_schedule: Callable[[Trainer], object] | None = None,
+                episodes: EpisodeLog | None = None) -> SimpleNamespace:
+    """A PPO ``Trainer`` with the hooks every PPO recipe registers, in this order: the learning
+    rate (``lr_schedule(trainer)``, a hook with ``register``, or none), :class:`PPOBatch` (GAE
+    once per batch into ``buffer``), the minibatch sampler behind :class:`PPOStepper`'s KL gate,
+    :class:`~gnnpolicy.runs.hooks.FrameRate`, TorchRL's ``UpdateWeights`` for the collector and
+    ``episodes`` (an :class:`~gnnpolicy.runs.hooks.EpisodeLog`). Register the recipe's own
+    hooks (evaluation, checkpoints, ...) on ``out.trainer`` after it.
+
+    Returns ``trainer``, ``prep`` (the :class:`PPOBatch`), ``stepper``, ``rate`` and ``episodes``.
+    """
+    prep = PPOBatch(advantage, buffer, reward_scale=reward_scale)
+    rate = FrameRate()
+    stepper = PPOStepper(update, target_kl=target_kl, extra=lambda: {
+        "train/explained_variance": prep.explained_variance, "train/action_scale": prep.action_scale,
+        "train/fps": rate.rate()})
+    trainer = Trainer(
+        collector=collector, total_frames=total_frames, frame_skip=1, loss_module=loss_module,
+        optim_steps_per_batch=frames_per_batch // minibatch_size, num_epochs=epochs, optimization_stepper=stepper,
+        logger=logger, log_interval=0, auto_log_optim_steps=False,
+    )
+    if lr_schedule is not None:
+        lr_schedule(trainer).register(trainer)
+    prep.register(trainer)
+    trainer.register_op("process_optim_batch", lambda batch: buffer.sample())  # after the stepper's KL gate
+    rate.register(trainer)
+    UpdateWeights(collector, update_weights_interval=1).register(trainer)
+    episodes = EpisodeLog() if episodes is None else episodes
+    episodes.register(trainer)
+    return SimpleNamespace(trainer=trainer, prep=prep, stepper=stepper, rate=rate, episodes=episodes)

@@ -26,7 +26,7 @@ def record_episode(env, policy, logger, *, tag: str = "eval_video", step: int = 
                    width: int = 320, height: int = 240, fps: int | None = None, distance: float = 6.0) -> int:
     """Run one deterministic episode of ``policy`` on the first robot of ``env`` (a
     :func:`gnnpolicy.make_env` env; use ``num_envs=1``), render every step with a camera that
-    follows the robot's root body, and log the frames as one video ``tag`` at ``step`` through
+    follows the robot's root body (or the robot's ``VIDEO_CAMERA``, a camera of its model), and log the frames as one video ``tag`` at ``step`` through
     ``logger`` (a TorchRL logger). ``fps``: default real time (one frame per env step).
     Returns the number of frames.
 
@@ -49,10 +49,12 @@ def record_episode(env, policy, logger, *, tag: str = "eval_video", step: int = 
     model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
     model.vis.global_.offheight = max(model.vis.global_.offheight, height)
     model.vis.quality.shadowsize = 0
-    camera = mujoco.MjvCamera()
-    camera.type = mujoco.mjtCamera.mjCAMERA_TRACKING
-    camera.trackbodyid = 1 if model.nbody > 1 else 0
-    camera.distance, camera.elevation, camera.azimuth = distance, -25.0, 90.0
+    camera = getattr(robot, "VIDEO_CAMERA", None)  # a fixed-base robot's own camera (the reaching tasks')
+    if camera is None:
+        camera = mujoco.MjvCamera()
+        camera.type = mujoco.mjtCamera.mjCAMERA_TRACKING
+        camera.trackbodyid = 1 if model.nbody > 1 else 0
+        camera.distance, camera.elevation, camera.azimuth = distance, -25.0, 90.0
     recorder = VideoRecorder(logger, tag=tag, in_keys=["pixels"], skip=1,
                              fps=fps if fps is not None else max(1, round(1 / robot.dt)))
     renderer = mujoco.Renderer(model, height, width)

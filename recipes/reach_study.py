@@ -1,0 +1,126 @@
+"""Oliva et al.'s Table I end to end: five models on the two reaching tasks, several seeds each.
+
+Trains every (task, model, seed) with `recipes/ppo_reach.py`, then writes one figure per task
+(the mean evaluation curve over seeds per model with the spread between seeds, like the paper's
+Figures 4 and 5) and the table (table.md, table.json) beside the paper's numbers: per model the
+mean over seeds of each run's mean evaluation return over its last 100k frames (the paper's
+measure) and the spread between seeds, the final return, the success rate and the training
+frames per second.
+
+    python recipes/reach_study.py                                      # everything: 5 models x 2 tasks x 3 seeds, 1M frames
+    python recipes/reach_study.py tasks=[planar] seeds=[0,1,2]
+    python recipes/reach_study.py tasks=[arm] models=[cnn-gn,gn,cnn-mlp-img] seeds=[0] frames=500000
+    python recipes/reach_study.py extra=[env.threads=1]
+
+Every run goes into `dir/<task>/<model>-s<seed>`; a finished run is kept and a stopped one
+resumed, so running the same command again continues the study. `extra` are overrides for
+every run.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch: see gnnpolicy/__init__.py
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import json  # noqa: E402
+import sys  # noqa: E402
+from dataclasses import dataclass, field  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from gnnpolicy.runs.study import keep_or_resume, last_frames_mean, mean_curve  # noqa: E402
+from gnnpolicy.utils import import_recipe, parse_overrides, plot_reward_curves  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+reach = import_recipe(HERE / "ppo_reach.py")
+
+#: Table I of Oliva et al.: mean (std) over 5 runs of 1M steps, over the last 100k steps.
+PAPER = {
+    "planar": {"cnn-gn": (250, 22.7), "cnn-mlp": (251, 21.1), "cnn-mlp-img": (175, 42.1), "gn": (262, 13.4),
+               "mlp": (272, 9.3)},
+    "arm": {"cnn-gn": (-94, 22.9), "cnn-mlp": (-102, 26.3), "cnn-mlp-img": (-408, 52.2), "gn": (-61, 15.9),
+            "mlp": (-63, 14.3)},
+}
+TASK_NAMES = {"planar": "2-DoF planar arm", "arm": "6-DoF arm"}
+
+
+@dataclass
+class Config:
+    tasks: list[str] = field(default_factory=lambda: ["planar", "arm"])  # any of planar, arm
+    models: list[str] = field(default_factory=lambda: ["cnn-gn", "cnn-mlp", "cnn-mlp-img", "gn", "mlp"])  # any of the five
+    seeds: list[int] = field(default_factory=lambda: [0, 1, 2])  # one run per task, model and seed
+    frames: int = 1_000_000  # frames of every run (the paper: 1M)
+    last_frames: int = 100_000  # the table's return: the mean of each run's evaluations over its last this many frames
+    extra: list[str] = field(default_factory=list)  # overrides for every run, e.g. [env.threads=1]
+    dir: str = "runs/reach_study"  # where the runs, figures and table go
+
+
+def check(cfg) -> None:
+    for name, values, allowed in (("tasks", cfg.tasks, reach.TASKS), ("models", cfg.models, PAPER["planar"])):
+        wrong = [v for v in values if v not in allowed]
+        if wrong or not values:
+            raise ValueError(f"{name}={list(values)}: allowed values are {', '.join(allowed)} (at least one)")
+    if not cfg.seeds:
+        raise ValueError("seeds=[]: give at least one seed")
+    if cfg.frames < 1 or cfg.last_frames < 1:
+        raise ValueError(f"frames={cfg.frames}, last_frames={cfg.last_frames}: both at least 1")
+    parse_overrides(reach.Config, list(cfg.extra))  # every override checked now, not after hours of runs
+
+
+def main(argv=None) -> dict:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    cfg = parse_overrides(Config, argv)
+    check(cfg)
+    root = Path(cfg.dir)
+    rows, figures = [], []
+    for task in cfg.tasks:
+        curves = {}
+        for model in cfg.models:
+            summaries = [keep_or_resume(reach.main, root / task / f"{model}-s{seed}",
+                                        [f"model={model}", f"env.task={task}", f"seed={seed}",
+                                         f"collector.total_frames={cfg.frames}", *cfg.extra])
+                         for seed in cfg.seeds]
+            last = [last_frames_mean(s["curve"], cfg.last_frames) for s in summaries]
+            curves[model] = mean_curve([s["curve"] for s in summaries])
+            rows.append({
+                "task": task, "model": model, "seeds": list(cfg.seeds), "frames": [s["frames"] for s in summaries],
+                "last_mean": float(np.mean([m for m, _ in last])), "last_std": float(np.mean([sd for _, sd in last])),
+                "between_seeds_std": float(np.std([m for m, _ in last])),
+                "final": [s["eval_return_mean"] for s in summaries],
+                "success_rate": [s["success_rate"] for s in summaries], "fps": [s["fps"] for s in summaries],
+                "encoder_rmse_m": [s["held_out"].get("encoder_rmse_m") for s in summaries],
+                "mean_predictor_rmse_m": [s["held_out"].get("mean_predictor_rmse_m") for s in summaries],
+                "paper": PAPER[task][model],
+            })
+        figure = root / f"{task}.png"
+        plot_reward_curves(curves, figure, title=f"PPO on the {TASK_NAMES[task]}: mean over seeds {list(cfg.seeds)}")
+        figures.append(str(figure))
+    (root / "table.json").write_text(json.dumps({"last_frames": cfg.last_frames, "rows": rows}, indent=2))
+    (root / "table.md").write_text(table(rows, cfg.last_frames))
+    print(table(rows, cfg.last_frames), flush=True)
+    return {"rows": rows, "figures": figures}
+
+
+def table(rows: list[dict], last_frames: int) -> str:
+    def cells(values, fmt):
+        return ", ".join("-" if v is None else format(v, fmt) for v in values)
+
+    lines = [f"| task | model | seeds | frames | return, last {last_frames // 1000}k frames (std within runs; between seeds) | "
+             "paper (1M, 5 runs) | final return | success rate | encoder / mean-predictor error (m) | frames/s |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        errors = "-" if r["encoder_rmse_m"][0] is None else (
+            f"{cells(r['encoder_rmse_m'], '.3f')} / {cells(r['mean_predictor_rmse_m'], '.3f')}")
+        lines.append(
+            f"| {r['task']} | {r['model']} | {len(r['seeds'])} | {cells(r['frames'], 'd')} | "
+            f"{r['last_mean']:.1f} ({r['last_std']:.1f}; {r['between_seeds_std']:.1f}) | "
+            f"{r['paper'][0]} +- {r['paper'][1]} | {cells(r['final'], '.1f')} | {cells(r['success_rate'], '.2f')} | "
+            f"{errors} | {cells(r['fps'], '.0f')} |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    main()
