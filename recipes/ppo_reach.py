@@ -44,7 +44,7 @@ from torchrl.objectives import ClipPPOLoss  # noqa: E402
 from torchrl.objectives.value import GAE  # noqa: E402
 
 from gnnpolicy.collectors import make_collector  # noqa: E402
-from gnnpolicy.modules import OUTPUT_MODELS, REACH_MODELS, reach_encoder, without_encoder  # noqa: E402
+from gnnpolicy.modules import IMAGE_MODELS, OUTPUT_MODELS, REACH_MODELS, reach_encoder, without_encoder  # noqa: E402
 from gnnpolicy.nn import EncoderStep, TargetHead  # noqa: E402
 from gnnpolicy.runs import agent_spec, build_agent, build_env, check_resumable  # noqa: E402
 from gnnpolicy.runs.finish import train_and_finish  # noqa: E402
@@ -73,7 +73,6 @@ from gnnpolicy.utils import (  # noqa: E402
 )
 
 TASKS = {"planar": "gnnpolicy/PlanarReach-v0", "arm": "gnnpolicy/ArmReach-v0"}
-IMAGE_MODELS = ("cnn-gn", "cnn-mlp", "cnn-mlp-img")
 
 
 # ----------------------------------------------------------------------------- config
@@ -93,6 +92,7 @@ class PolicyConfig:
     hidden: int = 256  # GCN and MLP width
     image_features: int = 128  # the encoder's feature size m
     init_log_std: float = 0.0  # initial log-std, relative to half the action range
+    end_effector_edges: bool = True  # graph models: edges from the last joint to every other (the paper's)
 
 
 @dataclass
@@ -175,6 +175,9 @@ def load_config(argv):
             raise ValueError(f"{cfg.resume} is not a training checkpoint of this recipe (it has no {missing}); "
                              "resume a run folder of recipes/ppo_reach.py")
         cfg = OmegaConf.merge(parse_overrides(Config, []), checkpoint["config"], OmegaConf.from_dotlist(list(argv)))
+        if cfg.model in IMAGE_MODELS and not {"encoder_training", "target_head"} <= set(checkpoint):
+            raise ValueError(f"{cfg.resume} has no image encoder's training state (encoder_training, target_head): "
+                             "it is not a checkpoint of this recipe's image models")
     checks = [
         (cfg.model in REACH_MODELS, f"model={cfg.model!r}; allowed: {', '.join(REACH_MODELS)}"),
         (cfg.env.task in TASKS, f"env.task={cfg.env.task!r}; allowed: {', '.join(TASKS)}"),
@@ -211,7 +214,7 @@ def agent(cfg) -> dict:
     """The task and networks of ``cfg``, as the agent spec that checkpoints keep (gnnpolicy.runs)."""
     kwargs = {"input_models": cfg.policy.input_models, "output": cfg.policy.output, "hidden": cfg.policy.hidden,
               "image_size": None, "image_features": cfg.policy.image_features, "init_log_std": cfg.policy.init_log_std,
-              "end_effector_edges": False}
+              "end_effector_edges": cfg.policy.end_effector_edges}
     return {"env_id": TASKS[cfg.env.task], "normalize": None,
             "env_kwargs": {"image_size": cfg.env.image_size, "pixels": cfg.model in IMAGE_MODELS},
             "model": cfg.model, "actor_kwargs": kwargs, "critic": cfg.model, "critic_kwargs": kwargs}
@@ -272,6 +275,7 @@ def main(argv=None) -> dict:
         lr_schedule=(lambda trainer: HeldLinearDecay(trainer, run.optimizer, cfg.optim.lr, total_frames))
         if cfg.optim.anneal_lr else None,
         episodes=EpisodeLog(terminated_name="success_rate"),
+        buffer_exclude=("pixels", ("next", "pixels")),  # PPO reads the features; the encoder's step keeps the batch
     )
     trainer, stepper, episodes, rate = parts.trainer, parts.stepper, parts.episodes, parts.rate
 
@@ -302,6 +306,9 @@ def main(argv=None) -> dict:
     if checkpoint is not None:  # after the collector's first reset: the saved state replaces it
         checkpointer.restore(checkpoint)
         collector.update_policy_weights_()
+        if run.encoder_step is not None:  # an encoder.lr given now wins over the saved optimiser's
+            for group in run.encoder_step.optimizer.param_groups:
+                group["lr"] = cfg.encoder.lr
     run_dir.mkdir(parents=True, exist_ok=True)
 
     # ------------------------------------------- training, final evaluation, summary

@@ -3,8 +3,9 @@
 Trains every (task, model, seed) with `recipes/ppo_reach.py`, then writes one figure per task
 (the mean evaluation curve over seeds per model with the spread between seeds, like the paper's
 Figures 4 and 5) and the table (table.md, table.json) beside the paper's numbers: per model the
-mean over seeds of each run's mean evaluation return over its last 100k frames (the paper's
-measure) and the spread between seeds, the final return, the success rate and the training
+mean over seeds of each run's mean evaluation return over its last 100k frames and of the
+episodes' standard deviation there (the paper's measure; `gnnpolicy.runs.study.last_frames_mean`),
+the spread between the seeds' means, the final return, the success rate and the training
 frames per second.
 
     python recipes/reach_study.py                                      # everything: 5 models x 2 tasks x 3 seeds, 1M frames
@@ -108,7 +109,7 @@ def table(rows: list[dict], last_frames: int) -> str:
     def cells(values, fmt):
         return ", ".join("-" if v is None else format(v, fmt) for v in values)
 
-    lines = [f"| task | model | seeds | frames | return, last {last_frames // 1000}k frames (std within runs; between seeds) | "
+    lines = [f"| task | model | seeds | frames | return, last {last_frames // 1000}k frames (episodes' std; std between seeds) | "
              "paper (1M, 5 runs) | final return | success rate | encoder / mean-predictor error (m) | frames/s |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:

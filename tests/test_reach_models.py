@@ -189,3 +189,34 @@ def test_reach_evaluation_and_load_run_rebuild_a_whole_policy(gl, tmp_path):
         torch.testing.assert_close(run.actor(td.clone())["loc"], actor(td.clone())["loc"])
     for a, b in zip(reach_encoder(run.actor).parameters(), reach_encoder(actor).parameters()):
         assert torch.equal(a, b)
+
+
+def test_the_study_measures():
+    from gnnpolicy.runs.study import last_frames_mean, mean_curve
+
+    curve = [(100, 0.0, 1.0), (200, 10.0, 2.0), (300, 20.0, 2.0), (320, 30.0, 4.0)]
+    mean, std = last_frames_mean(curve, 150)  # the points after 170: 200, 300 and 320
+    assert mean == pytest.approx(20.0)
+    assert std == pytest.approx(((4 + 4 + 16) / 3 + 200 / 3) ** 0.5)
+    assert last_frames_mean(curve, 1) == (30.0, 4.0)  # only the last point
+    other = [(200, 20.0, 0.0), (300, 30.0, 0.0), (320, 10.0, 0.0)]
+    assert mean_curve([curve, other]) == [(200, 15.0, 5.0), (300, 25.0, 5.0), (320, 20.0, 10.0)]
+    assert mean_curve([curve]) == curve
+
+
+def test_reach_evaluation_measures_the_encoders_error_in_normalised_units_and_metres(gl):
+    class Zero(torch.nn.Module):  # predicts the centre of the disc, whatever the image
+        def forward(self, features):
+            return torch.zeros(*features.shape[:-1], 2)
+
+    env = reach_env("planar", num_envs=4)
+    actor, _ = make_reach_actor_critic("cnn-gn", env)
+    out = reach_evaluation(env, actor, encoder=reach_encoder(actor), head=Zero(), radius=2.0, max_steps=5)
+    env.close()
+    env = reach_env("planar", num_envs=4)  # the same episodes again, for their targets
+    labels = env.reset()["target"] / 2.0  # the arm's targets do not move within an episode
+    env.close()
+    assert out["images"] == 20
+    assert out["encoder_mse"] == pytest.approx(labels.pow(2).mean().item(), rel=1e-5)
+    assert out["mean_predictor_mse"] == pytest.approx((labels - labels.mean(0)).pow(2).mean().item(), rel=1e-5)
+    assert out["encoder_rmse_m"] == pytest.approx((2 * out["encoder_mse"]) ** 0.5 * 2.0)

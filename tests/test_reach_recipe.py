@@ -142,3 +142,19 @@ def test_help_lists_the_keys(capsys):
     out = capsys.readouterr().out
     for key in ("model", "env.task", "policy.input_models", "policy.output", "encoder.epochs", "optim.anneal_lr"):
         assert key in out
+
+
+def test_the_recipes_loss_never_holds_the_encoder_and_reads_no_images(gl, tmp_path):
+    r = recipe()
+    cfg, _, _, _ = r.load_config(tiny(tmp_path))
+    run = r.build(cfg, torch.device("cpu"))
+    encoder = {id(p) for p in reach_encoder(run.actor).parameters()}
+    assert not encoder & {id(p) for group in run.optimizer.param_groups for p in group["params"]}
+    with torch.no_grad():  # the env computes the features
+        batch = run.env.rollout(4, run.policy, break_when_any_done=False)
+        run.advantage(batch)
+    # The PPO loss runs on a batch without any image: it reads the features only.
+    out = run.loss_module(batch.exclude("pixels", ("next", "pixels")).reshape(-1))
+    assert torch.isfinite(out["loss_objective"]) and torch.isfinite(out["loss_critic"])
+    run.env.close()
+    run.eval_env.close()

@@ -6,7 +6,8 @@ Five models (:data:`REACH_MODELS`), each an actor and a critic for a
 * ``cnn-gn``: the image feature (:class:`~gnnpolicy.nn.ImageEncoder`, trained on its own) through
   the global input model ``Linear(128 -> 128) + tanh``, each joint's state through the joint
   input model ``Linear(F -> 32) + tanh``; node features ``u' || q'_i``; two GCN layers (hidden
-  256, ReLU) over the arm's joints; mean pool; ``Linear(256 -> n)``: the action means.
+  256, ReLU) over the arm's joints (the chain, self loops, and edges from the last joint into
+  every other); mean pool; ``Linear(256 -> n)``: the action means.
 * ``cnn-mlp``: the same inputs, an MLP (two 256 ReLU layers) on ``u' || q'_1 || ... || q'_n``.
 * ``cnn-mlp-img``: the image only: the MLP on ``u'``.
 * ``gn``: ``cnn-gn`` with the full numeric ``state`` (target included) in place of the image
@@ -49,6 +50,7 @@ from gnnpolicy.transforms.image_features import pixels_to_image
 
 __all__ = [
     "IMAGE_FEATURE",
+    "IMAGE_MODELS",
     "OUTPUT_MODELS",
     "REACH_MODELS",
     "PixelFeatures",
@@ -65,7 +67,8 @@ REACH_MODELS = ("cnn-gn", "cnn-mlp", "cnn-mlp-img", "gn", "mlp")
 #: to the n actions: the paper's), ``"shared"`` (one linear layer per node, shared), ``"per_node"``.
 OUTPUT_MODELS = ("pooled", "shared", "per_node")
 IMAGE_FEATURE = "image_feature"
-_IMAGE_MODELS = ("cnn-gn", "cnn-mlp", "cnn-mlp-img")
+#: The models that read camera images (their envs render them).
+IMAGE_MODELS = ("cnn-gn", "cnn-mlp", "cnn-mlp-img")
 _GRAPH_MODELS = ("cnn-gn", "gn")
 
 
@@ -84,8 +87,10 @@ class PixelFeatures(nn.Module):
 
 def joint_adjacency(graph, *, end_effector_edges: bool = False) -> torch.Tensor:
     """The GCN adjacency ``D^-1/2 (A + I) D^-1/2`` ``[n, n]`` of the graph's actuated joints (in
-    action order), the robot's edges between them; ``end_effector_edges`` adds edges from the last
-    joint to every other (the paper's option)."""
+    action order), the robot's edges between them; ``end_effector_edges`` adds an edge from the
+    last joint (the one that carries the end effector) into every other, as Oliva et al. do. Row
+    ``i`` holds what node ``i`` gathers; ``D`` is the diagonal of the row sums (in-degrees), so
+    with those edges the matrix is no longer symmetric."""
     nodes = graph.actuator_nodes
     full = torch.zeros(graph.num_nodes, graph.num_nodes)
     src, dst = graph.edge_index
@@ -239,7 +244,7 @@ def _probabilistic(module, action_spec) -> ProbabilisticActor:
 
 
 def _in_keys(model: str) -> list[str]:
-    first = IMAGE_FEATURE if model in _IMAGE_MODELS else "state"
+    first = IMAGE_FEATURE if model in IMAGE_MODELS else "state"
     return [first] if model in ("cnn-mlp-img", "mlp") else [first, "node_obs"]
 
 
@@ -253,7 +258,7 @@ def make_reach_actor_critic(
     image_size: int | None = None,
     image_features: int = 128,
     init_log_std: float = 0.0,
-    end_effector_edges: bool = False,
+    end_effector_edges: bool = True,
 ) -> tuple[ProbabilisticActor, nn.Module]:
     """The actor and critic of ``model`` (:data:`REACH_MODELS`) for a reaching env.
 
@@ -272,7 +277,8 @@ def make_reach_actor_critic(
         image_features: the encoder's feature size m (128).
         init_log_std: the initial log of the standard deviation, relative to half the action
             range.
-        end_effector_edges: the graph models' GCN adds edges from the last joint to every other.
+        end_effector_edges: the graph models' GCN has edges from the last joint to every other
+            node (the paper's; ``False``: the kinematic chain only).
 
     Example:
         >>> import gnnpolicy
@@ -288,7 +294,7 @@ def make_reach_actor_critic(
         raise ValueError(f"output={output!r} is an ablation of the graph models (cnn-gn, gn), not of {model}")
     _graph_env(env, "make_reach_actor_critic")
     spec = env.observation_spec
-    if model in _IMAGE_MODELS and "pixels" not in spec.keys():
+    if model in IMAGE_MODELS and "pixels" not in spec.keys():
         raise ValueError(f"model={model!r} reads camera images, and this env has none: make it with pixels=True")
     if "state" not in spec.keys():
         raise ValueError("make_reach_actor_critic takes a reaching task's env (gnnpolicy/PlanarReach-v0 or "
@@ -296,7 +302,7 @@ def make_reach_actor_critic(
     graph = env.graph
     joint_nodes = graph.actuator_nodes
     joint_size = spec["node_obs"].shape[-1]
-    if model in _IMAGE_MODELS:
+    if model in IMAGE_MODELS:
         side = spec["pixels"].shape[-2] if image_size is None else image_size
         encoder = ImageEncoder(in_channels=spec["pixels"].shape[-1], image_size=side, features=image_features)
         global_size = image_features

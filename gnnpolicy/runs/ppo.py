@@ -44,10 +44,12 @@ class PPOBatch:
     """Prepare a collected batch for PPO's epochs (``batch_process``): multiply the rewards by
     ``reward_scale`` (the logged episode returns are kept as they were), compute the advantages
     and value targets once (``advantage``: TorchRL's ``GAE``), note the critic's explained
-    variance and the mean action scale, and fill ``buffer`` (the minibatch sampler's storage)."""
+    variance and the mean action scale, and fill ``buffer`` (the minibatch sampler's storage)
+    with the batch minus ``exclude`` (keys the loss never reads, such as camera images)."""
 
-    def __init__(self, advantage, buffer, reward_scale: float = 1.0) -> None:
+    def __init__(self, advantage, buffer, reward_scale: float = 1.0, exclude=()) -> None:
         self.advantage, self.buffer, self.reward_scale = advantage, buffer, reward_scale
+        self.exclude = tuple(exclude)
         self.explained_variance = self.action_scale = float("nan")
 
     @torch.no_grad()
@@ -58,7 +60,7 @@ class PPOBatch:
         target, value = batch["value_target"], batch["state_value"]
         self.explained_variance = (1 - (target - value).var() / target.var()).item()
         self.action_scale = batch["scale"].mean().item() if "scale" in batch.keys() else float("nan")
-        self.buffer.extend(batch.reshape(-1))
+        self.buffer.extend((batch.exclude(*self.exclude) if self.exclude else batch).reshape(-1))
         return batch
 
     def register(self, trainer: Trainer) -> None:
@@ -133,17 +135,17 @@ class PPOStepper(OptimizationStepper):
 def ppo_trainer(collector, loss_module, update: GradientStep, advantage, buffer, *, total_frames: int,
                 frames_per_batch: int, minibatch_size: int, epochs: int, target_kl: float, reward_scale: float, logger,
                 lr_schedule: Callable[[Trainer], object] | None = None,
-                episodes: EpisodeLog | None = None) -> SimpleNamespace:
+                episodes: EpisodeLog | None = None, buffer_exclude=()) -> SimpleNamespace:
     """A PPO ``Trainer`` with the hooks every PPO recipe registers, in this order: the learning
     rate (``lr_schedule(trainer)``, a hook with ``register``, or none), :class:`PPOBatch` (GAE
-    once per batch into ``buffer``), the minibatch sampler behind :class:`PPOStepper`'s KL gate,
+    once per batch into ``buffer``, without the keys ``buffer_exclude``), the minibatch sampler behind :class:`PPOStepper`'s KL gate,
     :class:`~gnnpolicy.runs.hooks.FrameRate`, TorchRL's ``UpdateWeights`` for the collector and
     ``episodes`` (an :class:`~gnnpolicy.runs.hooks.EpisodeLog`). Register the recipe's own
     hooks (evaluation, checkpoints, ...) on ``out.trainer`` after it.
 
     Returns ``trainer``, ``prep`` (the :class:`PPOBatch`), ``stepper``, ``rate`` and ``episodes``.
     """
-    prep = PPOBatch(advantage, buffer, reward_scale=reward_scale)
+    prep = PPOBatch(advantage, buffer, reward_scale=reward_scale, exclude=buffer_exclude)
     rate = FrameRate()
     stepper = PPOStepper(update, target_kl=target_kl, extra=lambda: {
         "train/explained_variance": prep.explained_variance, "train/action_scale": prep.action_scale,

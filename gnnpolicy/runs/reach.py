@@ -70,7 +70,9 @@ class EncoderTraining(TrainerHookBase):
     def train(self) -> None:
         if self._batch is None or self.epochs == 0:
             return
-        pixels, targets = self._batch[self.keys[0]].flatten(0, -4), self._batch[self.keys[1]].flatten(0, -2)
+        device = next(self.step.encoder.parameters()).device
+        pixels = self._batch[self.keys[0]].flatten(0, -4).to(device)
+        targets = self._batch[self.keys[1]].flatten(0, -2).to(device)
         self._batch = None
         losses = []
         for _ in range(self.epochs):
@@ -103,6 +105,8 @@ def reach_evaluation(env, policy: nn.Module, *, encoder: nn.Module | None = None
     ``head``, the mean squared error of the predicted normalised target on these (held-out)
     images beside that of always predicting their mean target (the best constant), and both
     as root-mean-square errors in metres."""
+    parameter = next(iter(policy.parameters()), None)
+    device = parameter.device if parameter is not None else env.device
     returns = torch.full(env.batch_size, float("nan"))
     reached = torch.zeros(env.batch_size, dtype=torch.bool)
     running = torch.ones(env.batch_size, dtype=torch.bool)
@@ -111,10 +115,10 @@ def reach_evaluation(env, policy: nn.Module, *, encoder: nn.Module | None = None
         td = env.reset()
         for _ in range(max_steps):
             if encoder is not None:
-                label = td["target"][running] / radius
-                errors.append(head(encoder(pixels_to_image(td["pixels"][running]))) - label)
+                label = td["target"][running].to(device) / radius
+                errors.append(head(encoder(pixels_to_image(td["pixels"][running].to(device)))) - label)
                 targets.append(label)
-            out, td = env.step_and_maybe_reset(policy(td))
+            out, td = env.step_and_maybe_reset(policy(td.to(device)).to(env.device))
             done = out["next", "done"].reshape(env.batch_size) & running
             returns[done] = out["next", "episode_reward"].reshape(env.batch_size)[done]
             reached |= done & out["next", "terminated"].reshape(env.batch_size)

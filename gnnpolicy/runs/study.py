@@ -42,8 +42,11 @@ def mean_curve(curves: list[list]) -> list[tuple[float, float, float]]:
 
 
 def last_frames_mean(curve: list, frames: int) -> tuple[float, float]:
-    """The mean and the std of a run's evaluations (``(frames, mean, std)`` points) over its last
-    ``frames`` frames: the evaluations after ``last - frames``, the last one included."""
+    """A run's return over its last ``frames`` frames, from its evaluations (``(frames, mean,
+    std)`` points, the last one included, those after ``last - frames``): the mean of their means
+    and the pooled standard deviation of their episodes, ``sqrt(mean(std_i^2) + var(mean_i))``
+    (each evaluation weighted alike)."""
     last = curve[-1][0]
-    values = np.array([p[1] for p in curve if p[0] > last - frames] or [curve[-1][1]])
-    return float(values.mean()), float(values.std())
+    points = np.array([p[1:3] for p in curve if p[0] > last - frames] or [curve[-1][1:3]], dtype=float)
+    means, stds = points[:, 0], points[:, 1]
+    return float(means.mean()), float(np.sqrt((stds**2).mean() + means.var()))

@@ -19,7 +19,8 @@ def pixels_to_image(pixels: torch.Tensor) -> torch.Tensor:
 class ImageFeatures(Transform):
     """Writes ``out_key`` (``image_feature``, ``[*B, encoder.features]``) from ``in_key``
     (``pixels``, ``[*B, H, W, C]`` uint8) at every reset and step, with ``encoder``'s current
-    weights (the module itself, not a copy) and without gradient: a training batch's features
+    weights (the module itself, not a copy, wherever it is: the images go to its device and the
+    features come back to the env's) and without gradient: a training batch's features
     are computed once, when it is collected, and the encoder trains on its own.
 
     Example:
@@ -33,11 +34,15 @@ class ImageFeatures(Transform):
 
     def __init__(self, encoder: nn.Module, in_key: str = "pixels", out_key: str = "image_feature"):
         super().__init__(in_keys=[in_key], out_keys=[out_key])
-        self.encoder = encoder
+        # Held, not registered as a submodule: moving the env (a collector puts it on its env
+        # device) must not move the encoder, which trains where the networks are, and the
+        # encoder's weights are the policy's, not the env's state.
+        self.__dict__["encoder"] = encoder
 
     @torch.no_grad()
     def _apply_transform(self, pixels: torch.Tensor) -> torch.Tensor:
-        return self.encoder(pixels_to_image(pixels))
+        weight = next(self.encoder.parameters())
+        return self.encoder(pixels_to_image(pixels.to(weight.device))).to(pixels.device)
 
     def _reset(self, tensordict, tensordict_reset):
         return self._call(tensordict_reset)
