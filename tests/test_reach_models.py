@@ -175,9 +175,9 @@ def test_the_encoder_training_hook_trains_on_the_batchs_images_and_keeps_its_sta
 def test_reach_evaluation_and_load_run_rebuild_a_whole_policy(gl, tmp_path):
     env = reach_env("planar")
     actor, critic = make_reach_actor_critic("cnn-gn", env)
-    head = TargetHead()
-    out = reach_evaluation(reach_env("planar", num_envs=3), actor, encoder=reach_encoder(actor), head=head,
-                           max_steps=10)
+    head, three = TargetHead(), reach_env("planar", num_envs=3)
+    out = reach_evaluation(three, actor, encoder=reach_encoder(actor), head=head, max_steps=10)
+    three.close()
     assert out["episodes"] == 3 and 0 <= out["success_rate"] <= 1 and out["images"] == 30
     assert out["encoder_mse"] > 0 and out["mean_predictor_mse"] > 0
     # A checkpoint of the whole actor is a whole policy: load_run rebuilds it, encoder included.

@@ -158,3 +158,11 @@ def test_the_recipes_loss_never_holds_the_encoder_and_reads_no_images(gl, tmp_pa
     assert torch.isfinite(out["loss_objective"]) and torch.isfinite(out["loss_critic"])
     run.env.close()
     run.eval_env.close()
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_an_image_model_trains_and_finishes_on_cuda(gl, tmp_path):
+    """The networks on the GPU, the env on the CPU: the env's ImageFeatures sends the images to
+    the encoder's device, the encoder's own step and the held-out evaluation move their data."""
+    summary = recipe().main(tiny(tmp_path, 128, "device=cuda"))
+    assert summary["device"].startswith("cuda") and summary["held_out"]["encoder_mse"] > 0
