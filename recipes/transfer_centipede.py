@@ -168,7 +168,7 @@ def main(argv=None) -> dict:
         if cfg.env.normalize and cfg.env.normalize != (spec["normalize"] or "none"):
             raise ValueError(f"{cfg.checkpoint} was trained with env.normalize={spec['normalize'] or 'none'}, and its "
                              f"weights need it; env.normalize={cfg.env.normalize} was given")
-        source_robot = _robot_name(spec)
+        source_robot = source.env.base_env.envs[0].robot_name  # CpCentipede-8, ...
         source.env.close()
         print(f"zero-shot: {cfg.zero_shot.episodes} deterministic episodes of {spec['model']} from {source_robot} "
               f"on {target}{' and on ' + source_robot if cfg.zero_shot.source else ''}", flush=True)
@@ -214,12 +214,6 @@ def main(argv=None) -> dict:
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     print(json.dumps({k: v for k, v in summary.items() if k not in ("curve", "train_curve")}), flush=True)
     return summary
-
-
-def _robot_name(spec: dict) -> str:
-    """The Centipede of an agent spec, by the recipes' names (CpCentipede-8, ...)."""
-    kwargs = spec["env_kwargs"]
-    return f"{'Cp' if kwargs.get('disabled_legs') else ''}Centipede-{kwargs['num_legs']}"
 
 
 if __name__ == "__main__":
