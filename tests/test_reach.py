@@ -17,7 +17,8 @@ IDS = ["gnnpolicy/PlanarReach-v0", "gnnpolicy/ArmReach-v0"]
 
 
 def planar_ik(env):
-    """Joint velocities toward the analytic inverse kinematics of the target (the nearer elbow)."""
+    """Joint velocities toward the analytic inverse kinematics of the target (the nearer elbow),
+    the angles within the joints' +-pi."""
     l1, l2 = env.links
     x, y = env.target
     c2 = np.clip((x * x + y * y - l1 * l1 - l2 * l2) / (2 * l1 * l2), -1, 1)
@@ -25,7 +26,8 @@ def planar_ik(env):
     for sign in (1, -1):
         q2 = sign * np.arccos(c2)
         q1 = np.arctan2(y, x) - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2))
-        steps.append(np.angle(np.exp(1j * (np.array([q1, q2]) - env.data.qpos[:2]))))
+        goal = np.angle(np.exp(1j * np.array([q1, q2])))  # in (-pi, pi]
+        steps.append(goal - env.data.qpos[:2])
     return np.clip(3 * min(steps, key=lambda d: np.abs(d).sum()), -1, 1)
 
 

@@ -66,17 +66,19 @@ def _scene(image_size: int, half_width: float, height: float, body: str, actuato
 
 
 def planar_reach_xml(image_size: int = 100, links: tuple[float, float] = PLANAR_LINKS) -> str:
-    """The planar two-link arm: its base fixed at the origin, two hinges about z, joint-velocity
-    servos (``velocity`` actuators, commands in rad/s within +-1), seen from above."""
+    """The planar two-link arm: its base fixed at the origin, two hinges about z limited to
+    +-pi (the angles a policy reads stay in one turn: unlimited, a policy that spun the arm saw
+    angles it never trained on), joint-velocity servos (``velocity`` actuators, commands in rad/s
+    within +-1), seen from above."""
     _check_size(image_size)
     l1, l2 = links
     body = f"""    <body name="base" pos="0 0 0.05">
       <geom type="cylinder" size="0.06 0.05" rgba="0.6 0.6 0.6 1"/>
       <body name="link1">
-        <joint name="joint_1" type="hinge" axis="0 0 1" damping="0.1"/>
+        <joint name="joint_1" type="hinge" axis="0 0 1" range="{-math.pi:.6f} {math.pi:.6f}" damping="0.1"/>
         <geom type="capsule" fromto="0 0 0 {l1} 0 0" size="0.04" mass="1"/>
         <body name="link2" pos="{l1} 0 0">
-          <joint name="joint_2" type="hinge" axis="0 0 1" damping="0.1"/>
+          <joint name="joint_2" type="hinge" axis="0 0 1" range="{-math.pi:.6f} {math.pi:.6f}" damping="0.1"/>
           <geom type="capsule" fromto="0 0 0 {l2} 0 0" size="0.03" mass="0.5"/>
           <site name="end_effector" pos="{l2} 0 0" size="0.02"/>
         </body>
