@@ -15,7 +15,7 @@ frames per second.
 
 Every run goes into `dir/<task>/<model>-s<seed>`; a finished run is kept and a stopped one
 resumed, so running the same command again continues the study. `extra` are overrides for
-every run.
+every run. `train=false` trains nothing: the table and figures of the runs that finished.
 """
 
 from __future__ import annotations
@@ -56,6 +56,7 @@ class Config:
     frames: int = 1_000_000  # frames of every run (the paper: 1M)
     last_frames: int = 100_000  # the table's return: the mean of each run's evaluations over its last this many frames
     extra: list[str] = field(default_factory=list)  # overrides for every run, e.g. [env.threads=1]
+    train: bool = True  # false: no training; the table and figures of the runs that finished, the others left out
     dir: str = "runs/reach_study"  # where the runs, figures and table go
 
 
@@ -80,14 +81,25 @@ def main(argv=None) -> dict:
     for task in cfg.tasks:
         curves = {}
         for model in cfg.models:
-            summaries = [keep_or_resume(reach.main, root / task / f"{model}-s{seed}",
-                                        [f"model={model}", f"env.task={task}", f"seed={seed}",
-                                         f"collector.total_frames={cfg.frames}", *cfg.extra])
-                         for seed in cfg.seeds]
+            summaries, seeds = [], []
+            for seed in cfg.seeds:
+                run_dir = root / task / f"{model}-s{seed}"
+                if cfg.train:
+                    summaries.append(keep_or_resume(reach.main, run_dir, [
+                        f"model={model}", f"env.task={task}", f"seed={seed}", f"collector.total_frames={cfg.frames}",
+                        *cfg.extra]))
+                elif (run_dir / "summary.json").exists():
+                    summaries.append(json.loads((run_dir / "summary.json").read_text()))
+                else:
+                    continue
+                seeds.append(seed)
+            if not summaries:
+                print(f"{task} {model}: no finished run, left out", flush=True)
+                continue
             last = [last_frames_mean(s["curve"], cfg.last_frames) for s in summaries]
             curves[model] = mean_curve([s["curve"] for s in summaries])
             rows.append({
-                "task": task, "model": model, "seeds": list(cfg.seeds), "frames": [s["frames"] for s in summaries],
+                "task": task, "model": model, "seeds": seeds, "frames": [s["frames"] for s in summaries],
                 "last_mean": float(np.mean([m for m, _ in last])), "last_std": float(np.mean([sd for _, sd in last])),
                 "between_seeds_std": float(np.std([m for m, _ in last])),
                 "final": [s["eval_return_mean"] for s in summaries],
@@ -97,12 +109,18 @@ def main(argv=None) -> dict:
                 "paper": PAPER[task][model],
             })
         figure = root / f"{task}.png"
-        plot_reward_curves(curves, figure, title=f"PPO on the {TASK_NAMES[task]}: mean over seeds {list(cfg.seeds)}")
+        plot_reward_curves({f"{model} ({len(rows_of(rows, task, model)['seeds'])} seeds)": curve
+                            for model, curve in curves.items()}, figure,
+                           title=f"PPO on the {TASK_NAMES[task]}: evaluation, mean over seeds")
         figures.append(str(figure))
     (root / "table.json").write_text(json.dumps({"last_frames": cfg.last_frames, "rows": rows}, indent=2))
     (root / "table.md").write_text(table(rows, cfg.last_frames))
     print(table(rows, cfg.last_frames), flush=True)
     return {"rows": rows, "figures": figures}
+
+
+def rows_of(rows: list[dict], task: str, model: str) -> dict:
+    return next(r for r in rows if r["task"] == task and r["model"] == model)
 
 
 def table(rows: list[dict], last_frames: int) -> str:

@@ -119,6 +119,10 @@ def test_the_table_study_runs_end_to_end_and_keeps_finished_runs(gl, tmp_path):
     written = (tmp_path / "study" / "planar" / "gn-s0" / "summary.json").stat().st_mtime
     study.main(args)  # again: every run finished, none trained again
     assert (tmp_path / "study" / "planar" / "gn-s0" / "summary.json").stat().st_mtime == written
+    # train=false: the finished runs only; a model without one is left out.
+    partial = study.main([*args[:2], "seeds=[0,1,7]", *args[3:], "train=false", "models=[cnn-gn,gn,mlp]"])
+    assert [(r["model"], r["seeds"]) for r in partial["rows"]] == [("cnn-gn", [0, 1]), ("gn", [0, 1])]
+    assert not (tmp_path / "study" / "planar" / "gn-s7").exists()
     with pytest.raises(ValueError, match=r"models=\['ggnn'\]: allowed values are cnn-gn"):
         study.main(["models=[ggnn]"])
     with pytest.raises(ValueError, match="unknown override key"):
