@@ -30,8 +30,8 @@ class ImageEncoder(nn.Module):
         self.conv = ConvNet(in_features=in_channels, num_cells=[6, 16], kernel_sizes=5, strides=1,
                             activation_class=nn.ReLU, norm_class=nn.MaxPool2d,
                             norm_kwargs={"kernel_size": 2, "stride": 2})
-        # channels-last convolutions ran 1.6x to 1.9x faster on the CPU here (oneDNN), at these
-        # few channels: docs/results.md, "CNN-GN: speed".
+        # channels-last convolutions ran 1.6x faster on the CPU here (oneDNN), at these few
+        # channels: docs/results.md, "CNN-GN", "Speed".
         self.conv.to(memory_format=torch.channels_last)
         side = ((image_size - 4) // 2 - 4) // 2
         self.flat_size = 16 * side * side
