@@ -42,7 +42,6 @@ class Timed:
 
 
 def measure(recipe, task: str, model: str, batches: int, threads: int) -> dict:
-    timers = {}
     stepper_step, train = ppo_parts.PPOStepper.step, reach_parts.EncoderTraining.train
     ppo_timer, encoder_timer = Timed(None), Timed(None)
 
@@ -64,8 +63,7 @@ def measure(recipe, task: str, model: str, batches: int, threads: int) -> dict:
             total = time.perf_counter() - start
     finally:
         ppo_parts.PPOStepper.step, reach_parts.EncoderTraining.train = stepper_step, train
-    timers = {"ppo_s": ppo_timer.seconds, "encoder_s": encoder_timer.seconds}
-    return {"fps": summary["fps"], "total_s": total, **timers}
+    return {"fps": summary["fps"], "total_s": total, "ppo_s": ppo_timer.seconds, "encoder_s": encoder_timer.seconds}
 
 
 def main() -> None:
