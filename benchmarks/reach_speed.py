@@ -7,9 +7,10 @@ and MuJoCo's own rollout, in one run.
 For each robot: (1) a raw loop of ``mujoco.Renderer`` renders of the task's scene at the image
 size on one thread (``update_scene`` + ``render``, the buffer sized to the image, no shadows);
 (2) ``gnnpolicy.make_env`` with images, random actions, at ``num_envs`` 1 and 20 (env steps per
-second, every step rendering one image per env); (3) the same env without images, at 20 and 200
-envs, against ``mujoco.rollout`` of the same model with the same number of threads (physics
-steps per second, an env step being ``frame_skip`` physics steps).
+second, every step rendering one image per env); (3) the same env without images, at 20, 200 and
+1000 envs, against ``mujoco.rollout`` of the same model with the same number of threads, 500
+physics steps per rollout (physics steps per second, an env step being ``frame_skip`` physics
+steps).
 """
 
 from __future__ import annotations
@@ -86,12 +87,13 @@ def main() -> None:
         raw = raw_renders(env_class, args.size)
         one = env_steps(env_id, 1, args.steps, image_size=args.size)
         twenty = env_steps(env_id, 20, args.steps, image_size=args.size)
-        for envs in (20, 200):
+        for envs in (20, 200, 1000):
             physics = env_steps(env_id, envs, args.steps, pixels=False) * 5
-            raw_physics = rollout_rate(env_class, envs, threads, args.steps * 5)
+            raw_physics = rollout_rate(env_class, envs, threads, 500)
             rows.append((env_id, raw, one, twenty, twenty / raw, envs, physics, raw_physics, physics / raw_physics))
     print(f"\n# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
-          f"mujoco {mujoco.__version__}, MUJOCO_GL={os.environ.get('MUJOCO_GL')}; {args.size}x{args.size} images")
+          f"mujoco {mujoco.__version__}, MUJOCO_GL={os.environ.get('MUJOCO_GL')}, LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS')}; "
+          f"{args.size}x{args.size} images")
     print("| robot | raw renders/s (1 thread) | env steps/s, 1 env | env steps/s, 20 envs | 20 envs / raw renders "
           f"| envs, no images | physics steps/s | mujoco.rollout, {threads} threads | share |")
     print("|---|---|---|---|---|---|---|---|---|")

@@ -6,6 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 import torch
+from tensordict import TensorDict
 from gymnasium.utils.env_checker import check_env
 from torchrl.envs.utils import check_env_specs
 
@@ -190,6 +191,45 @@ def test_the_batched_env_renders_on_its_threads_and_resumes_its_targets(gl):
     single.close()
 
 
+@pytest.mark.parametrize("env_id, pixels", [(IDS[0], False), (IDS[1], False), (IDS[0], True)])
+def test_the_batched_physics_steps_each_copy_as_its_own_env_would(env_id, pixels, request):
+    """All copies step in one mujoco.batch call; each one's observation, reward and termination
+    equal its own env's step for step, bit for bit (warm start included), through a reset and a
+    state restore, and a copy's MjData read through ``envs`` is the current one."""
+    if pixels:
+        request.getfixturevalue("gl")
+    env = gnnpolicy.make_env(env_id, num_envs=3, seed=0, num_threads=2, normalize=None, pixels=pixels)
+    base = env.base_env
+    td = env.reset()
+    singles = [type(base.envs[0])(pixels=pixels) for _ in range(3)]
+    for single, copy in zip(singles, base.envs):
+        single.reset(seed=0)
+        single.set_state(copy.data.qpos.copy(), copy.data.qvel.copy())
+        single.set_target(copy.target)
+    rng = np.random.default_rng(0)
+    low, high = base.action_spec.space.low[0].numpy(), base.action_spec.space.high[0].numpy()
+    for t in range(40):
+        actions = rng.uniform(1.5 * low, 1.5 * high, size=(3, len(low)))  # beyond the bounds too: both clip
+        if t == 20:  # copy 1 starts again, and so does its own env
+            env.reset(TensorDict({"_reset": torch.tensor([[False], [True], [False]])}, [3]))
+            singles[1].set_state(base.envs[1].data.qpos.copy(), base.envs[1].data.qvel.copy())
+            singles[1].set_target(base.envs[1].target)
+        if t == 30:  # a checkpoint's restore in between changes nothing
+            state = base.get_sim_state()
+            env.rollout(3, break_when_any_done=False)
+            base.set_sim_state(state)
+        td["action"] = torch.from_numpy(actions).float()
+        out = env.step(td)["next"]
+        for i, single in enumerate(singles):
+            obs, reward, terminated, _, _ = single.step(actions[i].astype(np.float32))
+            for key in ("joints", "target", "state") + (("pixels",) if pixels else ()):
+                assert torch.equal(out[key][i], torch.from_numpy(obs[key]).to(out[key].dtype)), (t, i, key)
+            assert out["reward"][i, 0].item() == np.float32(reward) and out["terminated"][i, 0].item() == terminated
+            assert np.array_equal(base.envs[i].data.qpos, single.data.qpos)
+            assert np.array_equal(base.envs[i].data.site_xpos, single.data.site_xpos)
+    env.close()
+
+
 def test_targets_are_never_reached_at_the_start():
     for env in (PlanarReachEnv(pixels=False), ArmReachEnv(pixels=False)):
         for seed in range(200):
@@ -218,3 +258,18 @@ def test_no_gl_backend_names_mujoco_gl(monkeypatch):
     env = PlanarReachEnv()
     with pytest.raises(RuntimeError, match="no off-screen GL context.*MUJOCO_GL"):
         env.reset(seed=0)
+
+
+def test_a_video_of_the_batched_env_without_images_shows_the_arm_move(gl, tmp_path):
+    """The copies' MjData lag the batch between reads; the video reads them through ``envs``."""
+    from torchrl.record.loggers import CSVLogger
+
+    from gnnpolicy.runs.video import record_episode
+
+    env = gnnpolicy.make_env(IDS[0], num_envs=1, normalize=None, seed=0, pixels=False)
+    frames = record_episode(env, lambda td: td.set("action", torch.ones(1, 2)), CSVLogger("v", log_dir=str(tmp_path)),
+                            max_steps=10, width=64, height=48)
+    video = torch.load(tmp_path / "v" / "videos" / "eval_video_0.pt")
+    assert frames == 11 and video.shape == (1, 11, 3, 48, 64)
+    assert (video[0, 0].float() - video[0, -1].float()).abs().mean() > 1, "the arm moved"
+    env.close()

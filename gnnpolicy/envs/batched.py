@@ -25,7 +25,10 @@ class BatchedMujocoEnv(EnvBase):
 
     MuJoCo releases the GIL while it integrates, so the copies step in parallel on
     ``num_threads`` threads in one process: no pipes, no shared memory, no copies of the
-    policy. When the Gymnasium env class provides ``batch_step(envs, actions, run_chunks)``
+    policy. When the Gymnasium env class provides ``make_batch(envs, num_threads)`` (gnnpolicy's
+    reaching tasks do), the stepper it returns steps all copies together (``mujoco.batch``) and
+    keeps their state between steps; the copies' ``MjData`` are brought up to date whenever
+    :attr:`envs` is read. When it provides ``batch_step(envs, actions, run_chunks)``
     (gnnpolicy's Centipede does), only the physics runs on the threads and the observation,
     reward and termination are computed for the whole batch at once in numpy; otherwise
     each copy's own ``step`` runs on the threads.
@@ -70,8 +73,9 @@ class BatchedMujocoEnv(EnvBase):
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
-        self.envs: list[MujocoEnv] = [make_env() for _ in range(num_envs)]
-        first = self.envs[0]
+        self._batch = None  # the env class's stepper of all copies, if it has one (below)
+        self._envs: list[MujocoEnv] = [make_env() for _ in range(num_envs)]
+        first = self._envs[0]
         if not isinstance(first, MujocoEnv):
             raise TypeError(
                 f"make_env must return an unwrapped Gymnasium MujocoEnv, got {type(first).__name__}"
@@ -84,6 +88,7 @@ class BatchedMujocoEnv(EnvBase):
         bounds = np.linspace(0, num_envs, self.num_threads + 1).round().astype(int)
         self._chunks = list(zip(bounds[:-1].tolist(), bounds[1:].tolist()))
         self._batch_step = getattr(type(first), "batch_step", None)
+        make_batch = getattr(type(first), "make_batch", None)
 
         self._dict_obs = isinstance(first.observation_space, spaces.Dict)
         if self._dict_obs:
@@ -92,7 +97,7 @@ class BatchedMujocoEnv(EnvBase):
             if "pixels" in self._obs_spaces:
                 self._renderers: dict[int, mujoco.Renderer] = {}  # by thread
                 self._thread_renderer()  # the first context, made on this thread before the workers
-                for env in self.envs:
+                for env in self._envs:
                     env.renderer_provider = self._thread_renderer
             observation_spec = Composite(
                 {k: (Bounded(0, 255, shape=(num_envs, *space.shape), dtype=torch.uint8, device=self.device)
@@ -119,6 +124,7 @@ class BatchedMujocoEnv(EnvBase):
             dtype=torch.float32,
             device=self.device,
         )
+        self._batch = make_batch(self._envs, self.num_threads) if make_batch is not None else None
         self.reward_spec = Unbounded(shape=(num_envs, 1), dtype=torch.float32, device=self.device)
         flag = Categorical(2, shape=(num_envs, 1), dtype=torch.bool, device=self.device)
         self.done_spec = Composite(
@@ -131,14 +137,21 @@ class BatchedMujocoEnv(EnvBase):
         if renderer is None:
             from gnnpolicy.envs.reach import gl_renderer
 
-            first = self.envs[0]
+            first = self._envs[0]
             renderer = self._renderers[threading.get_ident()] = gl_renderer(first.model, first.image_size)
         return renderer
 
     @property
+    def envs(self) -> list[MujocoEnv]:
+        """The Gymnasium copies, their ``MjData`` up to date."""
+        if self._batch is not None:
+            self._batch.store()
+        return self._envs
+
+    @property
     def model(self):
         """The first copy's MuJoCo model (each copy compiles its own, identical one)."""
-        return self.envs[0].model
+        return self._envs[0].model
 
     # The integration state, the episode clocks and the random generators: all a copy needs to
     # go on exactly as it would have. xpos/xipos are saved too: a step reads the body positions
@@ -172,7 +185,7 @@ class BatchedMujocoEnv(EnvBase):
                 f"the saved state is of {physics.shape[0]} copies with {physics.shape[1]} values each; "
                 f"this env has {self.num_envs} copies with {size}"
             )
-        for i, env in enumerate(self.envs):
+        for i, env in enumerate(self._envs):
             mujoco.mj_setState(env.model, env.data, np.ascontiguousarray(physics[i]), self._STATE_SIG)
             mujoco.mj_forward(env.model, env.data)
             env.data.xpos[:] = state["xpos"][i].numpy()
@@ -181,6 +194,8 @@ class BatchedMujocoEnv(EnvBase):
             env.np_random.bit_generator.state = state["rng"][i]
             if hasattr(env, "restore_from_data"):  # state an env keeps beside mjData (a target)
                 env.restore_from_data()
+        if self._batch is not None:
+            self._batch.load(range(self.num_envs))
         self._elapsed[:] = state["elapsed"].numpy()
         self._obs = ({k: v.numpy().copy() for k, v in state["obs"].items()} if self._dict_obs
                      else state["obs"].numpy().copy())
@@ -198,11 +213,13 @@ class BatchedMujocoEnv(EnvBase):
         # A Gaussian policy's samples leave the bounds; the robot gets (and is charged for)
         # the clipped command, while the tensordict keeps the sample for its log-prob.
         actions = np.clip(actions, self._action_low, self._action_high)
-        if self._batch_step is not None:
-            obs, reward, terminated = self._batch_step(self.envs, actions, self.run_chunks)
+        if self._batch is not None:
+            obs, reward, terminated = self._batch.step(actions, self.run_chunks)
+        elif self._batch_step is not None:
+            obs, reward, terminated = self._batch_step(self._envs, actions, self.run_chunks)
         else:
             def step(start: int, stop: int):
-                return [self.envs[i].step(actions[i])[:3] for i in range(start, stop)]
+                return [self._envs[i].step(actions[i])[:3] for i in range(start, stop)]
 
             results = [r for chunk in self.run_chunks(step) for r in chunk]
             obs = self._stack([r[0] for r in results])
@@ -221,13 +238,15 @@ class BatchedMujocoEnv(EnvBase):
             range(self.num_envs) if mask is None else mask.reshape(-1).nonzero().reshape(-1).tolist()
         )
         for i in indices:
-            obs = self.envs[i].reset()[0]
+            obs = self._envs[i].reset()[0]
             if self._dict_obs:
                 for k, v in obs.items():
                     self._obs[k][i] = v
             else:
                 self._obs[i] = obs
             self._elapsed[i] = 0
+        if self._batch is not None:
+            self._batch.load(indices)
         flags = np.zeros(self.num_envs, dtype=bool)
         return self._output(self._obs, terminated=flags, truncated=flags)
 
@@ -258,7 +277,7 @@ class BatchedMujocoEnv(EnvBase):
     def _set_seed(self, seed: int | None) -> None:
         if seed is None:
             return
-        for i, env in enumerate(self.envs):
+        for i, env in enumerate(self._envs):
             # The same generator that env.reset(seed=seed + i) makes, without resetting.
             env.np_random, _ = seeding.np_random(seed + i)
             env.action_space.seed(seed + i)

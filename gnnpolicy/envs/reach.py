@@ -33,9 +33,11 @@ from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 from gnnpolicy.envs.reach_xml import IIWA_JOINTS, PLANAR_LINKS, arm_reach_xml, planar_reach_xml
 from gnnpolicy.envs.robots import Segment
 
-__all__ = ["ReachEnv", "PlanarReachEnv", "ArmReachEnv", "ThreadRenderer", "gl_renderer"]
+__all__ = ["ReachEnv", "PlanarReachEnv", "ArmReachEnv", "ReachBatch", "ThreadRenderer", "gl_renderer"]
 
 FRAME_SKIP = 5  # 0.05 s per step at the 0.01 s timestep
+#: The state a copy's physics goes on from: ``mujoco.batch.Batch``'s rows (warm start included).
+STATE_SIG = mujoco.mjtState.mjSTATE_INTEGRATION
 GRAY = np.array([0.299, 0.587, 0.114], dtype=np.float32)  # ITU-R 601 luma, as PIL's "L"
 
 
@@ -127,11 +129,24 @@ class ReachEnv(MujocoEnv):
     def reachable(self, target: np.ndarray) -> bool:
         raise NotImplementedError
 
+    #: whether ``joints`` ends with the end effector's position (the 7-DoF arm's)
+    JOINTS_WITH_END_EFFECTOR = False
+
+    def numeric(self, q, qdot, ee, target) -> dict[str, np.ndarray]:
+        """The numeric observations from the controlled joints' angles and velocities, the end
+        effector and the target, each with any leading batch dimensions."""
+        joints = np.concatenate([q, qdot, ee] if self.JOINTS_WITH_END_EFFECTOR else [q, qdot], axis=-1)
+        return {"joints": joints, "target": np.array(target), "state": np.concatenate([joints, target], axis=-1)}
+
+    def distance_from(self, ee, target) -> np.ndarray:
+        """From end effector(s) ``ee`` (``[..., 3]``) to target(s) ``[..., 2]``: in the plane for the
+        planar arm, to the target on the ground (z = 0) for the 7-DoF arm."""
+        squared = ((ee[..., :2] - target) ** 2).sum(-1)
+        return np.sqrt(squared if self.PLANAR else squared + ee[..., 2] ** 2)
+
     def _numeric(self) -> dict[str, np.ndarray]:
-        q = self.data.qpos[: self.controlled]
-        qdot = self.data.qvel[: self.controlled]
-        return {"joints": np.concatenate([q, qdot]), "target": self.target.copy(),
-                "state": np.concatenate([q, qdot, self.target])}
+        c = self.controlled
+        return self.numeric(self.data.qpos[:c], self.data.qvel[:c], self.data.site_xpos[self._ee], self.target)
 
     # ---------------------------------------------------------------- the task
     @property
@@ -142,8 +157,7 @@ class ReachEnv(MujocoEnv):
     def distance(self, target=None) -> float:
         """From the end effector to the target (or to ``target``): at z = 0 for the 7-DoF arm, in
         the plane for the planar arm."""
-        ee, target = self.end_effector, self.target if target is None else target
-        return float(np.linalg.norm(ee[:2] - target) if self.PLANAR else np.linalg.norm(ee - [*target, 0.0]))
+        return float(self.distance_from(self.end_effector, self.target if target is None else np.asarray(target)))
 
     PLANAR = True
 
@@ -163,28 +177,10 @@ class ReachEnv(MujocoEnv):
         mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
         mujoco.mj_kinematics(self.model, self.data)
 
-    @staticmethod
-    def batch_step(envs, actions, run_chunks):
-        """:class:`~gnnpolicy.envs.BatchedMujocoEnv`'s step of many copies: physics and images on
-        the worker threads, the rest once for the batch. Returns ``(obs, reward, terminated)``."""
-
-        def advance(start: int, stop: int):
-            images = []
-            for i in range(start, stop):
-                envs[i]._advance(actions[i])
-                if envs[i].with_pixels:
-                    images.append(envs[i].pixels())
-            return images
-
-        images = [image for chunk in run_chunks(advance) for image in chunk]
-        numeric = [env._numeric() for env in envs]
-        obs = {key: np.stack([n[key] for n in numeric]) for key in numeric[0]}
-        if images:
-            obs["pixels"] = np.stack(images)
-        distance = np.array([env.distance() for env in envs])
-        first = envs[0]
-        reached = distance <= first.THRESHOLD
-        return obs, -distance + np.where(reached, first.BONUS, 0.0), reached
+    @classmethod
+    def make_batch(cls, envs: list[ReachEnv], num_threads: int) -> ReachBatch:
+        """:class:`~gnnpolicy.envs.BatchedMujocoEnv`'s stepper of many copies (:class:`ReachBatch`)."""
+        return ReachBatch(envs, num_threads)
 
     def reset_model(self):
         self.set_state(self.init_qpos.copy(), np.zeros(self.model.nv))
@@ -307,6 +303,7 @@ class ArmReachEnv(ReachEnv):
     BONUS = 10.0
     THRESHOLD = 0.2
     PLANAR = False
+    JOINTS_WITH_END_EFFECTOR = True
     HOME = (0.0, np.pi / 4, 0.0, -np.pi / 2, 0.0, 0.0)  # joints 1-6 of the iiwa's home; joint 7 is locked at 0
     RING = (0.35, 0.85)
     TARGET_RADIUS = RING[1]
@@ -335,7 +332,73 @@ class ArmReachEnv(ReachEnv):
         angle = self.np_random.uniform(-np.pi, np.pi)
         return radius * np.array([np.cos(angle), np.sin(angle)])
 
-    def _numeric(self) -> dict[str, np.ndarray]:
-        q, qdot, ee = self.data.qpos[:6], self.data.qvel[:6], self.end_effector
-        return {"joints": np.concatenate([q, qdot, ee]), "target": self.target.copy(),
-                "state": np.concatenate([q, qdot, ee, self.target])}
+
+class ReachBatch:
+    """Copies of a reaching task stepped together by ``mujoco.batch.Batch``: the physics of all
+    copies in one call on ``num_threads`` threads (bit-identical to stepping each copy's own
+    ``MjData``), the observations, rewards and terminations for the whole batch in numpy.
+
+    Between calls the batch's state rows hold the copies' state. With images, each copy's
+    ``MjData`` is brought up to date on the worker threads before its image is rendered; without,
+    :meth:`store` brings them up to date on demand (the batched env calls it before anyone
+    reads them) and :meth:`load` reads copies back after they were reset or restored.
+    """
+
+    def __init__(self, envs: list[ReachEnv], num_threads: int):
+        from mujoco import batch
+
+        first = envs[0]
+        self.envs, self.first = envs, first
+        self.batch = batch.Batch(first.model, len(envs), nthread=num_threads)
+        if self.batch.nstate != mujoco.mj_stateSize(first.model, STATE_SIG):
+            raise RuntimeError("mujoco.batch.Batch's state rows are not mjSTATE_INTEGRATION's: a MuJoCo "
+                               f"this code does not know ({mujoco.__version__})")
+        c = first.controlled
+        self._q, self._qdot = self.batch.bind("qpos")[:, :c], self.batch.bind("qvel")[:, :c]
+        self._ctrl = self.batch.bind("ctrl")[:, :c]
+        self._target = self.batch.bind("mocap_pos")[:, 0, :2]
+        self._site_xpos = self.batch.bind("site_xpos")
+        self.stale = False  # whether the copies' MjData lag the state rows
+        self.load(range(len(envs)))
+
+    def load(self, indices) -> None:
+        """Read these copies' state from their ``MjData`` (after a reset or a restore)."""
+        for i in indices:
+            env = self.envs[i]
+            mujoco.mj_getState(env.model, env.data, self.batch.state[i], STATE_SIG)
+
+    def store(self) -> None:
+        """Write the state rows into the copies' ``MjData`` (kinematics and targets included)."""
+        if self.stale:
+            self._store(0, len(self.envs))
+            self.stale = False
+
+    def _store(self, start: int, stop: int) -> None:
+        for i in range(start, stop):
+            env = self.envs[i]
+            mujoco.mj_setState(env.model, env.data, self.batch.state[i], STATE_SIG)
+            mujoco.mj_kinematics(env.model, env.data)
+            env.restore_from_data()
+
+    def step(self, actions: np.ndarray, run_chunks) -> tuple[dict, np.ndarray, np.ndarray]:
+        """One env step of every copy: ``frame_skip`` physics steps of the (clipped) commands, then
+        the kinematics of the new state. Returns ``(obs, reward, terminated)``."""
+        first = self.first
+        self._ctrl[:] = np.clip(actions, first.action_space.low, first.action_space.high)
+        self.batch.step(nstep=first.frame_skip, stage=mujoco.mjtStage.mjSTAGE_POS)
+        ee = self._site_xpos[:, first._ee]
+        obs = first.numeric(self._q, self._qdot, ee, self._target)
+        if first.with_pixels:
+            def render(start: int, stop: int):
+                self._store(start, stop)
+                return [self.envs[i].pixels() for i in range(start, stop)]
+
+            obs["pixels"] = np.stack([image for chunk in run_chunks(render) for image in chunk])
+        else:
+            self.stale = True
+        distance = first.distance_from(ee, self._target)
+        reached = distance <= first.THRESHOLD
+        return obs, -distance + np.where(reached, first.BONUS, 0.0), reached
+
+    def close(self) -> None:
+        self.store()

@@ -43,7 +43,7 @@ def record_episode(env, policy, logger, *, tag: str = "eval_video", step: int = 
     if max_steps < 1 or width < 1 or height < 1:
         raise ValueError(f"max_steps, width and height must be positive, got {max_steps}, {width}, {height}")
     robot = env.base_env.envs[0].unwrapped
-    model, data = robot.model, robot.data
+    model = robot.model
     # The off-screen buffer as large as the image, and no shadows: the two settings that decide
     # the render speed here (see the module's docstring).
     model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
@@ -62,7 +62,8 @@ def record_episode(env, policy, logger, *, tag: str = "eval_video", step: int = 
     try:
         def record():
             nonlocal frames
-            renderer.update_scene(data, camera=camera)
+            # read through ``envs`` every frame: a batched env brings its copies' MjData up to date then
+            renderer.update_scene(env.base_env.envs[0].unwrapped.data, camera=camera)
             recorder(TensorDict({"pixels": torch.from_numpy(renderer.render().copy())}, []))
             frames += 1
 
