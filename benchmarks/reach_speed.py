@@ -8,9 +8,11 @@ For each robot: (1) a raw loop of ``mujoco.Renderer`` renders of the task's scen
 size on one thread (``update_scene`` + ``render``, the buffer sized to the image, no shadows);
 (2) ``gnnpolicy.make_env`` with images, random actions, at ``num_envs`` 1 and 20 (env steps per
 second, every step rendering one image per env); (3) the same env without images, at 20, 200 and
-1000 envs, against ``mujoco.rollout`` of the same model with the same number of threads, 500
-physics steps per rollout (physics steps per second, an env step being ``frame_skip`` physics
-steps).
+1000 envs, against ``mujoco.rollout`` of the same model with the same number of threads and as
+many physics steps (physics steps per second, an env step being ``frame_skip`` physics steps);
+beside it the env's own stepper alone (``ReachBatch.step``: the physics and the numpy
+observations, no TorchRL) and the bare ``BatchedMujocoEnv`` (TorchRL's step, no transforms), to
+show where the time goes.
 """
 
 from __future__ import annotations
@@ -61,6 +63,26 @@ def env_steps(env_id: str, num_envs: int, steps: int, **kwargs) -> float:
     return rate
 
 
+def stepper_rate(env_id: str, num_envs: int, steps: int, *, bare: bool) -> float:
+    """Env steps/s of the env's ``ReachBatch.step`` alone, or (``bare``) of the ``BatchedMujocoEnv``
+    without make_env's transforms (TorchRL's ``step_and_maybe_reset``)."""
+    base = gnnpolicy.make_env(env_id, num_envs=num_envs, normalize=None, seed=0, pixels=False).base_env
+    rng = np.random.default_rng(0)
+    low, high = base.action_spec.space.low.numpy(), base.action_spec.space.high.numpy()
+    actions = [rng.uniform(low, high) for _ in range(steps)]
+    td = base.reset()
+    start = time.perf_counter()
+    for action in actions:
+        if bare:
+            td["action"] = torch.from_numpy(action).float()
+            _, td = base.step_and_maybe_reset(td)
+        else:
+            base._batch.step(action, base.run_chunks)
+    rate = steps * num_envs / (time.perf_counter() - start)
+    base.close()
+    return rate
+
+
 def rollout_rate(env_class, num_envs: int, threads: int, physics_steps: int) -> float:
     env = env_class(pixels=False)
     env.reset(seed=0)
@@ -89,17 +111,21 @@ def main() -> None:
         twenty = env_steps(env_id, 20, args.steps, image_size=args.size)
         for envs in (20, 200, 1000):
             physics = env_steps(env_id, envs, args.steps, pixels=False) * 5
-            raw_physics = rollout_rate(env_class, envs, threads, 500)
-            rows.append((env_id, raw, one, twenty, twenty / raw, envs, physics, raw_physics, physics / raw_physics))
+            raw_physics = rollout_rate(env_class, envs, threads, args.steps * 5)
+            alone = stepper_rate(env_id, envs, args.steps, bare=False) * 5
+            bare = stepper_rate(env_id, envs, args.steps, bare=True) * 5
+            rows.append((env_id, raw, one, twenty, twenty / raw, envs, physics, raw_physics, physics / raw_physics,
+                         alone / raw_physics, bare / raw_physics))
     print(f"\n# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
           f"mujoco {mujoco.__version__}, MUJOCO_GL={os.environ.get('MUJOCO_GL')}, LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS')}; "
           f"{args.size}x{args.size} images")
     print("| robot | raw renders/s (1 thread) | env steps/s, 1 env | env steps/s, 20 envs | 20 envs / raw renders "
-          f"| envs, no images | physics steps/s | mujoco.rollout, {threads} threads | share |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    for env_id, raw, one, twenty, ratio, envs, physics, raw_physics, share in rows:
+          f"| envs, no images | physics steps/s | mujoco.rollout, {threads} threads | share | share: stepper alone "
+          "| share: bare env |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for env_id, raw, one, twenty, ratio, envs, physics, raw_physics, share, alone, bare in rows:
         print(f"| {env_id} | {raw:.0f} | {one:.0f} | {twenty:.0f} | {ratio:.2f}x | {envs} | {physics:.0f} | "
-              f"{raw_physics:.0f} | {share:.0%} |")
+              f"{raw_physics:.0f} | {share:.0%} | {alone:.0%} | {bare:.0%} |")
 
 
 if __name__ == "__main__":

@@ -191,30 +191,34 @@ def test_the_batched_env_renders_on_its_threads_and_resumes_its_targets(gl):
     single.close()
 
 
-@pytest.mark.parametrize("env_id, pixels", [(IDS[0], False), (IDS[1], False), (IDS[0], True)])
+@pytest.mark.parametrize("env_id, pixels", [(IDS[0], False), (IDS[1], False), (IDS[0], True), (IDS[1], True)])
 def test_the_batched_physics_steps_each_copy_as_its_own_env_would(env_id, pixels, request):
     """All copies step in one mujoco.batch call; each one's observation, reward and termination
     equal its own env's step for step, bit for bit (warm start included), through a reset and a
-    state restore, and a copy's MjData read through ``envs`` is the current one."""
+    state restore taken while the copies' MjData lagged, and a copy's MjData read through
+    ``envs`` is the current one."""
     if pixels:
         request.getfixturevalue("gl")
     env = gnnpolicy.make_env(env_id, num_envs=3, seed=0, num_threads=2, normalize=None, pixels=pixels)
     base = env.base_env
     td = env.reset()
     singles = [type(base.envs[0])(pixels=pixels) for _ in range(3)]
-    for single, copy in zip(singles, base.envs):
+
+    def copy_state(i):
+        singles[i].set_state(base.envs[i].data.qpos.copy(), base.envs[i].data.qvel.copy())
+        singles[i].set_target(base.envs[i].target)
+
+    for i, single in enumerate(singles):
         single.reset(seed=0)
-        single.set_state(copy.data.qpos.copy(), copy.data.qvel.copy())
-        single.set_target(copy.target)
+        copy_state(i)
     rng = np.random.default_rng(0)
     low, high = base.action_spec.space.low[0].numpy(), base.action_spec.space.high[0].numpy()
     for t in range(40):
         actions = rng.uniform(1.5 * low, 1.5 * high, size=(3, len(low)))  # beyond the bounds too: both clip
         if t == 20:  # copy 1 starts again, and so does its own env
             env.reset(TensorDict({"_reset": torch.tensor([[False], [True], [False]])}, [3]))
-            singles[1].set_state(base.envs[1].data.qpos.copy(), base.envs[1].data.qvel.copy())
-            singles[1].set_target(base.envs[1].target)
-        if t == 30:  # a checkpoint's restore in between changes nothing
+            copy_state(1)
+        if t == 30:  # a checkpoint taken without a read of the copies since t = 20, restored after more steps
             state = base.get_sim_state()
             env.rollout(3, break_when_any_done=False)
             base.set_sim_state(state)
@@ -225,8 +229,22 @@ def test_the_batched_physics_steps_each_copy_as_its_own_env_would(env_id, pixels
             for key in ("joints", "target", "state") + (("pixels",) if pixels else ()):
                 assert torch.equal(out[key][i], torch.from_numpy(obs[key]).to(out[key].dtype)), (t, i, key)
             assert out["reward"][i, 0].item() == np.float32(reward) and out["terminated"][i, 0].item() == terminated
-            assert np.array_equal(base.envs[i].data.qpos, single.data.qpos)
-            assert np.array_equal(base.envs[i].data.site_xpos, single.data.site_xpos)
+            if t in (9, 39):
+                assert np.array_equal(base.envs[i].data.qpos, single.data.qpos)
+                assert np.array_equal(base.envs[i].data.site_xpos, single.data.site_xpos)
+    env.close()
+
+
+def test_what_is_written_to_a_batched_copy_is_what_it_steps_from():
+    env = gnnpolicy.make_env(IDS[0], num_envs=2, seed=0, normalize=None, pixels=False)
+    td = env.reset()
+    env.rollout(2, break_when_any_done=False)
+    copy = env.base_env.envs[1]
+    copy.set_target((0.3, -0.4))
+    copy.set_state(np.array([0.5, -0.5]), np.zeros(2))
+    out = env.step(td.set("action", torch.zeros(2, 2)))["next"]
+    assert out["target"][1].tolist() == pytest.approx([0.3, -0.4])
+    assert out["joints"][1, :2].tolist() == pytest.approx([0.5, -0.5], abs=1e-3)  # 0.05 s at rest
     env.close()
 
 

@@ -74,6 +74,7 @@ class BatchedMujocoEnv(EnvBase):
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self._batch = None  # the env class's stepper of all copies, if it has one (below)
+        self._reread_envs = False  # whether the copies were handed out since the batch last read them
         self._envs: list[MujocoEnv] = [make_env() for _ in range(num_envs)]
         first = self._envs[0]
         if not isinstance(first, MujocoEnv):
@@ -143,9 +144,13 @@ class BatchedMujocoEnv(EnvBase):
 
     @property
     def envs(self) -> list[MujocoEnv]:
-        """The Gymnasium copies, their ``MjData`` up to date."""
+        """The Gymnasium copies, their ``MjData`` up to date. What is written to them before the
+        next step (a state, a target) is what the next step starts from. With a stepper of all
+        copies (``make_batch``), read it again after each step: a copy's ``MjData`` held from
+        before lags the batch."""
         if self._batch is not None:
-            self._batch.store()
+            self._batch.write_envs()
+            self._reread_envs = True
         return self._envs
 
     @property
@@ -156,6 +161,7 @@ class BatchedMujocoEnv(EnvBase):
     # The integration state, the episode clocks and the random generators: all a copy needs to
     # go on exactly as it would have. xpos/xipos are saved too: a step reads the body positions
     # that the previous step left, which mj_forward on the restored state would recompute.
+    # (The reaching tasks' copies hold no contact forces: their cfrc_ext is whatever is left.)
     _STATE_SIG = mujoco.mjtState.mjSTATE_INTEGRATION
 
     def get_sim_state(self) -> dict:
@@ -195,7 +201,7 @@ class BatchedMujocoEnv(EnvBase):
             if hasattr(env, "restore_from_data"):  # state an env keeps beside mjData (a target)
                 env.restore_from_data()
         if self._batch is not None:
-            self._batch.load(range(self.num_envs))
+            self._batch.read_envs(range(self.num_envs))
         self._elapsed[:] = state["elapsed"].numpy()
         self._obs = ({k: v.numpy().copy() for k, v in state["obs"].items()} if self._dict_obs
                      else state["obs"].numpy().copy())
@@ -214,6 +220,9 @@ class BatchedMujocoEnv(EnvBase):
         # the clipped command, while the tensordict keeps the sample for its log-prob.
         actions = np.clip(actions, self._action_low, self._action_high)
         if self._batch is not None:
+            if self._reread_envs:  # someone had the copies: take what they may have written
+                self._batch.read_envs(range(self.num_envs))
+                self._reread_envs = False
             obs, reward, terminated = self._batch.step(actions, self.run_chunks)
         elif self._batch_step is not None:
             obs, reward, terminated = self._batch_step(self._envs, actions, self.run_chunks)
@@ -246,7 +255,7 @@ class BatchedMujocoEnv(EnvBase):
                 self._obs[i] = obs
             self._elapsed[i] = 0
         if self._batch is not None:
-            self._batch.load(indices)
+            self._batch.read_envs(indices)
         flags = np.zeros(self.num_envs, dtype=bool)
         return self._output(self._obs, terminated=flags, truncated=flags)
 
@@ -308,4 +317,5 @@ class BatchedMujocoEnv(EnvBase):
             self._pool = None
         for env in self.envs:
             env.close()
+        self._batch = None  # (mujoco.batch's threads end with it)
         super().close(raise_if_closed=raise_if_closed)

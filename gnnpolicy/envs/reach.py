@@ -338,10 +338,13 @@ class ReachBatch:
     copies in one call on ``num_threads`` threads (bit-identical to stepping each copy's own
     ``MjData``), the observations, rewards and terminations for the whole batch in numpy.
 
-    Between calls the batch's state rows hold the copies' state. With images, each copy's
-    ``MjData`` is brought up to date on the worker threads before its image is rendered; without,
-    :meth:`store` brings them up to date on demand (the batched env calls it before anyone
-    reads them) and :meth:`load` reads copies back after they were reset or restored.
+    Between calls the batch's state rows hold the copies' state, stepped on the first copy's
+    model (each copy compiles the same one; a later change to one copy's model is not seen).
+    With images, each copy's ``MjData`` is brought up to date on the worker threads before its
+    image is rendered. Without, :meth:`write_envs` brings them up to date on demand
+    (:attr:`BatchedMujocoEnv.envs <gnnpolicy.envs.BatchedMujocoEnv.envs>` calls it) and
+    :meth:`read_envs` reads copies back into the rows (after a reset, a restore, or a read through
+    ``envs`` that may have written to them).
     """
 
     def __init__(self, envs: list[ReachEnv], num_threads: int):
@@ -359,21 +362,21 @@ class ReachBatch:
         self._target = self.batch.bind("mocap_pos")[:, 0, :2]
         self._site_xpos = self.batch.bind("site_xpos")
         self.stale = False  # whether the copies' MjData lag the state rows
-        self.load(range(len(envs)))
+        self.read_envs(range(len(envs)))
 
-    def load(self, indices) -> None:
-        """Read these copies' state from their ``MjData`` (after a reset or a restore)."""
+    def read_envs(self, indices) -> None:
+        """Read these copies' state from their ``MjData`` into the rows."""
         for i in indices:
             env = self.envs[i]
             mujoco.mj_getState(env.model, env.data, self.batch.state[i], STATE_SIG)
 
-    def store(self) -> None:
-        """Write the state rows into the copies' ``MjData`` (kinematics and targets included)."""
+    def write_envs(self) -> None:
+        """Write the rows into the copies' ``MjData`` (their kinematics and targets too)."""
         if self.stale:
-            self._store(0, len(self.envs))
+            self._write(0, len(self.envs))
             self.stale = False
 
-    def _store(self, start: int, stop: int) -> None:
+    def _write(self, start: int, stop: int) -> None:
         for i in range(start, stop):
             env = self.envs[i]
             mujoco.mj_setState(env.model, env.data, self.batch.state[i], STATE_SIG)
@@ -385,20 +388,17 @@ class ReachBatch:
         the kinematics of the new state. Returns ``(obs, reward, terminated)``."""
         first = self.first
         self._ctrl[:] = np.clip(actions, first.action_space.low, first.action_space.high)
+        self.stale = True  # from here on (a failed step too: the copies that did not fail moved on)
         self.batch.step(nstep=first.frame_skip, stage=mujoco.mjtStage.mjSTAGE_POS)
         ee = self._site_xpos[:, first._ee]
         obs = first.numeric(self._q, self._qdot, ee, self._target)
         if first.with_pixels:
             def render(start: int, stop: int):
-                self._store(start, stop)
+                self._write(start, stop)
                 return [self.envs[i].pixels() for i in range(start, stop)]
 
             obs["pixels"] = np.stack([image for chunk in run_chunks(render) for image in chunk])
-        else:
-            self.stale = True
+            self.stale = False
         distance = first.distance_from(ee, self._target)
         reached = distance <= first.THRESHOLD
         return obs, -distance + np.where(reached, first.BONUS, 0.0), reached
-
-    def close(self) -> None:
-        self.store()
