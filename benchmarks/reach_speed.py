@@ -7,7 +7,8 @@ and MuJoCo's own rollout, in one run.
 For each robot: (1) a raw loop of ``mujoco.Renderer`` renders of the task's scene at the image
 size on one thread (``update_scene`` + ``render``, the buffer sized to the image, no shadows);
 (2) ``gnnpolicy.make_env`` with images, random actions, at ``num_envs`` 1 and 20 (env steps per
-second, every step rendering one image per env); (3) the same env without images, at 20, 200 and
+second, every step rendering one image per env; (1) and the 20 envs each twice, in turn, and
+averaged); (3) the same env without images, at 20, 200 and
 1000 envs, against ``mujoco.rollout`` of the same model with the same number of threads and as
 many physics steps (physics steps per second, an env step being ``frame_skip`` physics steps);
 beside it the env's own stepper alone (``ReachBatch.step``: the physics and the numpy
@@ -106,9 +107,15 @@ def main() -> None:
     threads = min(os.cpu_count() or 1, 20)
     rows = []
     for env_id, env_class in ROBOTS.items():
-        raw = raw_renders(env_class, args.size)
+        # the render rate and the 20-env rate taken in turn, twice, and averaged: this machine's
+        # speed drifts within a run, and the target is their ratio
+        raw_a = raw_renders(env_class, args.size)
+        twenty_a = env_steps(env_id, 20, args.steps, image_size=args.size)
         one = env_steps(env_id, 1, args.steps, image_size=args.size)
-        twenty = env_steps(env_id, 20, args.steps, image_size=args.size)
+        raw_b = raw_renders(env_class, args.size)
+        twenty_b = env_steps(env_id, 20, args.steps, image_size=args.size)
+        raw, twenty = (raw_a + raw_b) / 2, (twenty_a + twenty_b) / 2
+        print(f"{env_id}: raw renders/s {raw_a:.0f}, {raw_b:.0f}; 20 envs with images {twenty_a:.0f}, {twenty_b:.0f}")
         for envs in (20, 200, 1000):
             physics = env_steps(env_id, envs, args.steps, pixels=False) * 5
             raw_physics = rollout_rate(env_class, envs, threads, args.steps * 5)
