@@ -15,7 +15,7 @@ if "MUJOCO_GL" not in _os.environ and _sys.platform.startswith("linux"):
     _os.environ["MUJOCO_GL"] = "egl"
 # Mesa's software renderer (llvmpipe, EGL without a GPU) rasterizes on threads of its own, which
 # fight the batched env's render threads for the cores: at 100 x 100 one llvmpipe thread rendered
-# as fast as with two, and 20 envs with images stepped faster for it (docs/results.md, "Reaching
+# about as fast as with two, and 20 envs with images stepped as fast or faster (docs/results.md, "Reaching
 # tasks"). Mesa reads it when its first context is made. Hardware GL ignores it.
 _os.environ.setdefault("LP_NUM_THREADS", "1")
 
