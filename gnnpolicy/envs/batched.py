@@ -315,7 +315,7 @@ class BatchedMujocoEnv(EnvBase):
         if self._pool is not None:
             self._pool.shutdown(wait=True)
             self._pool = None
-        for env in self.envs:
+        for env in self._envs:
             env.close()
         self._batch = None  # (mujoco.batch's threads end with it)
         super().close(raise_if_closed=raise_if_closed)
