@@ -54,6 +54,29 @@ def test_every_model_and_ablation_acts_inside_the_bounds_and_trains(gl, task, mo
         td = critic(actor(env.reset()))
     assert td["action"].shape == env.action_spec.shape and td["state_value"].shape == (2, 1)
     assert env.action_spec.is_in(td["action"])
+    # Driven far out (the output layer's weights x 1e6, the mean near a bound), it stays inside them.
+    policy = without_encoder(actor).module[0].module
+    with torch.no_grad():
+        for p in (policy.node_weight,) if kwargs.get("output") == "per_node" else (policy.out if hasattr(policy, "out") else policy.mlp[-1]).parameters():
+            p.mul_(1e6)
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            loc = actor(env.reset())["action"]
+    low, high = env.action_spec.space.low, env.action_spec.space.high
+    assert ((loc >= low) & (loc <= high)).all() and ((2 * loc - low - high).abs() / (high - low)).max() > 0.95
+    with torch.no_grad():
+        for p in (policy.node_weight,) if kwargs.get("output") == "per_node" else (policy.out if hasattr(policy, "out") else policy.mlp[-1]).parameters():
+            p.div_(1e6)
+        # Samples leave the bounds (one std of 1 against bounds of +-1 or less); each robot
+        # gets the clipped command, and the tensordict keeps the sample for its log-prob.
+        for _ in range(20):
+            sampled = actor(env.reset())
+            if not env.action_spec.is_in(sampled["action"]):
+                break
+        assert not env.action_spec.is_in(sampled["action"])
+        env.step(sampled)
+    n = env.action_spec.shape[-1]
+    ctrl = torch.tensor([copy.data.ctrl[:n] for copy in env.base_env.envs], dtype=torch.float32)
+    torch.testing.assert_close(ctrl, sampled["action"].clamp(low, high))
     before = [p.detach().clone() for p in without_encoder(actor).parameters()]
     _, out = ppo_step(env, actor, critic)
     assert torch.isfinite(out["loss_objective"]) and torch.isfinite(out["loss_critic"])
@@ -119,13 +142,21 @@ def test_clear_errors_for_a_model_the_env_or_the_ablation_cannot_serve():
         make_reach_actor_critic("gn", centipede)
 
 
-def test_the_gcn_runs_over_the_joints_with_self_loops():
+def test_the_gcn_runs_over_the_joints_with_self_loops_and_the_papers_end_effector_edges():
     planar, arm = reach_env("planar", pixels=False), reach_env("arm", pixels=False)
     torch.testing.assert_close(joint_adjacency(planar.graph), torch.full((2, 2), 0.5))
-    a = joint_adjacency(arm.graph)
-    assert a.shape == (6, 6) and torch.equal(a > 0, (torch.arange(6)[:, None] - torch.arange(6)).abs() <= 1)
+    chain = (torch.arange(6)[:, None] - torch.arange(6)).abs() <= 1
+    a = joint_adjacency(arm.graph, end_effector_edges=False)
+    assert a.shape == (6, 6) and torch.equal(a > 0, chain)
     torch.testing.assert_close(a, a.T)
-    assert joint_adjacency(arm.graph, end_effector_edges=True)[0, 5] > 0
+    paper = joint_adjacency(arm.graph)  # the default: every joint also gathers from the last one
+    expected = chain.clone()
+    expected[:, 5] = True
+    assert torch.equal(paper > 0, expected)
+    actor, _ = make_reach_actor_critic("gn", arm)
+    torch.testing.assert_close(actor.module[0].module.adjacency, paper)
+    chain_actor, _ = make_reach_actor_critic("gn", arm, end_effector_edges=False)
+    torch.testing.assert_close(chain_actor.module[0].module.adjacency, a)
 
 
 def test_initialisation_follows_the_paper():
@@ -138,6 +169,10 @@ def test_initialisation_follows_the_paper():
     torch.testing.assert_close(value_weight.norm(dim=1), torch.ones(1))
     first = policy.inputs.global_model.weight  # 128 x 6: orthogonal columns of norm sqrt 2
     torch.testing.assert_close(first.norm(dim=0), torch.full((first.shape[1],), 2 ** 0.5))
+    for conv in policy.convs:  # the GCN layers too: orthogonal, gain sqrt 2, zero biases
+        w = conv.lin.weight  # [256, in]: orthonormal columns times sqrt 2
+        torch.testing.assert_close(w.T @ w, 2 * torch.eye(w.shape[1]), atol=1e-4, rtol=0)
+        assert not conv.bias.any()
     assert policy.log_std.numel() == 1  # one learned standard deviation for every joint
 
 

@@ -85,10 +85,11 @@ class PixelFeatures(nn.Module):
             return self.encoder(pixels_to_image(pixels))
 
 
-def joint_adjacency(graph, *, end_effector_edges: bool = False) -> torch.Tensor:
+def joint_adjacency(graph, *, end_effector_edges: bool = True) -> torch.Tensor:
     """The GCN adjacency ``D^-1/2 (A + I) D^-1/2`` ``[n, n]`` of the graph's actuated joints (in
     action order), the robot's edges between them; ``end_effector_edges`` adds an edge from the
-    last joint (the one that carries the end effector) into every other, as Oliva et al. do. Row
+    last joint (the one that carries the end effector) into every other, as Oliva et al. do (the
+    default; ``False``: the chain and self loops only). Row
     ``i`` holds what node ``i`` gathers; ``D`` is the diagonal of the row sums (in-degrees), so
     with those edges the matrix is no longer symmetric."""
     nodes = graph.actuator_nodes
@@ -265,7 +266,11 @@ def make_reach_actor_critic(
     The actor reads ``pixels`` (image models) or ``state``, and ``node_obs`` (models with
     joint states); writes ``loc``, ``scale``, ``action`` and ``action_log_prob``. The critic
     reads the same and writes ``state_value``. The image models' actor and critic share one
-    :class:`~gnnpolicy.nn.ImageEncoder` (``reach_encoder(actor)``).
+    :class:`~gnnpolicy.nn.ImageEncoder` (``reach_encoder(actor)``), run without gradient, and
+    also write ``image_feature``. For training, give the loss :func:`without_encoder` of each
+    and the env :class:`~gnnpolicy.transforms.ImageFeatures` of the encoder (as
+    ``recipes/ppo_reach.py`` does): the whole actor in ``ClipPPOLoss`` would put the encoder's
+    parameters in the optimiser and encode the images again in every epoch.
 
     Args:
         model: ``"cnn-gn"``, ``"cnn-mlp"``, ``"cnn-mlp-img"``, ``"gn"`` or ``"mlp"``.

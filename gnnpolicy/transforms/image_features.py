@@ -21,7 +21,10 @@ class ImageFeatures(Transform):
     (``pixels``, ``[*B, H, W, C]`` uint8) at every reset and step, with ``encoder``'s current
     weights (the module itself, not a copy, wherever it is: the images go to its device and the
     features come back to the env's) and without gradient: a training batch's features
-    are computed once, when it is collected, and the encoder trains on its own.
+    are computed once, when it is collected, and the encoder trains on its own. A copy of the
+    transform (``clone()``, an env sent to another process: ``ParallelEnv``, a multi-process
+    collector's workers) holds a copy of the encoder whose weights no longer follow its
+    training; there, send the encoder's weights along with the policy's.
 
     Example:
         >>> import gnnpolicy
