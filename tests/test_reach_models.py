@@ -47,7 +47,9 @@ def ppo_step(env, actor, critic):
 
 @pytest.mark.parametrize("task", TASKS)
 @pytest.mark.parametrize("model,kwargs", VARIANTS, ids=[f"{m}{''.join(f'-{k}={v}' for k, v in kw.items())}" for m, kw in VARIANTS])
-def test_every_model_and_ablation_acts_inside_the_bounds_and_trains(gl, task, model, kwargs):
+def test_every_model_and_ablation_acts_inside_the_bounds_and_trains(request, task, model, kwargs):
+    if model.startswith("cnn"):  # the image models render; gn and mlp run without a GL context
+        request.getfixturevalue("gl")
     env = reach_env(task, pixels=model.startswith("cnn"))
     actor, critic = make_reach_actor_critic(model, env, **kwargs)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
