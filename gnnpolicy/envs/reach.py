@@ -384,10 +384,11 @@ class ReachBatch:
             env.restore_from_data()
 
     def step(self, actions: np.ndarray, run_chunks) -> tuple[dict, np.ndarray, np.ndarray]:
-        """One env step of every copy: ``frame_skip`` physics steps of the (clipped) commands, then
-        the kinematics of the new state. Returns ``(obs, reward, terminated)``."""
+        """One env step of every copy: ``frame_skip`` physics steps of ``actions`` (within the
+        bounds: :class:`~gnnpolicy.envs.BatchedMujocoEnv` clips them), then the kinematics of the
+        new state. Returns ``(obs, reward, terminated)``."""
         first = self.first
-        self._ctrl[:] = np.clip(actions, first.action_space.low, first.action_space.high)
+        self._ctrl[:] = actions
         self.stale = True  # from here on (a failed step too: the copies that did not fail moved on)
         self.batch.step(nstep=first.frame_skip, stage=mujoco.mjtStage.mjSTAGE_POS)
         ee = self._site_xpos[:, first._ee]
