@@ -80,6 +80,11 @@ class GraphEnv(TransformedEnv):
         return self.base_env.obs_map
 
     @property
+    def robot_name(self) -> str:
+        """The robot's name (``Centipede-6``, ``CpCentipede-8``, ...)."""
+        return self.graph.name
+
+    @property
     def env_id(self) -> str:
         return self.base_env.env_id
 

@@ -10,6 +10,7 @@ lists them with their defaults:
     python recipes/ppo_centipede.py model=mlp seed=1
     python recipes/ppo_centipede.py critic=ggnn ggnn.critic_steps=4   # a GGNN value network
     python recipes/ppo_centipede.py env.legs=8 env.disabled=true collector.total_frames=2000000
+    python recipes/ppo_centipede.py env.legs=[4,6,8]                  # one policy on three sizes at once
     python recipes/ppo_centipede.py policy.distribution=tanh_normal   # every sample inside the bounds
     python recipes/ppo_centipede.py logger.dir=runs/mine logger.backend=tensorboard
     python recipes/ppo_centipede.py resume=runs/mine                  # continue from its checkpoint
@@ -40,7 +41,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # off-screen rendering (eval.video), 
 
 import sys  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402
-from typing import Optional  # noqa: E402
+from typing import Any, Optional  # noqa: E402
 from types import SimpleNamespace  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -59,12 +60,14 @@ from gnnpolicy.runs import (  # noqa: E402
     build_agent,
     build_env,
     centipede,
+    centipede_mix,
     check_resumable,
     load_run,
     transfer_critic,
     transfer_policy,
 )
-from gnnpolicy.runs.finish import train_and_finish  # noqa: E402
+from gnnpolicy.mixed import MIXED_NORM_MODES  # noqa: E402
+from gnnpolicy.runs.finish import robot_evaluations, train_and_finish  # noqa: E402
 from gnnpolicy.runs.hooks import (  # noqa: E402
     BestPolicy,
     Checkpointer,
@@ -91,8 +94,8 @@ from gnnpolicy.utils import (  # noqa: E402
 # ----------------------------------------------------------------------------- config
 @dataclass
 class EnvConfig:
-    legs: int = 6  # number of legs, any integer >= 4
-    disabled: bool = False  # CpCentipede: the two back legs' motors removed
+    legs: Any = 6  # number of legs, any integer >= 4; or a list ([4,6,8]): one GGNN policy on all of them at once
+    disabled: Any = False  # CpCentipede: the two back legs' motors removed (with a list of legs: a bool, or one per robot)
     num_envs: int = 32  # robots stepped together; 64 steps each per batch (docs/results.md)
     normalize: str = "element"  # observation normalisation: element | node_type | none
     eval_envs: int = 5  # episodes of each evaluation during training (one deterministic episode per env)
@@ -184,8 +187,19 @@ RESUME_KEYS = ("config", "agent", "actor", "critic", "optimizer", "normalizer", 
 
 
 def robot(cfg) -> tuple[str, dict, str]:
-    """The env id, its keyword arguments and the robot's name for ``cfg.env``."""
-    return centipede(cfg.env.legs, cfg.env.disabled)
+    """The env id, its keyword arguments and the robot's name for ``cfg.env`` (of several
+    robots: the largest's keyword arguments and all their names)."""
+    if not several_robots(cfg):
+        return centipede(cfg.env.legs, cfg.env.disabled)
+    env_id, bodies, name = centipede_mix(list(cfg.env.legs), cfg.env.disabled)
+    return env_id, bodies[-1], name
+
+
+def several_robots(cfg) -> bool:
+    return OmegaConf.is_list(cfg.env.legs) or isinstance(cfg.env.legs, (list, tuple))
+
+
+MIXED_DEFAULTS = {"critic": "ggnn", "env.normalize": "node_type"}  # what robots of several sizes need
 
 
 def load_config(argv):
@@ -206,6 +220,19 @@ def load_config(argv):
         cfg = OmegaConf.merge(parse_overrides(Config, []), checkpoint["config"], OmegaConf.from_dotlist(list(argv)))
     elif cfg.init:
         cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(source_networks(load_checkpoint(cfg.init), argv, cfg.init)))
+    if several_robots(cfg):
+        given = {arg.split("=")[0] for arg in argv}
+        for key, value in MIXED_DEFAULTS.items():
+            if key not in given and not cfg.resume:
+                OmegaConf.update(cfg, key, value)
+        if (cfg.model, cfg.critic) != ("ggnn", "ggnn") or cfg.env.normalize not in (*MIXED_NORM_MODES, "none"):
+            raise ValueError(
+                f"env.legs={list(cfg.env.legs)}: robots of several sizes train a GGNN actor and critic "
+                f"(model=ggnn critic=ggnn, the defaults then) with env.normalize=node_type or none; got "
+                f"model={cfg.model} critic={cfg.critic} env.normalize={cfg.env.normalize}"
+            )
+        if cfg.eval.video:
+            raise ValueError("eval.video=true records one robot; with several (env.legs a list) it is not supported")
     for key in ("model", "critic"):
         if cfg[key] not in MODELS:
             raise ValueError(f"{key}={cfg[key]!r} is not a model; allowed: {', '.join(MODELS)}")
@@ -245,11 +272,12 @@ def load_config(argv):
 def agent(cfg) -> dict:
     """The robot and networks of ``cfg``, as the agent spec that checkpoints keep (gnnpolicy.runs)."""
     env_id, env_kwargs, _ = robot(cfg)
+    bodies = {"bodies": centipede_mix(list(cfg.env.legs), cfg.env.disabled)[1]} if several_robots(cfg) else {}
     policy = {"distribution": cfg.policy.distribution, "init_log_std": cfg.policy.init_log_std}
     ggnn = {"hidden_size": cfg.ggnn.hidden_size}
     mlp = {"hidden_sizes": list(cfg.mlp.hidden_sizes)}
     return {
-        "env_id": env_id, "env_kwargs": env_kwargs, "normalize": None if cfg.env.normalize == "none" else cfg.env.normalize,
+        **bodies, "env_id": env_id, "env_kwargs": env_kwargs, "normalize": None if cfg.env.normalize == "none" else cfg.env.normalize,
         "model": cfg.model,
         "actor_kwargs": {**policy, **ggnn, "num_steps": cfg.ggnn.num_steps} if cfg.model == "ggnn" else {**policy, **mlp},
         "critic": cfg.critic,
@@ -406,7 +434,9 @@ def main(argv=None) -> dict:
         video=cfg.eval.video, title=f"PPO {cfg.model} on {run.robot}", build_env=build_env,
         summary=lambda: {"eval_episodes_during_training": cfg.env.eval_envs, "model": cfg.model, "critic": cfg.critic,
                          "robot": run.robot, "env": env.env_id, "env_kwargs": run.spec["env_kwargs"], "seed": cfg.seed,
-                         "device": str(device), "first_losses": stepper.first_losses},
+                         "device": str(device), "first_losses": stepper.first_losses,
+                         **({"eval_by_robot": robot_evaluations(evaluation, run.spec, episodes=cfg.eval.final_episodes,
+                                                                seed=cfg.seed + 20_000)} if several_robots(cfg) else {})},
     )
     env.close()
     run.eval_env.close()

@@ -168,7 +168,8 @@ def main(argv=None) -> dict:
         if cfg.env.normalize and cfg.env.normalize != (spec["normalize"] or "none"):
             raise ValueError(f"{cfg.checkpoint} was trained with env.normalize={spec['normalize'] or 'none'}, and its "
                              f"weights need it; env.normalize={cfg.env.normalize} was given")
-        source_robot = source.env.base_env.envs[0].robot_name  # CpCentipede-8, ...
+        source_robot = source.env.robot_name  # CpCentipede-8, Centipede-4+6+8, ...
+        source_robots = getattr(source.env.base_env, "names", [source_robot])  # several: each robot's name
         source.env.close()
         print(f"zero-shot: {cfg.zero_shot.episodes} deterministic episodes of {spec['model']} from {source_robot} "
               f"on {target}{' and on ' + source_robot if cfg.zero_shot.source else ''}", flush=True)
@@ -178,9 +179,13 @@ def main(argv=None) -> dict:
                   "robot": target, "model": spec["model"], "normalize": spec["normalize"] or "none",
                   "zero_shot": zero_shot(source, robot_spec(spec, env_id, env_kwargs), episodes=cfg.zero_shot.episodes,
                                          max_steps=cfg.zero_shot.max_steps, seed=cfg.seed + 40_000)}
-        if cfg.zero_shot.source:
-            result["source_zero_shot"] = zero_shot(source, spec, episodes=cfg.zero_shot.episodes,
-                                                   max_steps=cfg.zero_shot.max_steps, seed=cfg.seed + 40_000)
+        if cfg.zero_shot.source:  # a source of several robots: on each of them
+            sources = {source_robot: spec} if not spec.get("bodies") else {
+                name: robot_spec(spec, spec["env_id"], body) for name, body in zip(source_robots, spec["bodies"])}
+            evaluations = {name: zero_shot(source, own, episodes=cfg.zero_shot.episodes,
+                                           max_steps=cfg.zero_shot.max_steps, seed=cfg.seed + 40_000)
+                           for name, own in sources.items()}
+            result["source_zero_shot"] = evaluations[source_robot] if not spec.get("bodies") else evaluations
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / "zero_shot.json").write_text(json.dumps(result, indent=2))
         print(f"zero-shot on {target}: {result['zero_shot']['return_mean']:.1f} +- "
@@ -208,9 +213,12 @@ def main(argv=None) -> dict:
                "finetune_frames": cfg.finetune.frames, "target_return": cfg.finetune.target_return,
                "frames_to_target": frames_to_reach(finetuned.get("curve", []), cfg.finetune.target_return,
                                                    start=result["zero_shot"]["return_mean"])}
-    for key in ("zero_shot", "source_zero_shot"):  # each episode's return stays in zero_shot.json
+    def without_returns(entry: dict) -> dict:  # each episode's return stays in zero_shot.json
+        return {k: without_returns(v) if isinstance(v, dict) else v for k, v in entry.items() if k != "returns"}
+
+    for key in ("zero_shot", "source_zero_shot"):
         if key in summary:
-            summary[key] = {k: v for k, v in summary[key].items() if k != "returns"}
+            summary[key] = without_returns(summary[key])
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     print(json.dumps({k: v for k, v in summary.items() if k not in ("curve", "train_curve")}), flush=True)
     return summary

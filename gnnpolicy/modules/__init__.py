@@ -19,6 +19,13 @@ from gnnpolicy.modules.actor_critic import (
     make_mlp_actor,
     make_mlp_critic,
 )
+from gnnpolicy.modules.mixed import (
+    MixedGGNNPolicyNet,
+    MixedGGNNValueNet,
+    make_mixed_actor_critic,
+    make_mixed_ggnn_actor,
+    make_mixed_ggnn_critic,
+)
 from gnnpolicy.modules.reach import (
     IMAGE_MODELS,
     OUTPUT_MODELS,
@@ -59,6 +66,11 @@ __all__ = [
     "make_ggnn_critic",
     "make_mlp_actor",
     "make_mlp_critic",
+    "MixedGGNNPolicyNet",
+    "MixedGGNNValueNet",
+    "make_mixed_actor_critic",
+    "make_mixed_ggnn_actor",
+    "make_mixed_ggnn_critic",
     "IMAGE_MODELS",
     "OUTPUT_MODELS",
     "REACH_MODELS",

@@ -1,4 +1,4 @@
-"""Dense gated graph convolution (Li et al., 2016) over a fixed robot graph."""
+"""Dense gated graph convolution (Li et al., 2016) over a robot graph, or one graph per sample."""
 
 from __future__ import annotations
 
@@ -28,7 +28,8 @@ class DenseGatedGraphConv(nn.Module):
 
     Shapes:
         - **x**: ``[*batch, N, H]``
-        - **adjacency**: ``[E, N, N]``
+        - **adjacency**: ``[E, N, N]`` (one graph for the batch) or ``[*batch, E, N, N]`` (a graph
+          per sample: robots of different sizes, zero-padded to ``N`` nodes)
         - **output**: ``[*batch, N, H]``
 
     Example:
@@ -66,15 +67,21 @@ class DenseGatedGraphConv(nn.Module):
         e = self.num_edge_types
         used = list(range(e)) if edge_types is None else list(edge_types)
         k = len(used)
-        if adjacency.shape != (k, n, n):
+        per_sample = adjacency.dim() > 3
+        if adjacency.shape[-3:] != (k, n, n) or (per_sample and tuple(adjacency.shape[:-3]) != tuple(batch)):
             raise ValueError(
-                f"adjacency must be [{k}, {n}, {n}] (edge types, nodes, nodes), got {tuple(adjacency.shape)}"
+                f"adjacency must be [{k}, {n}, {n}] (edge types, nodes, nodes) or [{', '.join(map(str, batch))}, "
+                f"{k}, {n}, {n}] (one graph per sample), got {tuple(adjacency.shape)}"
             )
         # sum_e A_e (h W_e + b_e) = [A_1 h, ..., A_E h] @ [W_1; ...; W_E] + sum_e rowsum(A_e) b_e
         weight = self.message_weight.view(e, h, h)[used].reshape(k * h, h)
-        flat_adjacency = adjacency.permute(1, 0, 2).reshape(n * k, n)
-        bias = adjacency.sum(-1).T @ self.message_bias[used]  # [N, H]
         state = x.reshape(-1, n, h)
+        if per_sample:
+            flat_adjacency = adjacency.reshape(-1, k, n, n).transpose(1, 2).reshape(-1, n * k, n)  # [B, N*K, N]
+            bias = adjacency.reshape(-1, k, n, n).sum(-1).transpose(1, 2) @ self.message_bias[used]  # [B, N, H]
+        else:
+            flat_adjacency = adjacency.permute(1, 0, 2).reshape(n * k, n)
+            bias = adjacency.sum(-1).T @ self.message_bias[used]  # [N, H]
         for _ in range(self.num_steps):
             gathered = (flat_adjacency @ state).reshape(-1, n, k * h)  # [B, N, K*H]
             message = gathered @ weight + bias

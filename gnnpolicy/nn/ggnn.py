@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
 from torch import nn
 
@@ -54,8 +56,12 @@ class GGNN(nn.Module):
         readout: ``"node"`` or ``"mean"``.
         activation: ``"tanh"`` (Rusinov's) or ``"relu"``, of the input models and the output MLP.
 
+    ``forward(node_obs, graphs)`` runs on one graph per sample instead (:class:`PaddedGraphs`:
+    robots of several sizes in one batch, padded; the mean readout pools each robot's own nodes).
+
     Shapes:
         - **node_obs**: ``[*B, N, F]``
+        - **graphs** (optional): :class:`PaddedGraphs` of ``[*B, ...]``
         - **output**: ``[*B, N, out_features]`` (node) or ``[*B, out_features]`` (mean)
 
     Example:
@@ -115,20 +121,29 @@ class GGNN(nn.Module):
         self.register_buffer("is_root", is_root.to(device), persistent=False)
         self.num_nodes = graph.num_nodes
 
-    def node_states(self, node_obs: torch.Tensor) -> torch.Tensor:
-        """The propagated node states ``[*B, N, hidden_size]``."""
-        expected = (self.num_nodes, self.in_features)
-        if node_obs.dim() < 2 or tuple(node_obs.shape[-2:]) != expected:
-            raise ValueError(
-                f"node features of shape {tuple(node_obs.shape)} do not fit the network: it takes "
-                f"[..., {expected[0]} nodes, {expected[1]} features] of its graph"
-            )
+    def node_states(self, node_obs: torch.Tensor, graphs: PaddedGraphs | None = None) -> torch.Tensor:
+        """The propagated node states ``[*B, N, hidden_size]``: on the network's own graph, or on
+        ``graphs``, one graph per sample (robots of different sizes padded to ``N`` nodes)."""
+        if graphs is None:
+            expected = (self.num_nodes, self.in_features)
+            if node_obs.dim() < 2 or tuple(node_obs.shape[-2:]) != expected:
+                raise ValueError(
+                    f"node features of shape {tuple(node_obs.shape)} do not fit the network: it takes "
+                    f"[..., {expected[0]} nodes, {expected[1]} features] of its graph"
+                )
+            is_root, node_type, adjacency, edge_types = self.is_root, self.node_type, self.adjacency, self.edge_types
+        else:
+            if node_obs.shape[-1] != self.in_features:
+                raise ValueError(f"node features of shape {tuple(node_obs.shape)} do not fit the network: it "
+                                 f"takes {self.in_features} features per node")
+            is_root = (torch.arange(node_obs.shape[-2], device=node_obs.device) == 0).unsqueeze(-1)  # node 0
+            node_type, adjacency, edge_types = graphs.node_type, graphs.adjacency, graphs.edge_types
         encoded = self.input_activation(
-            torch.where(self.is_root, self.root_encoder(node_obs), self.joint_encoder(node_obs))
+            torch.where(is_root, self.root_encoder(node_obs), self.joint_encoder(node_obs))
         )
-        annotation = self.type_annotation(self.node_type).expand(*node_obs.shape[:-1], -1)
+        annotation = self.type_annotation(node_type).expand(*node_obs.shape[:-1], -1)
         state = self.input_projection(torch.cat([encoded, annotation], dim=-1))
-        return self.propagation(state, self.adjacency, self.edge_types)
+        return self.propagation(state, adjacency, edge_types)
 
     def get_extra_state(self) -> dict:
         return {"type_vocabulary": list(self.type_vocabulary)}
@@ -142,8 +157,29 @@ class GGNN(nn.Module):
                 "type_vocabulary= the saved one"
             )
 
-    def forward(self, node_obs: torch.Tensor) -> torch.Tensor:
-        states = self.node_states(node_obs)
+    def forward(self, node_obs: torch.Tensor, graphs: PaddedGraphs | None = None) -> torch.Tensor:
+        states = self.node_states(node_obs, graphs)
         if self.readout == "mean":
-            states = states.mean(dim=-2)
+            if graphs is None:
+                states = states.mean(dim=-2)
+            else:  # over each robot's own nodes
+                mask = graphs.node_mask.unsqueeze(-1).to(states.dtype)
+                states = (states * mask).sum(dim=-2) / mask.sum(dim=-2).clamp(min=1.0)
         return self.output(states)
+
+
+class PaddedGraphs(NamedTuple):
+    """One graph per sample, robots of different sizes zero-padded to ``N`` nodes (node 0 is
+    each robot's root; padding nodes have no edges).
+
+    - **node_type**: ``[*B, N]`` int64 type ids (any id on padding nodes)
+    - **adjacency**: ``[*B, K, N, N]`` mean-aggregation weights of the edge types ``edge_types``
+      (:meth:`RobotGraph.message_adjacency`'s rows, padded)
+    - **node_mask**: ``[*B, N]`` bool, True on each robot's own nodes
+    - **edge_types**: the ``K`` edge type ids that ``adjacency`` holds
+    """
+
+    node_type: torch.Tensor
+    adjacency: torch.Tensor
+    node_mask: torch.Tensor
+    edge_types: tuple[int, ...]

@@ -14,6 +14,7 @@ dict of tensors and plain values:
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 import dataclasses
 from dataclasses import dataclass, field
 
@@ -32,6 +33,7 @@ from gnnpolicy.utils.checkpoint import load_checkpoint
 __all__ = [
     "Run",
     "centipede",
+    "centipede_mix",
     "check_resumable",
     "agent_spec",
     "env_spec",
@@ -60,6 +62,25 @@ def centipede(legs: int, disabled: bool = False) -> tuple[str, dict, str]:
     if disabled:
         kwargs["disabled_legs"] = CP_DISABLED_LEGS
     return "gnnpolicy/Centipede-v0", kwargs, f"{'Cp' if disabled else ''}Centipede-{legs}"
+
+
+def centipede_mix(legs: Sequence[int], disabled: bool | Sequence[bool] = False) -> tuple[str, list[dict], str]:
+    """Several recipes' robots at once (:func:`gnnpolicy.make_mixed_env`): ``(env_id, bodies, name)``,
+    the bodies sorted by size (the largest last), ``disabled`` one bool for all or one per robot;
+    the name joins theirs (``Centipede-4+6+8``, ``Centipede-6+Cp8``)."""
+    legs = [int(n) for n in legs]
+    flags = [bool(f) for f in disabled] if isinstance(disabled, (list, tuple)) or hasattr(disabled, "__len__") \
+        else [bool(disabled)] * len(legs)
+    if not legs or len(flags) != len(legs):
+        raise ValueError(f"env.legs={legs} with env.disabled={flags}: give at least one robot, and one "
+                         "disabled flag for all or one per robot")
+    robots = sorted(zip(legs, flags), key=lambda r: (r[0], not r[1]))
+    if len(set(robots)) < len(robots):
+        raise ValueError(f"the robots {robots} (legs, disabled) repeat one: give each once")
+    from gnnpolicy.mixed import mixed_name
+
+    made = [centipede(n, f) for n, f in robots]
+    return made[0][0], [kwargs for _, kwargs, _ in made], mixed_name([name for _, _, name in made])
 
 
 def check_resumable(checkpoint: dict, agent_now: dict, total_frames: int, *, finished: bool = True) -> None:
@@ -101,7 +122,8 @@ def env_spec(env: GraphEnv) -> dict:
             "in a checkpoint; give node_types as a dict of names"
         )
     layout = env.make_args["layout"]
-    return {
+    bodies = {"bodies": to_plain(env.bodies)} if hasattr(env, "bodies") else {}  # several robots: make_mixed_env
+    return {**bodies,
         "env_id": env.env_id,
         "env_kwargs": to_plain(env.env_kwargs),
         "normalize": None if env.normalizer is None else env.normalizer.mode,
@@ -128,14 +150,17 @@ def _tuples(kwargs: dict) -> dict:
 def build_env(spec: dict, *, num_envs: int = 1, seed: int | None = None, device=None,
               num_threads: int | None = None) -> GraphEnv:
     """The env of an :func:`env_spec` (or :func:`agent_spec`), with ``num_envs`` copies stepped
-    on ``num_threads`` threads (default: one per core)."""
+    on ``num_threads`` threads (default: one per core); of several robots (``bodies``), the
+    :func:`gnnpolicy.make_mixed_env` of them."""
     layout = spec.get("layout")
-    return make_env(
-        spec["env_id"], num_envs, normalize=spec["normalize"], seed=seed, device=device, num_threads=num_threads,
-        max_episode_steps=spec.get("max_episode_steps"), graph_kwargs=_tuples(spec.get("graph_kwargs") or {}),
-        layout=None if layout is None else [Segment(**segment) for segment in layout],
-        **_tuples(spec["env_kwargs"]),
-    )
+    common = dict(normalize=spec["normalize"], seed=seed, device=device, num_threads=num_threads,
+                  max_episode_steps=spec.get("max_episode_steps"), graph_kwargs=_tuples(spec.get("graph_kwargs") or {}),
+                  layout=None if layout is None else [Segment(**segment) for segment in layout])
+    if spec.get("bodies"):
+        from gnnpolicy.mixed import make_mixed_env
+
+        return make_mixed_env(spec["env_id"], [_tuples(body) for body in spec["bodies"]], num_envs, **common)
+    return make_env(spec["env_id"], num_envs, **common, **_tuples(spec["env_kwargs"]))
 
 
 def build_agent(spec: dict, *, num_envs: int = 1, seed: int | None = None, device=None,
@@ -144,6 +169,12 @@ def build_agent(spec: dict, *, num_envs: int = 1, seed: int | None = None, devic
     env = build_env(spec, num_envs=num_envs, seed=seed, device=device, num_threads=num_threads)
     if spec.get("algorithm", "ppo") == "td3":
         actor, critic = make_td3_actor_critic(spec["model"], env, **_tuples(spec["actor_kwargs"]))
+        return env, actor, critic
+    if spec.get("bodies"):
+        from gnnpolicy.modules.mixed import make_mixed_actor_critic
+
+        actor, critic = make_mixed_actor_critic(spec["model"], env, spec["critic"], actor_kwargs=_tuples(spec["actor_kwargs"]),
+                                                critic_kwargs=_tuples(spec["critic_kwargs"]))
         return env, actor, critic
     if spec["model"] in REACH_MODELS and _is_reaching_task(env):  # CNN-GN and its baselines ("mlp" is one too)
         actor, critic = make_reach_actor_critic(spec["model"], env, **_tuples(spec["actor_kwargs"]))
@@ -191,7 +222,8 @@ def load_run(run: str | os.PathLike | dict, *, num_envs: int = 1, seed: int | No
     if missing:
         raise ValueError(f"this checkpoint has no {missing}: it was written by an older gnnpolicy, whose runs "
                          "the current version cannot rebuild")
-    env, actor, critic = build_agent(state["agent"], num_envs=num_envs, seed=seed, device=device)
+    bodies = state["agent"].get("bodies") or []  # a run of several robots: one copy of each at least
+    env, actor, critic = build_agent(state["agent"], num_envs=max(num_envs, len(bodies)), seed=seed, device=device)
     actor.load_state_dict(state["actor"])
     critic.load_state_dict(state["critic"])
     if env.normalizer is not None:

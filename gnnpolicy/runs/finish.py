@@ -12,7 +12,7 @@ from pathlib import Path
 from gnnpolicy.runs.hooks import BestPolicy, Evaluation
 from gnnpolicy.utils.plotting import plot_reward_curves
 
-__all__ = ["train_and_finish", "final_evaluation", "final_video", "write_summary"]
+__all__ = ["train_and_finish", "final_evaluation", "final_video", "robot_evaluations", "write_summary"]
 
 
 def final_evaluation(evaluation: Evaluation, best: BestPolicy | None, make_env: Callable[[], object], *,
@@ -45,6 +45,27 @@ def final_evaluation(evaluation: Evaluation, best: BestPolicy | None, make_env: 
                 "best_eval_frames": best.best["frames"]}
     finally:
         env.close()
+
+
+def robot_evaluations(evaluation: Evaluation, spec: dict, *, episodes: int, seed: int) -> dict:
+    """A policy of several robots (``spec["bodies"]``, :func:`gnnpolicy.make_mixed_env`) evaluated
+    on each robot alone, its weights in that robot's own GGNN actor, with the training env's
+    per-type statistics: ``{name: {"return_mean", "return_std", "episodes"}}``, ``episodes``
+    deterministic episodes each, seeded ``seed``."""
+    from gnnpolicy.runs.agent import build_agent
+
+    out = {}
+    for body in spec["bodies"]:
+        env, actor, _ = build_agent({**spec, "bodies": None, "env_kwargs": body}, num_envs=episodes, seed=seed)
+        try:
+            actor.load_state_dict(evaluation.policy.state_dict())
+            if env.normalizer is not None:
+                env.normalizer.freeze()
+            mean, std = evaluation.run(env, actor.to(next(evaluation.policy.parameters()).device))
+            out[env.graph.name] = {"return_mean": mean, "return_std": std, "episodes": episodes}
+        finally:
+            env.close()
+    return out
 
 
 def final_video(evaluation: Evaluation, make_env: Callable[[], object], logger, *, frames: int, width: int = 320,

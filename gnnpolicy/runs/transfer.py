@@ -12,8 +12,9 @@ __all__ = ["robot_spec", "zero_shot", "frames_to_reach"]
 
 def robot_spec(spec: dict, env_id: str, env_kwargs: dict) -> dict:
     """The agent spec ``spec`` (of :func:`~gnnpolicy.runs.agent_spec`) with another robot: its
-    networks, normalisation and time limit, on ``env_id`` made with ``env_kwargs``."""
-    return {**spec, "env_id": env_id, "env_kwargs": dict(env_kwargs)}
+    networks, normalisation and time limit, on ``env_id`` made with ``env_kwargs`` (one robot, also
+    when ``spec`` is of several)."""
+    return {**spec, "env_id": env_id, "env_kwargs": dict(env_kwargs), "bodies": None}
 
 
 def zero_shot(run: Run, spec: dict, *, episodes: int = 100, max_steps: int = 1000, seed: int = 0,
