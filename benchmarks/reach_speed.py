@@ -13,7 +13,9 @@ averaged); (3) the same env without images, at 20, 200 and
 many physics steps (physics steps per second, an env step being ``frame_skip`` physics steps);
 beside it the env's own stepper alone (``ReachBatch.step``: the physics and the numpy
 observations, no TorchRL) and the bare ``BatchedMujocoEnv`` (TorchRL's step, no transforms), to
-show where the time goes.
+show where the time goes; and the most an env could reach through TorchRL's step: the share left
+when the env's own step costs nothing (a no-op ``EnvBase`` of the same specs, its step
+``step_and_maybe_reset`` as the others').
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ import mujoco
 import numpy as np
 import torch
 from mujoco import rollout
+from torchrl.envs import EnvBase
 
 from gnnpolicy.envs.reach import ArmReachEnv, PlanarReachEnv, gl_renderer
 
@@ -84,6 +87,40 @@ def stepper_rate(env_id: str, num_envs: int, steps: int, *, bare: bool) -> float
     return rate
 
 
+class NoOpEnv(EnvBase):
+    """An env with ``base``'s specs whose step does nothing: what TorchRL's own step costs."""
+
+    def __init__(self, base):
+        super().__init__(batch_size=base.batch_size)
+        self.observation_spec, self.action_spec = base.observation_spec.clone(), base.action_spec.clone()
+        self.reward_spec, self.done_spec = base.reward_spec.clone(), base.done_spec.clone()
+        self._reset_out = self.full_observation_spec.zero().update(self.full_done_spec.zero())
+        self._step_out = self._reset_out.clone().update(self.full_reward_spec.zero())
+
+    def _reset(self, tensordict=None, **kwargs):
+        return self._reset_out.clone()
+
+    def _step(self, tensordict):
+        return self._step_out.clone()
+
+    def _set_seed(self, seed):
+        pass
+
+
+def noop_rate(env_id: str, num_envs: int, steps: int) -> float:
+    """Env steps/s of :class:`NoOpEnv` with the bare env's specs, stepped as :func:`stepper_rate` does."""
+    base = gnnpolicy.make_env(env_id, num_envs=num_envs, normalize=None, seed=0, pixels=False).base_env
+    env = NoOpEnv(base)
+    base.close()
+    actions = [env.action_spec.rand() for _ in range(steps)]
+    td = env.reset()
+    start = time.perf_counter()
+    for action in actions:
+        td["action"] = action
+        _, td = env.step_and_maybe_reset(td)
+    return steps * num_envs / (time.perf_counter() - start)
+
+
 def rollout_rate(env_class, num_envs: int, threads: int, physics_steps: int) -> float:
     env = env_class(pixels=False)
     env.reset(seed=0)
@@ -121,18 +158,20 @@ def main() -> None:
             raw_physics = rollout_rate(env_class, envs, threads, args.steps * 5)
             alone = stepper_rate(env_id, envs, args.steps, bare=False) * 5
             bare = stepper_rate(env_id, envs, args.steps, bare=True) * 5
+            # seconds per batched step: the rollout's physics, and TorchRL's step of an env that does nothing
+            physics_time, noop_time = envs * 5 / raw_physics, envs / noop_rate(env_id, envs, args.steps)
             rows.append((env_id, raw, one, twenty, twenty / raw, envs, physics, raw_physics, physics / raw_physics,
-                         alone / raw_physics, bare / raw_physics))
+                         alone / raw_physics, bare / raw_physics, physics_time / (physics_time + noop_time)))
     print(f"\n# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
           f"mujoco {mujoco.__version__}, MUJOCO_GL={os.environ.get('MUJOCO_GL')}, LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS')}; "
           f"{args.size}x{args.size} images")
     print("| robot | raw renders/s (1 thread) | env steps/s, 1 env | env steps/s, 20 envs | 20 envs / raw renders "
           f"| envs, no images | physics steps/s | mujoco.rollout, {threads} threads | share | share: stepper alone "
-          "| share: bare env |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
-    for env_id, raw, one, twenty, ratio, envs, physics, raw_physics, share, alone, bare in rows:
+          "| share: bare env | share at most, through TorchRL's step |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for env_id, raw, one, twenty, ratio, envs, physics, raw_physics, share, alone, bare, bound in rows:
         print(f"| {env_id} | {raw:.0f} | {one:.0f} | {twenty:.0f} | {ratio:.2f}x | {envs} | {physics:.0f} | "
-              f"{raw_physics:.0f} | {share:.0%} | {alone:.0%} | {bare:.0%} |")
+              f"{raw_physics:.0f} | {share:.0%} | {alone:.0%} | {bare:.0%} | {bound:.0%} |")
 
 
 if __name__ == "__main__":
