@@ -39,17 +39,10 @@ class WorkerEnv:
         np.random.seed(self.seed % 2**32)
         env = build_env(self.spec, num_envs=self.num_envs, seed=self.seed, num_threads=self.num_threads)
         if self.statistics is not None:
-            for normalizer in _normalizers(env):
-                normalizer.use_statistics(self.statistics, self.lock)
+            env.normalizer.use_statistics(self.statistics, self.lock)
         for make_transform in self.append:
             env.append_transform(make_transform())
         return env
-
-
-def _normalizers(env) -> list:
-    """The env's normaliser; of robots of several sizes (``make_mixed_env``), each robot's (they
-    read and update one set of statistics)."""
-    return [robot.normalizer for robot in env.robots] if hasattr(env, "robots") else [env.normalizer]
 
 
 def make_collector(env: GraphEnv, policy, *, frames_per_batch: int, total_frames: int, workers: int = 1,
@@ -89,8 +82,6 @@ def make_collector(env: GraphEnv, policy, *, frames_per_batch: int, total_frames
         shm = Path("/dev/shm")
         directory = tempfile.mkdtemp(prefix="gnnpolicy-stats-", dir=shm if shm.is_dir() else None)
         statistics = env.normalizer.share_statistics(directory)
-        for normalizer in _normalizers(env)[1:]:
-            normalizer.use_statistics(statistics)
         lock = multiprocessing.get_context("spawn").Lock()
     cores = max(1, len(os.sched_getaffinity(0)) // workers)
     # The stride keeps worker seeds clear of the recipe's evaluation seeds (seed + 10_000, + 20_000).

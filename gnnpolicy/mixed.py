@@ -21,7 +21,7 @@ from gnnpolicy.graph.robot_graph import EDGE_TYPES
 from gnnpolicy.make import GraphEnv, make_env
 from gnnpolicy.transforms import GraphObservationNorm
 
-__all__ = ["MixedBodyEnv", "MixedGraphEnv", "make_mixed_env", "mixed_name", "MIXED_GRAPH_KEYS", "MIXED_NORM_MODES"]
+__all__ = ["MixedBodyEnv", "MixedGraphEnv", "SharedNormalizer", "make_mixed_env", "mixed_name", "MIXED_GRAPH_KEYS", "MIXED_NORM_MODES"]
 
 #: What a mixed batch carries for the networks: features, then the graph of each sample.
 MIXED_GRAPH_KEYS = ("node_obs", "node_type", "adjacency", "node_mask", "actuator_nodes", "action_mask")
@@ -30,8 +30,58 @@ MIXED_NORM_MODES = ("node_type",)
 
 
 def mixed_name(names: Sequence[str]) -> str:
-    """One name for several robots: ``["Centipede-4", "CpCentipede-8"]`` -> ``Centipede-4+Cp8``."""
-    return "Centipede-" + "+".join(name.replace("Centipede-", "") for name in names)
+    """One name for several robots: ``["Centipede-4", "CpCentipede-8"]`` -> ``Centipede-4+Cp8``
+    (the part of the first name up to its last ``-`` said once), else the names joined by ``+``."""
+    prefix = names[0].rsplit("-", 1)[0] + "-" if "-" in names[0] else ""
+    stem = prefix.rstrip("-")
+    if not prefix or not all(stem in name for name in names):
+        return "+".join(names)
+    return prefix + "+".join(name.replace(prefix, "") for name in names)
+
+
+class SharedNormalizer:
+    """The robots' :class:`GraphObservationNorm` s of a mixed env as one: they read and update one
+    set of per-type statistics, and freezing, unfreezing and loading statistics reach every
+    robot's (each keeps its own cache of the normalisation). Everything else (``mode``,
+    ``state_dict``, ``transfer_to``, ...) is the first robot's."""
+
+    def __init__(self, normalizers: Sequence[GraphObservationNorm]):
+        self.normalizers = list(normalizers)
+
+    def __getattr__(self, name):
+        normalizers = self.__dict__.get("normalizers")
+        if not normalizers:
+            raise AttributeError(name)
+        return getattr(normalizers[0], name)
+
+    def freeze(self) -> SharedNormalizer:
+        for normalizer in self.normalizers:
+            normalizer.freeze()
+        return self
+
+    def unfreeze(self) -> SharedNormalizer:
+        for normalizer in self.normalizers:
+            normalizer.unfreeze()
+        return self
+
+    def load_state_dict(self, state_dict, strict: bool = True):
+        for normalizer in self.normalizers:  # into the one set, in place; each clears its cache
+            result = normalizer.load_state_dict(state_dict, strict=strict)
+        return result
+
+    def use_statistics(self, statistics: dict, lock=None) -> SharedNormalizer:
+        for normalizer in self.normalizers:
+            normalizer.use_statistics(statistics, lock)
+        return self
+
+    def share_statistics(self, directory) -> dict:
+        shared = self.normalizers[0].share_statistics(directory)
+        for normalizer in self.normalizers[1:]:
+            normalizer.use_statistics(shared)
+        return shared
+
+    def __repr__(self) -> str:
+        return f"SharedNormalizer({self.normalizers[0]!r}, robots={len(self.normalizers)})"
 
 
 class MixedBodyEnv(EnvBase):
@@ -92,7 +142,7 @@ class MixedBodyEnv(EnvBase):
              zip(("node_type", "node_actuated", "node_mask", "adjacency", "actuator_nodes", "action_mask", "body"),
                  zip(*(self._padded_graph(j, a) for j, a in enumerate(adjacencies))))},
             batch_size=[len(envs)],
-        )
+        ).to(self.device)
         self._graph_batches = [self._graph_rows[j].expand(size) for j, size in enumerate(sizes)]
         self._set_specs()
         self._raw: list[TensorDictBase | None] = [None] * len(envs)  # each robot's last outputs, unpadded
@@ -183,8 +233,10 @@ class MixedBodyEnv(EnvBase):
     def get_sim_state(self) -> dict:
         """Every robot's env state (physics, clocks, generators, transforms) and last outputs, for
         checkpoints; :meth:`set_sim_state` restores it."""
-        return {"robots": [{"sim": env.base_env.get_sim_state(), "transforms": env.transform.state_dict(),
-                            "last": None if raw is None else raw.to_dict()} for env, raw in zip(self.envs, self._raw)]}
+        return {"robots": [{"sim": env.base_env.get_sim_state(),
+                            "transforms": {k: v.clone() for k, v in env.transform.state_dict().items()},
+                            "last": None if raw is None else raw.clone().to_dict()}
+                           for env, raw in zip(self.envs, self._raw)]}
 
     def set_sim_state(self, state: dict) -> None:
         robots = state["robots"]
@@ -209,7 +261,8 @@ class MixedGraphEnv(TransformedEnv):
     Like :class:`~gnnpolicy.make.GraphEnv` it names its robot's parts, here those of the largest
     robot (``graph``, ``obs_map``, ``env_id``, ``env_kwargs``: what a policy trained on the mix
     moves to another robot from), and ``normalizer`` is the robots' one shared set of per-type
-    statistics. ``bodies`` are the robots' ``env_kwargs``, ``robots`` their envs.
+    statistics (:class:`SharedNormalizer`). ``bodies`` are the robots' ``env_kwargs``, ``robots``
+    their envs.
     """
 
     @property
@@ -250,8 +303,10 @@ class MixedGraphEnv(TransformedEnv):
         return self._widest.make_args
 
     @property
-    def normalizer(self) -> GraphObservationNorm | None:
-        return self.robots[0].normalizer
+    def normalizer(self) -> SharedNormalizer | None:
+        if self.robots[0].normalizer is None:
+            return None
+        return SharedNormalizer([robot.normalizer for robot in self.robots])
 
     @property
     def edge_types(self) -> tuple[int, ...]:
@@ -298,11 +353,9 @@ def make_mixed_env(
     each, extra = divmod(num_envs, len(bodies))
     envs = [make_env(env_id, each + (j < extra), normalize=normalize, device=device, num_threads=num_threads,
                      **make_kwargs, **body) for j, body in enumerate(bodies)]
-    if normalize is not None:
-        shared = envs[0].normalizer.statistics()
-        for env in envs[1:]:
-            env.normalizer.use_statistics(shared)
     env = MixedGraphEnv(MixedBodyEnv(envs), RewardSum())
+    if normalize is not None:
+        env.normalizer.use_statistics(envs[0].normalizer.statistics())
     if seed is not None:
         env.set_seed(seed)
     return env

@@ -222,17 +222,27 @@ def load_config(argv):
         cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(source_networks(load_checkpoint(cfg.init), argv, cfg.init)))
     if several_robots(cfg):
         given = {arg.split("=")[0] for arg in argv}
-        for key, value in MIXED_DEFAULTS.items():
-            if key not in given and not cfg.resume:
+        for key, value in MIXED_DEFAULTS.items():  # a resumed or fine-tuned run keeps its own networks
+            if key not in given and not cfg.resume and not cfg.init:
                 OmegaConf.update(cfg, key, value)
         if (cfg.model, cfg.critic) != ("ggnn", "ggnn") or cfg.env.normalize not in (*MIXED_NORM_MODES, "none"):
             raise ValueError(
                 f"env.legs={list(cfg.env.legs)}: robots of several sizes train a GGNN actor and critic "
                 f"(model=ggnn critic=ggnn, the defaults then) with env.normalize=node_type or none; got "
                 f"model={cfg.model} critic={cfg.critic} env.normalize={cfg.env.normalize}"
+                + (f" (those of init={cfg.init})" if cfg.init else "")
             )
         if cfg.eval.video:
             raise ValueError("eval.video=true records one robot; with several (env.legs a list) it is not supported")
+        robots = len(cfg.env.legs)
+        for key, value in (("env.num_envs", cfg.env.num_envs // cfg.collector.workers), ("env.eval_envs", cfg.env.eval_envs),
+                           ("eval.final_episodes", cfg.eval.final_episodes)):
+            if value < robots:
+                per = " per collector worker" if key == "env.num_envs" and cfg.collector.workers > 1 else ""
+                raise ValueError(f"{key}={OmegaConf.select(cfg, key)}: env.legs={list(cfg.env.legs)} needs at least one "
+                                 f"copy of each of its {robots} robots{per}")
+    elif not isinstance(cfg.env.disabled, bool):
+        raise ValueError(f"env.disabled={cfg.env.disabled!r}: true or false (a list only with a list of legs)")
     for key in ("model", "critic"):
         if cfg[key] not in MODELS:
             raise ValueError(f"{key}={cfg[key]!r} is not a model; allowed: {', '.join(MODELS)}")

@@ -70,13 +70,17 @@ def test_a_mixed_batch_gives_each_robot_the_actions_of_its_graph_alone(mixed):
         torch.testing.assert_close(out["state_value"][rows], alone["state_value"], rtol=1e-5, atol=1e-5)
 
 
-def test_padded_actions_add_nothing_to_the_policy_gradient(mixed):
-    actor, _ = make_mixed_actor_critic("ggnn", mixed, "ggnn")
+@pytest.mark.parametrize("distribution", ["normal", "tanh_normal"])
+def test_padded_actions_add_nothing_to_the_policy_gradient(mixed, distribution):
+    actor, _ = make_mixed_actor_critic("ggnn", mixed, "ggnn", actor_kwargs={"distribution": distribution})
     td = actor(mixed.reset())
     mask = td["action_mask"]
     assert (~mask).any()
     dist = actor.get_dist(td)
-    log_prob = dist.base_dist.log_prob(td["action"])  # per action entry
+    if distribution == "normal":
+        log_prob = dist.base_dist.log_prob(td["action"])  # per action entry
+    else:  # the Gaussian before the squash, per entry
+        log_prob = torch.distributions.Normal(td["loc"], td["scale"]).log_prob(torch.randn_like(td["loc"]))
     params = [p for p in actor.parameters() if p.requires_grad]
     grads = torch.autograd.grad(log_prob[~mask].sum(), params, allow_unused=True, retain_graph=True)
     assert all(g is None or g.abs().max() == 0 for g in grads)
@@ -94,11 +98,33 @@ def test_the_robots_share_one_set_of_per_type_statistics(mixed):
     assert first["count"][0].item() - before == 5 * 6  # one root per copy: 5 copies, the reset and 5 steps
 
 
+def test_freezing_and_loading_statistics_reach_every_robot():
+    env = gnnpolicy.make_mixed_env("gnnpolicy/Centipede-v0", BODIES[:2], 2, seed=0)
+    env.rollout(3, break_when_any_done=False)
+    env.normalizer.freeze()
+    counts = env.normalizer.count.clone()
+    env.rollout(3, break_when_any_done=False)
+    assert torch.equal(env.normalizer.count, counts)  # no robot updated them
+    td = env.reset()
+    shifted = {k: v.clone() for k, v in env.normalizer.state_dict().items()}
+    shifted["mean"] += 100.0
+    env.normalizer.load_state_dict(shifted)
+    after = env.reset()
+    for rows in env.base_env.rows:  # every robot normalises with the loaded statistics
+        mask = td["node_mask"][rows]
+        assert not torch.allclose(after["node_obs"][rows][mask], td["node_obs"][rows][mask])
+        assert (after["node_obs"][rows][mask] <= -4.99).float().mean() > 0.5  # far below: clipped
+    env.normalizer.unfreeze()
+    env.rollout(2, break_when_any_done=False)
+    assert (env.normalizer.count > counts).all()
+    env.close()
+
+
 def test_sim_state_round_trip_steps_the_same(mixed):
     mixed.set_seed(3)
     td = mixed.reset()
     state = mixed.base_env.get_sim_state()
-    stats = {k: v.clone() for k, v in mixed.normalizer.statistics().items()}
+    stats_dict = {k: v.clone() for k, v in mixed.normalizer.state_dict().items()}
     actions = [mixed.action_spec.rand() for _ in range(4)]
 
     def run():
@@ -110,10 +136,25 @@ def test_sim_state_round_trip_steps_the_same(mixed):
         return torch.stack(out)
 
     first = run()
-    mixed.base_env.set_sim_state(state)
-    for k, v in mixed.normalizer.statistics().items():
-        v.copy_(stats[k])
-    torch.testing.assert_close(run(), first, rtol=0, atol=0)
+    # a fresh env given the saved state (and the statistics the checkpoint keeps) goes on the same
+    fresh = gnnpolicy.make_mixed_env("gnnpolicy/Centipede-v0", BODIES, 5, seed=99)
+    fresh.reset()
+    fresh.base_env.set_sim_state(state)
+    fresh.normalizer.load_state_dict(stats_dict)
+    cur, out = td.clone(), []
+    for action in actions:
+        cur["action"] = action
+        step, cur = fresh.step_and_maybe_reset(cur)
+        out.append(step["next", "node_obs"])
+    torch.testing.assert_close(torch.stack(out), first, rtol=0, atol=0)
+    # the robots' last outputs came back too: a reset of robot 0 alone leaves the others' rows as saved
+    fresh.base_env.set_sim_state(state)
+    reset = torch.zeros(5, 1, dtype=torch.bool)
+    reset[mixed.base_env.rows[0]] = True
+    again = fresh.reset(td.clone().set("_reset", reset))
+    others = slice(mixed.base_env.rows[1].start, 5)
+    torch.testing.assert_close(again["node_obs"][others], td["node_obs"][others], rtol=0, atol=0)
+    fresh.close()
 
 
 def test_mixed_env_errors():
@@ -126,6 +167,8 @@ def test_mixed_env_errors():
         make_mixed_actor_critic("ggnn", env, "mlp")
     with pytest.raises(TypeError, match="takes an env made by gnnpolicy.make_mixed_env"):
         make_mixed_actor_critic("ggnn", gnnpolicy.make_env("gnnpolicy/Centipede-4-v0", 1))
+    with pytest.raises(TypeError, match="builds a network for one robot; this env steps several"):
+        gnnpolicy.make_actor_critic("ggnn", env, "ggnn")
     actor, _ = make_mixed_actor_critic("ggnn", env, "ggnn")
     td = env.reset()
     td["node_obs"] = td["node_obs"][:, :11]
@@ -186,10 +229,19 @@ def test_the_recipe_trains_one_policy_on_several_sizes_resumes_and_transfers(tmp
     (["env.normalize=element"], "env.normalize=node_type or none"),
     (["eval.video=true"], "eval.video=true records one robot"),
     (["env.disabled=[true]"], "one disabled flag for all or one per robot"),
+    (["env.disabled=[1,0]"], "true, false, or one of them per robot"),
+    (["env.eval_envs=1"], "env.eval_envs=1: .* needs at least one copy of each of its 2 robots"),
+    (["eval.final_episodes=1"], "eval.final_episodes=1: .* needs at least one copy"),
+    (["env.num_envs=2", "collector.workers=2"], "env.num_envs=2: .* robots per collector worker"),
 ])
 def test_the_recipe_refuses_what_several_robots_cannot_do(tmp_path, given, message):
     with pytest.raises(ValueError, match=message):
         recipe().main(tiny(tmp_path, 128, "env.legs=[4,6]", *given))
+
+
+def test_a_list_of_disabled_flags_needs_a_list_of_legs(tmp_path):
+    with pytest.raises(ValueError, match=r"env.disabled=\[False\]: true or false \(a list only with a list of legs\)"):
+        recipe().main(tiny(tmp_path, 128, "env.legs=8", "env.disabled=[false]"))
 
 
 def test_collector_workers_put_every_robot_into_the_one_set_of_statistics(tmp_path):

@@ -297,6 +297,11 @@ def _graph_env(env, builder: str):
                 f"{builder} takes an env made by gnnpolicy.make_env (it has .graph, .obs_map and "
                 f".action_spec); got {type(env).__name__} without .{attr}"
             )
+    if hasattr(env, "robots"):
+        raise TypeError(
+            f"{builder} builds a network for one robot; this env steps several ({env.robot_name}): use "
+            "gnnpolicy.make_mixed_actor_critic (or gnnpolicy.modules.mixed's builders)"
+        )
     return env.obs_map
 
 

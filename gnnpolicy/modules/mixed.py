@@ -54,9 +54,9 @@ class MixedGraphCheck(GraphInputCheck):
 
 class MixedGGNNPolicyNet(GGNNPolicyNet):
     """:class:`GGNNPolicyNet` on a mixed batch: one action per entry of ``actuator_nodes``; past
-    a robot's own motors (``action_mask`` False) the distribution is a constant (the mean of the
-    bounds, half their width as the scale), so those entries add nothing to the PPO ratio, the
-    KL or the entropy's gradient.
+    a robot's own motors (``action_mask`` False) the distribution is a constant (what the head
+    gives for a zero output and log-std: with ``"normal"`` the middle of the bounds and half their
+    width), so those entries add nothing to the PPO ratio, the KL or the gradient.
 
     Shapes: ``node_obs [*B, N, F]``, ``node_type [*B, N]``, ``adjacency [*B, K, N, N]``,
     ``node_mask [*B, N]``, ``actuator_nodes [*B, A]``, ``action_mask [*B, A]`` ->

@@ -18,6 +18,7 @@ from collections.abc import Sequence
 import dataclasses
 from dataclasses import dataclass, field
 
+from omegaconf import OmegaConf
 from tensordict import TensorDict
 from torch import nn
 
@@ -69,8 +70,10 @@ def centipede_mix(legs: Sequence[int], disabled: bool | Sequence[bool] = False) 
     the bodies sorted by size (the largest last), ``disabled`` one bool for all or one per robot;
     the name joins theirs (``Centipede-4+6+8``, ``Centipede-6+Cp8``)."""
     legs = [int(n) for n in legs]
-    flags = [bool(f) for f in disabled] if isinstance(disabled, (list, tuple)) or hasattr(disabled, "__len__") \
-        else [bool(disabled)] * len(legs)
+    listed = OmegaConf.is_list(disabled) or (isinstance(disabled, Sequence) and not isinstance(disabled, str))
+    flags = [disabled] * len(legs) if isinstance(disabled, bool) else list(disabled) if listed else None
+    if flags is None or not all(isinstance(f, bool) for f in flags):
+        raise ValueError(f"env.disabled={disabled!r}: true, false, or one of them per robot")
     if not legs or len(flags) != len(legs):
         raise ValueError(f"env.legs={legs} with env.disabled={flags}: give at least one robot, and one "
                          "disabled flag for all or one per robot")
@@ -210,8 +213,8 @@ class Run:
 def load_run(run: str | os.PathLike | dict, *, num_envs: int = 1, seed: int | None = None, device="cpu",
              checkpoint: str = "checkpoint.pt") -> Run:
     """Load a run folder (its ``checkpoint.pt``, or ``checkpoint="best.pt"``), a checkpoint file or
-    an already loaded checkpoint dict: the env of its robot with ``num_envs`` copies, and its
-    actor and critic with their trained weights.
+    an already loaded checkpoint dict: the env of its robot with ``num_envs`` copies (of a run on
+    several robots, at least one of each), and its actor and critic with their trained weights.
 
     Example:
         >>> run = load_run("runs/ppo_centipede/ggnn-mlp-critic-Centipede-6-s0")  # doctest: +SKIP
