@@ -188,6 +188,8 @@ def test_the_recipe_trains_one_policy_on_several_sizes_resumes_and_transfers(tmp
     summary = r.main(args(tmp_path / "whole", 384))
     assert summary["robot"] == "Centipede-4+6" and summary["critic"] == "ggnn"
     assert set(summary["eval_by_robot"]) == {"Centipede-4", "Centipede-6"}
+    for name in ("Centipede-4", "Centipede-6"):  # each robot's evaluations during training, logged
+        assert [f for f, _ in scalars(tmp_path / "whole", f"eval/return_mean_{name}")] == [128, 256]
     spec = load_checkpoint(tmp_path / "whole")["agent"]
     assert spec["bodies"] == [{"num_legs": 4}, {"num_legs": 6}] and spec["normalize"] == "node_type"
 

@@ -153,14 +153,19 @@ class Evaluation(TrainerHookBase):
         self.statistics, self.best, self.stop_at = statistics, best, stop_at
         self.curve: list[tuple[int, float, float]] = []
         self.next_at = interval
+        self.by_robot: dict[str, float] = {}
         self._trainer: Trainer | None = None
 
     def run(self, env=None, policy: nn.Module | None = None, statistics: dict | None = None) -> tuple[float, float]:
-        """Evaluate (by default ``policy`` on ``env``); ``(mean, std)`` of the returns."""
+        """Evaluate (by default ``policy`` on ``env``); ``(mean, std)`` of the returns. On an env of
+        several robots (``make_mixed_env``) each robot's mean is kept in ``by_robot``."""
         env = self.env if env is None else env
         if env.normalizer is not None:
             env.normalizer.load_state_dict(self.statistics() if statistics is None else statistics)
         returns = evaluate(env, self.policy if policy is None else policy, max_steps=self.max_steps)
+        robots = getattr(env.base_env, "names", None) if hasattr(env, "robots") else None
+        self.by_robot = {} if robots is None else {
+            name: returns[rows].mean().item() for name, rows in zip(robots, env.base_env.rows)}
         return returns.mean().item(), returns.std().item()
 
     def record(self, frames: int, mean: float, std: float) -> dict:
@@ -175,7 +180,8 @@ class Evaluation(TrainerHookBase):
         mean, std = self.run()
         if self.best is not None:
             self.best.offer(frames, mean, std, self.statistics() if self.statistics else None)
-        return {**self.record(frames, mean, std), "log_pbar": True}
+        by_robot = {f"eval/return_mean_{name}": value for name, value in self.by_robot.items()}
+        return {**self.record(frames, mean, std), **by_robot, "log_pbar": True}
 
     def state_dict(self) -> dict:
         return {"curve": [list(point) for point in self.curve], "next_at": self.next_at,
