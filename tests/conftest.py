@@ -3,6 +3,9 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
+from contextlib import contextmanager  # noqa: E402
+from pathlib import Path  # noqa: E402
+
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
@@ -27,3 +30,31 @@ def gl():
         if os.environ.get("GNNPOLICY_REQUIRE_GL") == "1":
             raise
         pytest.skip(f"no off-screen GL context here (MUJOCO_GL): {err}")
+
+
+@pytest.fixture
+def killed_after_checkpoint():
+    """``with killed_after_checkpoint(frames): run()``: the run dies right after it writes the
+    checkpoint at ``frames`` (as a SIGKILL there would leave it), and the block expects that."""
+    from gnnpolicy.runs import hooks
+
+    class Killed(Exception):
+        pass
+
+    @contextmanager
+    def killed(frames: int):
+        save = hooks.save_checkpoint
+
+        def save_then_die(state, path):
+            save(state, path)
+            if Path(path).name == "checkpoint.pt" and state["frames"] == frames:
+                raise Killed
+
+        hooks.save_checkpoint = save_then_die
+        try:
+            with pytest.raises(Killed):
+                yield
+        finally:
+            hooks.save_checkpoint = save
+
+    return killed

@@ -10,7 +10,6 @@ from torchrl.envs.utils import check_env_specs
 import gnnpolicy
 from gnnpolicy.envs import CP_DISABLED_LEGS
 from gnnpolicy.modules.mixed import make_mixed_actor_critic
-from gnnpolicy.runs import hooks
 from gnnpolicy.runs.transfer import robot_spec, zero_shot
 from gnnpolicy.utils import import_recipe, load_checkpoint
 
@@ -181,7 +180,7 @@ def recipe():
     return import_recipe(ROOT / "recipes" / "ppo_centipede.py")
 
 
-def test_the_recipe_trains_one_policy_on_several_sizes_resumes_and_transfers(tmp_path):
+def test_the_recipe_trains_one_policy_on_several_sizes_resumes_and_transfers(tmp_path, killed_after_checkpoint):
     r = recipe()
     args = lambda d, total: tiny(d, total, "env.legs=[6,4]", "env.num_envs=4", "env.eval_envs=2",  # noqa: E731
                                  "eval.final_episodes=2")
@@ -193,22 +192,8 @@ def test_the_recipe_trains_one_policy_on_several_sizes_resumes_and_transfers(tmp
     spec = load_checkpoint(tmp_path / "whole")["agent"]
     assert spec["bodies"] == [{"num_legs": 4}, {"num_legs": 6}] and spec["normalize"] == "node_type"
 
-    class Killed(Exception):
-        pass
-
-    save = hooks.save_checkpoint
-
-    def save_then_die(state, path):
-        save(state, path)
-        if Path(path).name == "checkpoint.pt" and state["frames"] == 256:
-            raise Killed
-
-    hooks.save_checkpoint = save_then_die
-    try:
-        with pytest.raises(Killed):
-            r.main(args(tmp_path / "killed", 384))
-    finally:
-        hooks.save_checkpoint = save
+    with killed_after_checkpoint(256):
+        r.main(args(tmp_path / "killed", 384))
     r.main([f"resume={tmp_path / 'killed'}"])
     for name in ("train/loss_objective", "train/loss_critic", "train/episode_reward", "eval/return_mean"):
         assert scalars(tmp_path / "killed", name) == scalars(tmp_path / "whole", name), name

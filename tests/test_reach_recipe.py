@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from gnnpolicy.modules import reach_encoder
-from gnnpolicy.runs import hooks, load_run
+from gnnpolicy.runs import load_run
 from gnnpolicy.utils import import_recipe, load_checkpoint
 
 from test_recipe import scalars
@@ -61,28 +61,14 @@ def test_the_baselines_run_on_both_tasks(gl, tmp_path, model, task):
     assert ("encoder_mse" in summary["held_out"]) == model.startswith("cnn")
 
 
-def test_a_killed_and_resumed_run_logs_what_an_uninterrupted_run_logs(gl, tmp_path):
+def test_a_killed_and_resumed_run_logs_what_an_uninterrupted_run_logs(gl, tmp_path, killed_after_checkpoint):
     """Physics, targets, episodes in progress, the encoder, its head and optimiser, the sampler
     and the generators are all restored: the resumed run's losses are the uninterrupted run's."""
     r = recipe()
     r.main(tiny(tmp_path / "whole", 192))
 
-    class Killed(Exception):
-        pass
-
-    save = hooks.save_checkpoint
-
-    def save_then_die(state, path):
-        save(state, path)
-        if Path(path).name == "checkpoint.pt" and state["frames"] == 64:
-            raise Killed
-
-    hooks.save_checkpoint = save_then_die
-    try:
-        with pytest.raises(Killed):
-            r.main(tiny(tmp_path / "killed", 192))
-    finally:
-        hooks.save_checkpoint = save
+    with killed_after_checkpoint(64):
+        r.main(tiny(tmp_path / "killed", 192))
     r.main([f"resume={tmp_path / 'killed'}"])
     assert load_checkpoint(tmp_path / "killed")["frames"] == 192
     for name in ("train/loss_objective", "train/loss_critic", "train/encoder_loss", "train/lr", "eval/return_mean"):

@@ -77,29 +77,15 @@ def test_resume_with_more_frames_goes_on_without_an_lr_jump(tmp_path):
     assert load_checkpoint(tmp_path)["frames"] == 768
 
 
-def test_a_killed_and_resumed_run_logs_what_an_uninterrupted_run_logs(tmp_path):
+def test_a_killed_and_resumed_run_logs_what_an_uninterrupted_run_logs(tmp_path, killed_after_checkpoint):
     """The envs' physics, generators and episodes in progress, the sampler and the lr schedule
     are all restored: the resumed run's losses equal an uninterrupted run's, bit for bit."""
     r = recipe()
     args = tiny(tmp_path / "whole", 640)
     r.main(args)
 
-    class Killed(Exception):
-        pass
-
-    save = hooks.save_checkpoint
-
-    def save_then_die(state, path):
-        save(state, path)
-        if Path(path).name == "checkpoint.pt" and state["frames"] == 256:
-            raise Killed
-
-    hooks.save_checkpoint = save_then_die
-    try:
-        with pytest.raises(Killed):
-            r.main(tiny(tmp_path / "killed", 640))
-    finally:
-        hooks.save_checkpoint = save
+    with killed_after_checkpoint(256):
+        r.main(tiny(tmp_path / "killed", 640))
     r.main([f"resume={tmp_path / 'killed'}"])
     assert load_checkpoint(tmp_path / "killed")["frames"] == 640
     for name in ("train/loss_objective", "train/loss_critic", "train/episode_reward", "train/lr", "eval/return_mean",

@@ -206,29 +206,13 @@ def test_eval_video_writes_an_mp4_of_one_deterministic_episode(tmp_path):
     assert (first.float() - last.float()).abs().mean() > 0.5, "the robot moved"
 
 
-def test_a_ggnn_run_killed_between_checkpoints_resumes_with_prioritised_replay(tmp_path):
-    from gnnpolicy.runs import hooks
-
+def test_a_ggnn_run_killed_between_checkpoints_resumes_with_prioritised_replay(tmp_path, killed_after_checkpoint):
     r = recipe()
     args = tiny(tmp_path, 768, "model=ggnn", "ggnn.hidden_size=16", "ggnn.num_steps=1", "ggnn.critic_steps=1",
                 "buffer.prioritized=true", "eval.interval=1000000")
 
-    class Killed(Exception):
-        pass
-
-    save = hooks.save_checkpoint
-
-    def save_then_die(state, path):
-        save(state, path)
-        if Path(path).name == "checkpoint.pt" and state["frames"] == 512:
-            raise Killed
-
-    hooks.save_checkpoint = save_then_die
-    try:
-        with pytest.raises(Killed):
-            r.main(args)
-    finally:
-        hooks.save_checkpoint = save
+    with killed_after_checkpoint(512):
+        r.main(args)
     weights = load_checkpoint(tmp_path)["actor"]
     summary = r.main([f"resume={tmp_path}"])
     assert summary["frames"] == 768
