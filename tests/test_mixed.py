@@ -188,7 +188,7 @@ def test_the_recipe_trains_one_policy_on_several_sizes_resumes_and_transfers(tmp
     assert summary["robot"] == "Centipede-4+6" and summary["critic"] == "ggnn"
     assert set(summary["eval_by_robot"]) == {"Centipede-4", "Centipede-6"}
     for name in ("Centipede-4", "Centipede-6"):  # each robot's evaluations during training, logged
-        assert [f for f, _ in scalars(tmp_path / "whole", f"eval/return_mean_{name}")] == [128, 256]
+        assert [f for f, _ in scalars(tmp_path / "whole", f"eval/return_mean_{name}")] == [128, 256, 384]
     spec = load_checkpoint(tmp_path / "whole")["agent"]
     assert spec["bodies"] == [{"num_legs": 4}, {"num_legs": 6}] and spec["normalize"] == "node_type"
 
@@ -203,6 +203,9 @@ def test_the_recipe_trains_one_policy_on_several_sizes_resumes_and_transfers(tmp
     result = zero_shot(run, robot_spec(run.checkpoint["agent"], *gnnpolicy.runs.centipede(10)[:2]), episodes=2,
                        max_steps=10)
     assert result["episodes"] == 2
+    # and fine-tunes on one robot from it (init=), its GGNN critic and statistics carried over
+    tuned = r.main(tiny(tmp_path / "tuned", 128, "env.legs=8", f"init={tmp_path / 'whole'}"))
+    assert tuned["robot"] == "Centipede-8" and tuned["critic"] == "ggnn" and tuned["frames"] == 128
     env10 = gnnpolicy.make_env("gnnpolicy/Centipede-10-v0", 2, normalize="node_type")
     actor10 = gnnpolicy.transfer_policy(run.actor, env10, normalizer=run.normalizer)
     assert actor10(env10.reset())["action"].shape == (2, 28)

@@ -27,7 +27,8 @@ def final_evaluation(evaluation: Evaluation, best: BestPolicy | None, make_env: 
         if env.normalizer is not None:
             env.normalizer.freeze()
         mean, std = evaluation.run(env)
-        for name, value in evaluation.record(frames, mean, std).items():
+        by_robot = {f"eval/return_mean_{name}": value for name, value in evaluation.by_robot.items()}
+        for name, value in {**evaluation.record(frames, mean, std), **by_robot}.items():
             if logger is not None:
                 logger.log_scalar(name, value, step=frames)
         out = {"eval_return_mean": mean, "eval_return_std": std, "eval_episodes": int(env.batch_size[0])}
