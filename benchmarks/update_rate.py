@@ -3,6 +3,7 @@
     python benchmarks/update_rate.py                 # fp32 (and bf16) matrix rates, then the updates
     python benchmarks/update_rate.py --no-compile    # eager only (no minute-long compiles)
     python benchmarks/update_rate.py --device cuda   # the same on a GPU
+    python benchmarks/update_rate.py --no-compile --minibatch 64 256 1024   # (b) at larger minibatches
 
 Measures, on this machine and in this process:
 1. The matrix-product rate: a large square fp32 product, the GRU's own shape at a PPO
@@ -111,12 +112,13 @@ def load_recipe():
     return import_recipe(RECIPE)
 
 
-def ppo_minibatch(device: torch.device, compile: bool):
+def ppo_minibatch(device: torch.device, compile: bool, minibatch_size: int = 64):
     """The recipe's gradient step on one minibatch of collected data: (step fn, flop fn, batch size)."""
     from torchrl.collectors import Collector
 
     recipe = load_recipe()
-    cfg = recipe.parse_overrides(recipe.Config, [f"optim.compile={compile}", f"device={device.type}"])
+    cfg = recipe.parse_overrides(recipe.Config, [f"optim.compile={compile}", f"device={device.type}",
+                                                     f"optim.minibatch_size={minibatch_size}"])
     run = recipe.build(cfg, device)
     collector = Collector(run.env, run.actor, frames_per_batch=cfg.collector.frames_per_batch,
                           total_frames=cfg.collector.frames_per_batch, policy_device=device,
@@ -218,6 +220,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--no-compile", action="store_true", help="eager rows only")
+    parser.add_argument("--minibatch", type=int, nargs="+", default=[64],
+                        help="PPO minibatch sizes for (b) (the recipe's default: 64; at most collector.frames_per_batch)")
+    parser.add_argument("--no-td3", action="store_true", help="leave out (c)")
     args = parser.parse_args()
     device = torch.device(args.device)
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else cpu_model()
@@ -236,11 +241,14 @@ def main() -> None:
                  flops / timed(layer, device=device), None))
     for compile in [False] + ([] if args.no_compile else [True]):
         mode = "compiled" if compile else "eager"
-        step, flop_fn, size = ppo_minibatch(device, compile)
-        flops = counted_flops(flop_fn)
-        seconds = timed(step, device=device)
-        rows.append((f"(b) PPO minibatch of {size}, recipe defaults, {mode} (ms per minibatch)", flops,
-                     flops / seconds, seconds * 1e3))
+        for minibatch_size in args.minibatch:
+            step, flop_fn, size = ppo_minibatch(device, compile, minibatch_size)
+            flops = counted_flops(flop_fn)
+            seconds = timed(step, device=device)
+            rows.append((f"(b) PPO minibatch of {size}, recipe defaults, {mode} (ms per minibatch; "
+                         f"{seconds / size * 1e6:.0f} us per sample)", flops, flops / seconds, seconds * 1e3))
+        if args.no_td3:
+            continue
         critic_step, actor_step, critic_flop_fn, actor_flop_fn = td3_update(device, compile)
         flops = counted_flops(critic_flop_fn) + counted_flops(actor_flop_fn) / 2
         seconds = timed(critic_step, device=device) + timed(actor_step, device=device) / 2

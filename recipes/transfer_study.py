@@ -124,7 +124,9 @@ def main(argv=None) -> dict:
             curves[f"from scratch, {normalize}"] = mean_curve([s["curve"] for s in scratch])
             rows.append({
                 "experiment": name, "normalize": normalize, "seeds": list(cfg.seeds), "zero_shot": zero,
-                "frames_to_target_finetuned": [s["frames_to_target"] for s in finetuned],
+                # both from the curves, so that a table of finished runs can be made for any target_return
+                "frames_to_target_finetuned": [frames_to_reach(s.get("curve", []), cfg.target_return,
+                                                               start=s["zero_shot"]["return_mean"]) for s in finetuned],
                 "frames_to_target_scratch": [frames_to_reach(s["curve"], cfg.target_return) for s in scratch],
                 "final_finetuned": [s.get("eval_return_mean") for s in finetuned],
                 "final_scratch": [s["eval_return_mean"] for s in scratch],

@@ -257,5 +257,8 @@ def test_the_transfer_study_runs_end_to_end_and_continues(tmp_path):
     mtime = (tmp_path / "sources" / "ggnn-Centipede-6-element-s0" / "summary.json").stat().st_mtime
     assert study.main(args)["rows"] == out["rows"]  # finished runs are kept, not run again
     assert (tmp_path / "sources" / "ggnn-Centipede-6-element-s0" / "summary.json").stat().st_mtime == mtime
+    # the table of the same finished runs for another target: frames from the curves, none reached
+    rows = study.main([arg if not arg.startswith("target_return") else "target_return=1e9" for arg in args])["rows"]
+    assert all(r["frames_to_target_finetuned"] == [None] and r["frames_to_target_scratch"] == [None] for r in rows)
     with pytest.raises(ValueError, match="experiments=\\['6to10'\\]: allowed values are 6to8, 8to6, 6toCp8"):
         study.main(["experiments=[6to10]"])
