@@ -15,6 +15,7 @@ return and the frames to `target_return`, fine-tuned and from scratch.
 Every run goes into its own folder under `dir`; a run whose summary.json exists is kept, a run
 stopped part way (killed, or a signal) is resumed, so running the same command again continues
 the study. `extra` are overrides for every PPO run (source, from scratch and fine-tuning).
+`train=false` trains nothing: the table and figures of the seeds whose runs all finished.
 """
 
 from __future__ import annotations
@@ -60,6 +61,7 @@ class Config:
     eval_interval: int = 20_000  # frames between evaluations on the target (the resolution of frames to target)
     extra: list[str] = field(default_factory=list)  # overrides for every PPO run, e.g. [env.num_envs=16]
     dir: str = "runs/transfer_study"  # where the runs, figures and table go
+    train: bool = True  # false: no training; the table and figures of the seeds whose runs finished
 
 
 def check(cfg) -> None:
@@ -78,9 +80,11 @@ def check(cfg) -> None:
     parse_overrides(transfer.Config, transfer_extra(cfg))
 
 
-def run(main, run_dir: Path, args: list[str]) -> dict:
+def run(cfg, main, run_dir: Path, args: list[str]) -> dict | None:
     """One run, kept when finished and resumed when stopped part way (a transfer run once its
-    zero-shot evaluation is written)."""
+    zero-shot evaluation is written); with ``train=false`` its summary if it finished, else None."""
+    if not cfg.train:
+        return json.loads((run_dir / "summary.json").read_text()) if (run_dir / "summary.json").exists() else None
     return keep_or_resume(main, run_dir, args, resume_file="zero_shot.json" if main is transfer.main else "checkpoint.pt")
 
 
@@ -107,23 +111,31 @@ def main(argv=None) -> dict:
         target = f"{'Cp' if disabled else ''}Centipede-{legs}"
         curves = {}
         for normalize in cfg.normalize:
-            finetuned, scratch = [], []
+            finetuned, scratch, seeds = [], [], []
             for seed in cfg.seeds:
                 source_dir = root / "sources" / f"{cfg.model}-Centipede-{source_legs}-{normalize}-s{seed}"
-                run(ppo.main, source_dir, ppo_args(cfg, source_legs, False, normalize, seed, cfg.source_frames))
-                scratch.append(run(ppo.main, root / "scratch" / f"{cfg.model}-{target}-{normalize}-s{seed}",
-                                   ppo_args(cfg, legs, disabled, normalize, seed, cfg.finetune_frames)))
+                run(cfg, ppo.main, source_dir, ppo_args(cfg, source_legs, False, normalize, seed, cfg.source_frames))
+                from_scratch = run(cfg, ppo.main, root / "scratch" / f"{cfg.model}-{target}-{normalize}-s{seed}",
+                                   ppo_args(cfg, legs, disabled, normalize, seed, cfg.finetune_frames))
                 moved = [f"checkpoint={source_dir}", f"env.legs={legs}", f"env.disabled={disabled}", f"seed={seed}",
                          f"finetune.frames={cfg.finetune_frames}", f"finetune.target_return={cfg.target_return}",
                          f"zero_shot.episodes={cfg.zero_shot_episodes}", f"eval.interval={cfg.eval_interval}",
                          *transfer_extra(cfg)]
-                finetuned.append(run(transfer.main, root / "transfer" / f"{cfg.model}-{name}-{normalize}-s{seed}", moved))
+                transferred = run(cfg, transfer.main, root / "transfer" / f"{cfg.model}-{name}-{normalize}-s{seed}", moved)
+                if from_scratch is None or transferred is None:  # train=false, not finished
+                    continue
+                scratch.append(from_scratch)
+                finetuned.append(transferred)
+                seeds.append(seed)
+            if not seeds:
+                print(f"{name} {normalize}: no seed with finished runs, left out", flush=True)
+                continue
             zero = [s["zero_shot"]["return_mean"] for s in finetuned]
             curves[f"fine-tuned, {normalize}"] = [(0, float(np.mean(zero)), float(np.std(zero)))] + (
                 mean_curve([s["curve"] for s in finetuned]) if cfg.finetune_frames else [])
             curves[f"from scratch, {normalize}"] = mean_curve([s["curve"] for s in scratch])
             rows.append({
-                "experiment": name, "normalize": normalize, "seeds": list(cfg.seeds), "zero_shot": zero,
+                "experiment": name, "normalize": normalize, "seeds": seeds, "zero_shot": zero,
                 # both from the curves, so that a table of finished runs can be made for any target_return
                 "frames_to_target_finetuned": [frames_to_reach(s.get("curve", []), cfg.target_return,
                                                                start=s["zero_shot"]["return_mean"]) for s in finetuned],
@@ -131,6 +143,8 @@ def main(argv=None) -> dict:
                 "final_finetuned": [s.get("eval_return_mean") for s in finetuned],
                 "final_scratch": [s["eval_return_mean"] for s in scratch],
             })
+        if not curves:
+            continue
         figure = root / f"{name}.png"
         plot_reward_curves(curves, figure, title=f"{cfg.model} {name}: fine-tuned vs from scratch on {target}",
                            xlabel="environment frames on the target")
@@ -145,10 +159,10 @@ def table(rows: list[dict], target: float) -> str:
     def cell(values):
         return ", ".join("-" if v is None else f"{v:.0f}" for v in values)
 
-    lines = [f"| experiment | normalisation | zero-shot return | frames to {target:.0f}, fine-tuned | "
+    lines = [f"| experiment | normalisation | seeds | zero-shot return | frames to {target:.0f}, fine-tuned | "
              f"frames to {target:.0f}, from scratch | final, fine-tuned | final, from scratch |",
-             "|---|---|---|---|---|---|---|"]
-    lines += [f"| {r['experiment']} | {r['normalize']} | {cell(r['zero_shot'])} | {cell(r['frames_to_target_finetuned'])} | "
+             "|---|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['experiment']} | {r['normalize']} | {', '.join(map(str, r['seeds']))} | {cell(r['zero_shot'])} | {cell(r['frames_to_target_finetuned'])} | "
               f"{cell(r['frames_to_target_scratch'])} | {cell(r['final_finetuned'])} | {cell(r['final_scratch'])} |"
               for r in rows]
     return "\n".join(lines) + "\n"

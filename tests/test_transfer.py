@@ -260,5 +260,9 @@ def test_the_transfer_study_runs_end_to_end_and_continues(tmp_path):
     # the table of the same finished runs for another target: frames from the curves, none reached
     rows = study.main([arg if not arg.startswith("target_return") else "target_return=1e9" for arg in args])["rows"]
     assert all(r["frames_to_target_finetuned"] == [None] and r["frames_to_target_scratch"] == [None] for r in rows)
+    # train=false: only the seeds whose runs all finished (seed 1 never ran), and nothing trains
+    rows = study.main([*args, "seeds=[0,1]", "train=false"])["rows"]
+    assert [r["seeds"] for r in rows] == [[0], [0]] and not (tmp_path / "sources" / "ggnn-Centipede-6-element-s1").exists()
+    assert study.main([*args, "seeds=[1]", "train=false"])["rows"] == []
     with pytest.raises(ValueError, match="experiments=\\['6to10'\\]: allowed values are 6to8, 8to6, 6toCp8"):
         study.main(["experiments=[6to10]"])
