@@ -213,8 +213,9 @@ def main(argv=None) -> dict:
                "finetune_frames": cfg.finetune.frames, "target_return": cfg.finetune.target_return,
                "frames_to_target": frames_to_reach(finetuned.get("curve", []), cfg.finetune.target_return,
                                                    start=result["zero_shot"]["return_mean"])}
-    def without_returns(entry: dict) -> dict:  # each episode's return stays in zero_shot.json
-        return {k: without_returns(v) if isinstance(v, dict) else v for k, v in entry.items() if k != "returns"}
+    def without_returns(entry: dict) -> dict:  # each episode's return, length and end stay in zero_shot.json
+        return {k: without_returns(v) if isinstance(v, dict) else v for k, v in entry.items()
+                if k not in ("returns", "lengths", "terminated")}
 
     for key in ("zero_shot", "source_zero_shot"):
         if key in summary:

@@ -187,7 +187,9 @@ def test_transfer_recipe_zero_shot_then_finetune_then_resume(sources, tmp_path):
     assert saved["zero_shot"]["episodes"] == 3 and saved["source_zero_shot"]["episodes"] == 3
     assert saved["source_robot"] == "Centipede-4" and saved["robot"] == "Centipede-6"
     assert summary["frames"] == 256 and saved["frames_to_target"] == 0  # the zero-shot return already reached it
-    assert len(json.loads((run_dir / "zero_shot.json").read_text())["zero_shot"]["returns"]) == 3
+    episodes = json.loads((run_dir / "zero_shot.json").read_text())["zero_shot"]
+    assert len(episodes["returns"]) == len(episodes["terminated"]) == 3 and 1 <= min(episodes["lengths"]) <= 20
+    assert episodes["terminated_episodes"] == sum(episodes["terminated"]) and "lengths" not in saved["zero_shot"]
     finetuned = load_run(run_dir / "finetune")
     assert finetuned.env.graph.num_actions == 16 and finetuned.frames == 256
     recipe = import_recipe(ROOT / "recipes" / "transfer_centipede.py")

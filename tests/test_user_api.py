@@ -6,14 +6,16 @@ import gymnasium as gym
 import mujoco
 import pytest
 import torch
-from torchrl.envs import ExplorationType, set_exploration_type
+from tensordict import TensorDict
+from torchrl.data import Composite, Unbounded
+from torchrl.envs import EnvBase, ExplorationType, RewardSum, TransformedEnv, set_exploration_type
 from torchrl.envs.utils import RandomPolicy
 
 import gnnpolicy
 from gnnpolicy.envs import CentipedeEnv, centipede_xml
 from gnnpolicy.graph import ObservationMap, RobotGraph
 from gnnpolicy.modules import make_actor_critic, make_ggnn_actor, make_mlp_actor
-from gnnpolicy.utils import evaluate, load_checkpoint, save_checkpoint
+from gnnpolicy.utils import evaluate, evaluate_episodes, load_checkpoint, save_checkpoint
 
 
 def centipede(n=6, num_envs=2, **kwargs):
@@ -231,6 +233,41 @@ def test_evaluate_arguments_and_a_policy_without_parameters():
     with pytest.raises(ValueError, match="max_steps must be a positive int, got 0"):
         evaluate(env, RandomPolicy(env.action_spec), max_steps=0)
     assert evaluate(env, RandomPolicy(env.action_spec), max_steps=3, device="cpu").shape == (2,)
+
+
+class _Countdown(EnvBase):
+    """Three envs: reward 1 per step; env 0 terminates at its 3rd step, env 1 is truncated at its 5th
+    (a time limit), env 2 runs on."""
+
+    def __init__(self):
+        super().__init__(batch_size=[3])
+        self.observation_spec = Composite(t=Unbounded((3, 1)), shape=(3,))
+        self.action_spec = Unbounded((3, 1))
+        self.reward_spec = Unbounded((3, 1))
+
+    def _reset(self, td):
+        reset = td.get("_reset") if td is not None and "_reset" in td.keys() else torch.ones(3, 1, dtype=torch.bool)
+        self.t = torch.where(reset, 0.0, getattr(self, "t", torch.zeros(3, 1)))
+        return TensorDict({"t": self.t.clone()}, batch_size=[3])
+
+    def _step(self, td):
+        self.t += 1
+        terminated = torch.tensor([[self.t[0, 0] >= 3], [False], [False]])
+        truncated = torch.tensor([[False], [self.t[1, 0] >= 5], [False]])
+        return TensorDict({"t": self.t.clone(), "reward": torch.ones(3, 1), "terminated": terminated,
+                           "truncated": truncated, "done": terminated | truncated}, batch_size=[3])
+
+    def _set_seed(self, seed):
+        return seed
+
+
+def test_evaluate_episodes_counts_each_first_episode_and_how_it_ended():
+    env = TransformedEnv(_Countdown(), RewardSum())
+    episodes = evaluate_episodes(env, RandomPolicy(env.action_spec), max_steps=8)
+    assert episodes["lengths"].tolist() == [3, 5, 8]
+    assert episodes["terminated"].tolist() == [True, False, False]  # a time limit or max_steps is no fall
+    assert episodes["returns"].tolist() == [3.0, 5.0, 8.0]
+    assert torch.equal(evaluate(env, RandomPolicy(env.action_spec), max_steps=8), episodes["returns"])
 
 
 # ---------------------------------------------------------------------------- checkpoints

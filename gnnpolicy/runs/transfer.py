@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from gnnpolicy.runs.agent import Run, build_env, transfer_policy
-from gnnpolicy.utils.evaluation import evaluate
+from gnnpolicy.utils.evaluation import evaluate_episodes
 
 __all__ = ["robot_spec", "zero_shot", "frames_to_reach"]
 
@@ -22,7 +22,9 @@ def zero_shot(run: Run, spec: dict, *, episodes: int = 100, max_steps: int = 100
     """``run``'s policy, moved as it is to the robot of ``spec`` (:func:`robot_spec`;
     :func:`~gnnpolicy.transfer_policy`, an MLP by MLPAA when ``mlpaa``, the normaliser's
     statistics carried over and frozen), on ``episodes`` deterministic episodes (one per env,
-    seeded ``seed``): ``{"return_mean", "return_std", "episodes", "returns"}``.
+    seeded ``seed``): ``{"return_mean", "return_std", "episodes", "terminated_episodes",
+    "length_mean", "returns", "lengths", "terminated"}``; ``terminated_episodes`` counts the
+    episodes that ended by termination (a Centipede's fall) before the time limit.
 
     Example:
         >>> run = gnnpolicy.load_run("runs/ppo_centipede/ggnn-mlp-critic-Centipede-6-s0")  # doctest: +SKIP
@@ -34,11 +36,14 @@ def zero_shot(run: Run, spec: dict, *, episodes: int = 100, max_steps: int = 100
     env = build_env(spec, num_envs=episodes, seed=seed)
     try:
         actor = transfer_policy(run.actor, env, normalizer=run.normalizer, mlpaa=mlpaa)
-        returns = evaluate(env, actor, max_steps)
+        out = evaluate_episodes(env, actor, max_steps)
     finally:
         env.close()
+    returns = out["returns"]
     return {"return_mean": returns.mean().item(), "return_std": returns.std().item() if episodes > 1 else 0.0,
-            "episodes": episodes, "returns": returns.tolist()}
+            "episodes": episodes, "terminated_episodes": int(out["terminated"].sum()),
+            "length_mean": out["lengths"].float().mean().item(), "returns": returns.tolist(),
+            "lengths": out["lengths"].tolist(), "terminated": out["terminated"].tolist()}
 
 
 def frames_to_reach(curve: Sequence[Sequence[float]], target: float, start: float | None = None) -> int | None:

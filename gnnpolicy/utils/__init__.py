@@ -2,7 +2,7 @@
 
 from gnnpolicy.utils.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from gnnpolicy.utils.config import config_help, field_docs, flat_keys, parse_overrides
-from gnnpolicy.utils.evaluation import evaluate
+from gnnpolicy.utils.evaluation import evaluate, evaluate_episodes
 from gnnpolicy.utils.logs import drop_scalars_after
 from gnnpolicy.utils.plotting import plot_reward_curves
 from gnnpolicy.utils.update import GradientStep
@@ -27,6 +27,7 @@ __all__ = [
     "drop_scalars_after",
     "field_docs",
     "evaluate",
+    "evaluate_episodes",
     "flat_keys",
     "load_checkpoint",
     "parse_overrides",
