@@ -6,7 +6,8 @@ normalisation (element, node_type, none) and each seed, it trains the source wit
 the source with `recipes/transfer_centipede.py` (zero-shot, then PPO fine-tuning). Then one
 figure per experiment (as the report's Figures 3-5: fine-tuned against from scratch, per
 normalisation, the zero-shot return at frame 0) and a table (study.md, study.json): zero-shot
-return and the frames to `target_return`, fine-tuned and from scratch.
+return (and the source's own, the same episodes on its own robot) and the frames to
+`target_return`, fine-tuned and from scratch.
 
     python recipes/transfer_study.py                                       # everything (many hours on 2 cores)
     python recipes/transfer_study.py experiments=[6to8] normalize=[element,none] seeds=[0,1]
@@ -119,8 +120,8 @@ def main(argv=None) -> dict:
                                    ppo_args(cfg, legs, disabled, normalize, seed, cfg.finetune_frames))
                 moved = [f"checkpoint={source_dir}", f"env.legs={legs}", f"env.disabled={disabled}", f"seed={seed}",
                          f"finetune.frames={cfg.finetune_frames}", f"finetune.target_return={cfg.target_return}",
-                         f"zero_shot.episodes={cfg.zero_shot_episodes}", f"eval.interval={cfg.eval_interval}",
-                         *transfer_extra(cfg)]
+                         f"zero_shot.episodes={cfg.zero_shot_episodes}", "zero_shot.source=true",
+                         f"eval.interval={cfg.eval_interval}", *transfer_extra(cfg)]
                 transferred = run(cfg, transfer.main, root / "transfer" / f"{cfg.model}-{name}-{normalize}-s{seed}", moved)
                 if from_scratch is None or transferred is None:  # train=false, not finished
                     continue
@@ -136,6 +137,7 @@ def main(argv=None) -> dict:
             curves[f"from scratch, {normalize}"] = mean_curve([s["curve"] for s in scratch])
             rows.append({
                 "experiment": name, "normalize": normalize, "seeds": seeds, "zero_shot": zero,
+                "source_own": [s.get("source_zero_shot", {}).get("return_mean") for s in finetuned],
                 # both from the curves, so that a table of finished runs can be made for any target_return
                 "frames_to_target_finetuned": [frames_to_reach(s.get("curve", []), cfg.target_return,
                                                                start=s["zero_shot"]["return_mean"]) for s in finetuned],
@@ -159,10 +161,10 @@ def table(rows: list[dict], target: float) -> str:
     def cell(values):
         return ", ".join("-" if v is None else f"{v:.0f}" for v in values)
 
-    lines = [f"| experiment | normalisation | seeds | zero-shot return | frames to {target:.0f}, fine-tuned | "
+    lines = [f"| experiment | normalisation | seeds | zero-shot return | the source on its own robot | frames to {target:.0f}, fine-tuned | "
              f"frames to {target:.0f}, from scratch | final, fine-tuned | final, from scratch |",
-             "|---|---|---|---|---|---|---|---|"]
-    lines += [f"| {r['experiment']} | {r['normalize']} | {', '.join(map(str, r['seeds']))} | {cell(r['zero_shot'])} | {cell(r['frames_to_target_finetuned'])} | "
+             "|---|---|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['experiment']} | {r['normalize']} | {', '.join(map(str, r['seeds']))} | {cell(r['zero_shot'])} | {cell(r['source_own'])} | {cell(r['frames_to_target_finetuned'])} | "
               f"{cell(r['frames_to_target_scratch'])} | {cell(r['final_finetuned'])} | {cell(r['final_scratch'])} |"
               for r in rows]
     return "\n".join(lines) + "\n"

@@ -254,6 +254,7 @@ def test_the_transfer_study_runs_end_to_end_and_continues(tmp_path):
     out = study.main(args)
     assert [(r["experiment"], r["normalize"]) for r in out["rows"]] == [("6toCp8", "element"), ("6toCp8", "none")]
     assert all(r["frames_to_target_finetuned"] == [0] and r["frames_to_target_scratch"] == [128] for r in out["rows"])
+    assert all(isinstance(r["source_own"][0], float) for r in out["rows"])  # the source on its own robot
     assert (tmp_path / "6toCp8.png").stat().st_size > 0 and "| 6toCp8 | none |" in (tmp_path / "study.md").read_text()
     assert json.loads((tmp_path / "transfer" / "ggnn-6toCp8-none-s0" / "summary.json").read_text())["robot"] == "CpCentipede-8"
     mtime = (tmp_path / "sources" / "ggnn-Centipede-6-element-s0" / "summary.json").stat().st_mtime
