@@ -129,6 +129,7 @@ def ppo_minibatch(device: torch.device, compile: bool, minibatch_size: int = 64)
     with torch.no_grad():
         run.advantage(data)
     batch = data.reshape(-1)[: cfg.optim.minibatch_size].clone()
+    assert batch.shape[0] == cfg.optim.minibatch_size, (batch.shape, cfg.optim.minibatch_size)
 
     def flops():
         out = run.loss_module(batch)
@@ -224,6 +225,11 @@ def main() -> None:
                         help="PPO minibatch sizes for (b) (the recipe's default: 64; at most collector.frames_per_batch)")
     parser.add_argument("--no-td3", action="store_true", help="leave out (c)")
     args = parser.parse_args()
+    frames_per_batch = load_recipe().Config().collector.frames_per_batch
+    wrong = [m for m in args.minibatch if not 1 <= m <= frames_per_batch]
+    if wrong:
+        parser.error(f"--minibatch {wrong}: each size must be between 1 and the recipe's collector.frames_per_batch "
+                     f"({frames_per_batch})")
     device = torch.device(args.device)
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else cpu_model()
     print(f"# {name}, {os.cpu_count()} cores, torch {torch.__version__}, {torch.get_num_threads()} threads, "
@@ -245,7 +251,8 @@ def main() -> None:
             step, flop_fn, size = ppo_minibatch(device, compile, minibatch_size)
             flops = counted_flops(flop_fn)
             seconds = timed(step, device=device)
-            rows.append((f"(b) PPO minibatch of {size}, recipe defaults, {mode} (ms per minibatch; "
+            rows.append((f"(b) PPO minibatch of {size} (`optim.minibatch_size={size}`, the recipe's other defaults), "
+                         f"{mode} (ms per minibatch; "
                          f"{seconds / size * 1e6:.0f} us per sample)", flops, flops / seconds, seconds * 1e3))
         if args.no_td3:
             continue

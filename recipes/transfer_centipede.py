@@ -20,9 +20,10 @@ losses unless given now; an MLP critic moved by MLPAA or started fresh: `finetun
 `eval.interval` frames. From scratch on the target is the PPO recipe itself (`env.legs=8`).
 
 Writes into the run folder (logger.dir; default runs/transfer_centipede/<model>-<source>-to-<target>-s<seed>):
-zero_shot.json, the fine-tuning run in finetune/ (as the PPO recipe writes it: logs, checkpoints,
-best.pt, its summary.json and reward curve), and summary.json: the zero-shot return (mean, std,
-episodes), the fine-tuned policy's final evaluation and curve, and `frames_to_target`, the
+zero_shot.json (each episode's return, length and whether it ended by termination, a fall), the
+fine-tuning run in finetune/ (as the PPO recipe writes it: logs, checkpoints, best.pt, its
+summary.json and reward curve), and summary.json: the zero-shot return (mean, std, episodes, the
+falls as `terminated_episodes`, `length_mean`), the fine-tuned policy's final evaluation and curve, and `frames_to_target`, the
 fine-tuning frames until an evaluation first reached `finetune.target_return` (0 when the
 zero-shot return did; null when none did). Resuming (resume=RUN) continues the fine-tuning from
 its checkpoint (the PPO recipe's exact resume); the zero-shot result is kept.

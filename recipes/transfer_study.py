@@ -132,12 +132,13 @@ def main(argv=None) -> dict:
                 print(f"{name} {normalize}: no seed with finished runs, left out", flush=True)
                 continue
             zero = [s["zero_shot"]["return_mean"] for s in finetuned]
+            finetuned_curves = [s.get("curve", []) for s in finetuned]  # none in a copied-in zero-shot-only run
             curves[f"fine-tuned, {normalize}"] = [(0, float(np.mean(zero)), float(np.std(zero)))] + (
-                mean_curve([s["curve"] for s in finetuned]) if cfg.finetune_frames else [])
+                mean_curve(finetuned_curves) if all(finetuned_curves) else [])
             curves[f"from scratch, {normalize}"] = mean_curve([s["curve"] for s in scratch])
             rows.append({
                 "experiment": name, "normalize": normalize, "seeds": seeds, "zero_shot": zero,
-                "source_own": [s.get("source_zero_shot", {}).get("return_mean") for s in finetuned],
+                "source_own": [source_own(s) for s in finetuned],
                 # both from the curves, so that a table of finished runs can be made for any target_return
                 "frames_to_target_finetuned": [frames_to_reach(s.get("curve", []), cfg.target_return,
                                                                start=s["zero_shot"]["return_mean"]) for s in finetuned],
@@ -151,10 +152,22 @@ def main(argv=None) -> dict:
         plot_reward_curves(curves, figure, title=f"{cfg.model} {name}: fine-tuned vs from scratch on {target}",
                            xlabel="environment frames on the target")
         figures.append(str(figure))
+    if not rows and not cfg.train:  # nothing finished: keep any table already there
+        raise ValueError(f"train=false: no finished runs under {root} for experiments={list(cfg.experiments)}, "
+                         f"normalize={list(cfg.normalize)}, seeds={list(cfg.seeds)}")
     (root / "study.json").write_text(json.dumps({"target_return": cfg.target_return, "rows": rows}, indent=2))
     (root / "study.md").write_text(table(rows, cfg.target_return))
     print(table(rows, cfg.target_return), flush=True)
     return {"rows": rows, "figures": figures}
+
+
+def source_own(summary: dict) -> float | None:
+    """The source's return on its own robot, from a transfer run's summary (None when not evaluated:
+    a run made without ``zero_shot.source=true``); of a source of several robots, the first robot's."""
+    own = summary.get("source_zero_shot")
+    if own is None:
+        return None
+    return own["return_mean"] if "return_mean" in own else next(iter(own.values()))["return_mean"]
 
 
 def table(rows: list[dict], target: float) -> str:

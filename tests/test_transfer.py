@@ -188,8 +188,11 @@ def test_transfer_recipe_zero_shot_then_finetune_then_resume(sources, tmp_path):
     assert saved["source_robot"] == "Centipede-4" and saved["robot"] == "Centipede-6"
     assert summary["frames"] == 256 and saved["frames_to_target"] == 0  # the zero-shot return already reached it
     episodes = json.loads((run_dir / "zero_shot.json").read_text())["zero_shot"]
-    assert len(episodes["returns"]) == len(episodes["terminated"]) == 3 and 1 <= min(episodes["lengths"]) <= 20
-    assert episodes["terminated_episodes"] == sum(episodes["terminated"]) and "lengths" not in saved["zero_shot"]
+    assert len(episodes["returns"]) == len(episodes["terminated"]) == 3 and "lengths" not in saved["zero_shot"]
+    # zero_shot.max_steps=20: an episode that did not end by termination ran all 20 steps
+    assert all(length == 20 if not fell else 1 <= length <= 20
+               for length, fell in zip(episodes["lengths"], episodes["terminated"]))
+    assert saved["zero_shot"]["terminated_episodes"] == sum(episodes["terminated"])
     finetuned = load_run(run_dir / "finetune")
     assert finetuned.env.graph.num_actions == 16 and finetuned.frames == 256
     recipe = import_recipe(ROOT / "recipes" / "transfer_centipede.py")
@@ -266,6 +269,9 @@ def test_the_transfer_study_runs_end_to_end_and_continues(tmp_path):
     # train=false: only the seeds whose runs all finished (seed 1 never ran), and nothing trains
     rows = study.main([*args, "seeds=[0,1]", "train=false"])["rows"]
     assert [r["seeds"] for r in rows] == [[0], [0]] and not (tmp_path / "sources" / "ggnn-Centipede-6-element-s1").exists()
-    assert study.main([*args, "seeds=[1]", "train=false"])["rows"] == []
+    table = (tmp_path / "study.md").read_text()
+    with pytest.raises(ValueError, match="train=false: no finished runs under"):
+        study.main([*args, "seeds=[1]", "train=false"])
+    assert (tmp_path / "study.md").read_text() == table  # the table of finished runs is kept
     with pytest.raises(ValueError, match="experiments=\\['6to10'\\]: allowed values are 6to8, 8to6, 6toCp8"):
         study.main(["experiments=[6to10]"])

@@ -236,8 +236,9 @@ def test_evaluate_arguments_and_a_policy_without_parameters():
 
 
 class _Countdown(EnvBase):
-    """Three envs: reward 1 per step; env 0 terminates at its 3rd step, env 1 is truncated at its 5th
-    (a time limit), env 2 runs on."""
+    """Three envs whose reward is the episode's number (1, 2, ...) per step: env 0 terminates at
+    each episode's 3rd step; env 1 is truncated at its first episode's 5th step (a time limit) and
+    terminates at its second's 2nd; env 2 runs on."""
 
     def __init__(self):
         super().__init__(batch_size=[3])
@@ -246,15 +247,18 @@ class _Countdown(EnvBase):
         self.reward_spec = Unbounded((3, 1))
 
     def _reset(self, td):
-        reset = td.get("_reset") if td is not None and "_reset" in td.keys() else torch.ones(3, 1, dtype=torch.bool)
-        self.t = torch.where(reset, 0.0, getattr(self, "t", torch.zeros(3, 1)))
+        first = td is None or "_reset" not in td.keys()
+        reset = torch.ones(3, 1, dtype=torch.bool) if first else td.get("_reset")
+        self.t = torch.where(reset, 0.0, self.t) if not first else torch.zeros(3, 1)
+        self.episode = torch.where(reset, self.episode + 1, self.episode) if not first else torch.zeros(3, 1)
         return TensorDict({"t": self.t.clone()}, batch_size=[3])
 
     def _step(self, td):
         self.t += 1
-        terminated = torch.tensor([[self.t[0, 0] >= 3], [False], [False]])
-        truncated = torch.tensor([[False], [self.t[1, 0] >= 5], [False]])
-        return TensorDict({"t": self.t.clone(), "reward": torch.ones(3, 1), "terminated": terminated,
+        t, episode = self.t[:, 0], self.episode[:, 0]
+        terminated = torch.stack([t[0] >= 3, (episode[1] >= 1) & (t[1] >= 2), torch.tensor(False)]).unsqueeze(-1)
+        truncated = torch.stack([torch.tensor(False), (episode[1] == 0) & (t[1] >= 5), torch.tensor(False)]).unsqueeze(-1)
+        return TensorDict({"t": self.t.clone(), "reward": self.episode + 1, "terminated": terminated,
                            "truncated": truncated, "done": terminated | truncated}, batch_size=[3])
 
     def _set_seed(self, seed):
@@ -263,6 +267,7 @@ class _Countdown(EnvBase):
 
 def test_evaluate_episodes_counts_each_first_episode_and_how_it_ended():
     env = TransformedEnv(_Countdown(), RewardSum())
+    # env 0's second episode ends at step 6 and env 1's (a termination) at step 7: neither counts
     episodes = evaluate_episodes(env, RandomPolicy(env.action_spec), max_steps=8)
     assert episodes["lengths"].tolist() == [3, 5, 8]
     assert episodes["terminated"].tolist() == [True, False, False]  # a time limit or max_steps is no fall
