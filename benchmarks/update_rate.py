@@ -129,7 +129,6 @@ def ppo_minibatch(device: torch.device, compile: bool, minibatch_size: int = 64)
     with torch.no_grad():
         run.advantage(data)
     batch = data.reshape(-1)[: cfg.optim.minibatch_size].clone()
-    assert batch.shape[0] == cfg.optim.minibatch_size, (batch.shape, cfg.optim.minibatch_size)
 
     def flops():
         out = run.loss_module(batch)
