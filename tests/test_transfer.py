@@ -213,6 +213,26 @@ def test_finetuning_starts_from_the_transferred_weights(sources, tmp_path):
             assert torch.equal(run.actor.state_dict()[key], value)
 
 
+def test_a_critic_warm_up_holds_the_actor_and_trains_the_critic(sources, tmp_path):
+    ppo = import_recipe(ROOT / "recipes" / "ppo_centipede.py")
+    args = ["env.legs=6", f"init={sources / 'none'}", "optim.critic_warmup_frames=128"]
+    cfg, _, _, _ = ppo.load_config(_ppo_tiny(tmp_path / "start", *args))
+    torch.manual_seed(cfg.seed)  # as main seeds before it builds: the run's first weights
+    start = ppo.build(cfg, torch.device("cpu"))
+
+    def changed(module, run):
+        return [k for k, v in module.state_dict().items()
+                if isinstance(v, torch.Tensor) and not torch.equal(v, run.state_dict()[k])]
+
+    ppo.main(_ppo_tiny(tmp_path / "warm", *args, "collector.total_frames=128"))  # one batch: all of it warm-up
+    warm = load_run(tmp_path / "warm")
+    assert not changed(start.actor, warm.actor) and changed(start.critic, warm.critic)
+    ppo.main(_ppo_tiny(tmp_path / "after", *args))  # a second batch, after the warm-up: the actor learns
+    assert changed(start.actor, load_run(tmp_path / "after").actor)
+    with pytest.raises(ValueError, match=r"optim.critic_warmup_frames=-1: 0 \(no warm-up\) or more"):
+        ppo.load_config(_ppo_tiny(tmp_path / "bad", "optim.critic_warmup_frames=-1"))
+
+
 def test_zero_shot_only_and_no_normalisation(sources, tmp_path):
     summary = transfer(sources / "none", tmp_path / "z", "finetune.frames=0", "env.disabled=true")
     assert summary["normalize"] == "none" and summary["robot"] == "CpCentipede-6" and "curve" not in summary

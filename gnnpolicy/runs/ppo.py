@@ -5,7 +5,8 @@ A PPO iteration on the Trainer: ``batch_process`` (:class:`LinearDecay`, then
 :class:`PPOBatch`: rewards scaled, GAE once per batch, diagnostics, the batch into the
 minibatch buffer), then ``num_epochs`` epochs of ``optim_steps_per_batch`` minibatches through
 :class:`PPOStepper`, which ends the iteration's epochs once an epoch's mean approximate KL
-passed ``target_kl``, and logs the iteration's means.
+passed ``target_kl`` (and, during a critic warm-up, steps the critic alone), and logs the
+iteration's means.
 """
 
 from __future__ import annotations
@@ -74,22 +75,37 @@ class PPOStepper(OptimizationStepper):
     ``report`` over the iteration's steps as ``train/<key>``, with ``train/epochs``,
     ``train/kl_approx`` (the last epoch's mean), ``train/lr`` and ``extra()``'s values.
 
+    Critic warm-up: the batches up to ``critic_warmup_frames`` collected frames go through
+    ``critic_update`` instead (a step of the critic's loss alone; the actor's loss is reported,
+    not followed), so that a fresh critic first fits the returns of a transferred policy before
+    its advantages move that policy.
+
     ``register(trainer)`` puts its gate first among the ``process_optim_batch`` hooks: register
     it before the minibatch sampler.
     """
 
     def __init__(self, update: GradientStep, *, target_kl: float = 0.0,
                  report: Sequence[str] = ("loss_objective", "loss_critic", "clip_fraction", "grad_norm"),
-                 extra=None) -> None:
+                 extra=None, critic_update: GradientStep | None = None, critic_warmup_frames: int = 0) -> None:
+        if critic_warmup_frames < 0:
+            raise ValueError(f"critic_warmup_frames={critic_warmup_frames}: 0 (no warm-up) or more")
+        if critic_warmup_frames and critic_update is None:
+            raise ValueError(f"critic_warmup_frames={critic_warmup_frames} needs a critic_update (a GradientStep "
+                             "of the critic's loss alone)")
         self.update, self.target_kl, self.report, self.extra = update, target_kl, tuple(report), extra
+        self.critic_update, self.critic_warmup_frames = critic_update, critic_warmup_frames
         self.first_losses: list[float] | None = None
         self._reset()
+
+    def warming_up(self, trainer) -> bool:
+        """Whether the batch being optimised is one of the warm-up's (the Trainer has counted it)."""
+        return trainer.collected_frames <= self.critic_warmup_frames
 
     def _reset(self) -> None:
         self.epochs_run, self.stopped, self._epoch_kl, self._stats = 0, False, [], []
 
     def step(self, trainer, sub_batch: TensorDictBase) -> TensorDictBase:
-        out = self.update(sub_batch)
+        out = (self.critic_update if self.critic_warmup_frames and self.warming_up(trainer) else self.update)(sub_batch)
         self._epoch_kl.append(out["kl_approx"])
         self._stats.append(torch.stack([out[key] for key in self.report]))
         return TensorDict({key: out[key] for key in self.report}, batch_size=[])
@@ -135,21 +151,24 @@ class PPOStepper(OptimizationStepper):
 def ppo_trainer(collector, loss_module, update: GradientStep, advantage, buffer, *, total_frames: int,
                 frames_per_batch: int, minibatch_size: int, epochs: int, target_kl: float, reward_scale: float, logger,
                 lr_schedule: Callable[[Trainer], object] | None = None,
-                episodes: EpisodeLog | None = None, buffer_exclude=()) -> SimpleNamespace:
+                episodes: EpisodeLog | None = None, buffer_exclude=(), critic_update: GradientStep | None = None,
+                critic_warmup_frames: int = 0) -> SimpleNamespace:
     """A PPO ``Trainer`` with the hooks every PPO recipe registers, in this order: the learning
     rate (``lr_schedule(trainer)``, a hook with ``register``, or none), :class:`PPOBatch` (GAE
     once per batch into ``buffer``, without the keys ``buffer_exclude``), the minibatch sampler behind :class:`PPOStepper`'s KL gate,
     :class:`~gnnpolicy.runs.hooks.FrameRate`, TorchRL's ``UpdateWeights`` for the collector and
-    ``episodes`` (an :class:`~gnnpolicy.runs.hooks.EpisodeLog`). Register the recipe's own
+    ``episodes`` (an :class:`~gnnpolicy.runs.hooks.EpisodeLog`); ``critic_update`` and
+    ``critic_warmup_frames``: the stepper's critic warm-up. Register the recipe's own
     hooks (evaluation, checkpoints, ...) on ``out.trainer`` after it.
 
     Returns ``trainer``, ``prep`` (the :class:`PPOBatch`), ``stepper``, ``rate`` and ``episodes``.
     """
     prep = PPOBatch(advantage, buffer, reward_scale=reward_scale, exclude=buffer_exclude)
     rate = FrameRate()
-    stepper = PPOStepper(update, target_kl=target_kl, extra=lambda: {
-        "train/explained_variance": prep.explained_variance, "train/action_scale": prep.action_scale,
-        "train/fps": rate.rate()})
+    stepper = PPOStepper(update, target_kl=target_kl, critic_update=critic_update,
+                         critic_warmup_frames=critic_warmup_frames, extra=lambda: {
+                             "train/explained_variance": prep.explained_variance,
+                             "train/action_scale": prep.action_scale, "train/fps": rate.rate()})
     trainer = Trainer(
         collector=collector, total_frames=total_frames, frame_skip=1, loss_module=loss_module,
         optim_steps_per_batch=frames_per_batch // minibatch_size, num_epochs=epochs, optimization_stepper=stepper,
