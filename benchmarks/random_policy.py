@@ -1,6 +1,7 @@
 """Return of the uniform random policy, with the recipe's evaluation code (one episode per env).
 
     python benchmarks/random_policy.py --legs 6 --episodes 50
+    python benchmarks/random_policy.py --legs 8 --disabled --episodes 100   # CpCentipede-8
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import torch
 from torchrl.envs.utils import RandomPolicy
 
 import gnnpolicy
+from gnnpolicy.runs import centipede
 from gnnpolicy.utils import evaluate
 
 
@@ -18,13 +20,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--legs", type=int, default=6)
     parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--disabled", action="store_true", help="the CpCentipede: its two back legs' motors removed")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    env = gnnpolicy.make_env(f"gnnpolicy/Centipede-{args.legs}-v0", args.episodes, normalize=None, seed=args.seed)
+    env_id, kwargs, name = centipede(args.legs, args.disabled)
+    env = gnnpolicy.make_env(env_id, args.episodes, normalize=None, seed=args.seed, **kwargs)
     torch.manual_seed(args.seed)
     returns = evaluate(env, RandomPolicy(env.action_spec))
-    print(f"Centipede-{args.legs}, random policy, {args.episodes} episodes: "
-          f"{returns.mean():.1f} +- {returns.std():.1f}")
+    print(f"{name}, random policy, {args.episodes} episodes: {returns.mean():.1f} +- {returns.std():.1f}")
 
 
 if __name__ == "__main__":

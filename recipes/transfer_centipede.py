@@ -20,12 +20,15 @@ losses unless given now; an MLP critic moved by MLPAA or started fresh: `finetun
 `eval.interval` frames. From scratch on the target is the PPO recipe itself (`env.legs=8`).
 
 Writes into the run folder (logger.dir; default runs/transfer_centipede/<model>-<source>-to-<target>-s<seed>):
-zero_shot.json (each episode's return, length and whether it ended by termination, a fall), the
-fine-tuning run in finetune/ (as the PPO recipe writes it: logs, checkpoints, best.pt, its
-summary.json and reward curve), and summary.json: the zero-shot return (mean, std, episodes, the
+zero_shot.json (each episode's return, length and whether it ended by termination, a fall), logs/
+(the zero-shot scalars `zero_shot/*` and `zero_shot_source/*` through the logger, and with
+`eval.video=true` an MP4 of one zero-shot episode on the target), the fine-tuning run in finetune/
+(as the PPO recipe writes it: logs, checkpoints, best.pt, its summary.json and reward curve, its
+video of the fine-tuned policy), summary.json: the zero-shot return (mean, std, episodes, the
 falls as `terminated_episodes`, `length_mean`), the fine-tuned policy's final evaluation and curve, and `frames_to_target`, the
 fine-tuning frames until an evaluation first reached `finetune.target_return` (0 when the
-zero-shot return did; null when none did). Resuming (resume=RUN) continues the fine-tuning from
+zero-shot return did; null when none did), and reward_curve.png (the zero-shot return at frame 0,
+then the fine-tuning's evaluations). Resuming (resume=RUN) continues the fine-tuning from
 its checkpoint (the PPO recipe's exact resume); the zero-shot result is kept.
 """
 
@@ -45,8 +48,10 @@ from pathlib import Path  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
 from gnnpolicy.runs import CRITIC_RULES, centipede, load_run  # noqa: E402
-from gnnpolicy.runs.transfer import frames_to_reach, robot_spec, zero_shot  # noqa: E402
-from gnnpolicy.utils import import_recipe, new_run_dir, parse_overrides, resumed_run_dir  # noqa: E402
+from gnnpolicy.runs.logger import check_video, make_logger  # noqa: E402
+from gnnpolicy.runs.transfer import frames_to_reach, robot_spec, zero_shot, zero_shot_video  # noqa: E402
+from gnnpolicy.utils import (check_logger, import_recipe, new_run_dir, parse_overrides, plot_reward_curves,  # noqa: E402
+                             resumed_run_dir)
 
 ppo = import_recipe(Path(__file__).with_name("ppo_centipede.py"))
 
@@ -86,7 +91,7 @@ class EvalConfig:
     interval: int = 20_000  # frames between deterministic evaluations while fine-tuning (frames_to_target's resolution)
     max_steps: int = 1000  # steps per evaluation episode
     final_episodes: int = 20  # episodes of the evaluation at the end of the fine-tuning
-    video: bool = False  # an MP4 of one deterministic episode of the fine-tuned policy (needs the video extra)
+    video: bool = False  # MP4s of one deterministic episode, zero-shot (logs/videos) and fine-tuned (finetune/logs/videos); needs the video extra
 
 
 @dataclass
@@ -134,7 +139,25 @@ def load_config(argv):
     for ok, message in checks:
         if not ok:
             raise ValueError(message)
+    check_logger(cfg.logger.backend)
+    if cfg.eval.video:
+        check_video(cfg.logger.backend)
     return cfg, run_dir
+
+
+def log_zero_shot(logger, result: dict) -> None:
+    """The zero-shot returns, falls and mean lengths as scalars at step 0: ``zero_shot/*`` on the
+    target, ``zero_shot_source/*`` on the source's robot (``*_<robot>`` for each of several)."""
+    own = result.get("source_zero_shot")
+    entries = [("zero_shot", "", result["zero_shot"])]
+    if own is not None:
+        several = "return_mean" not in own
+        entries += [("zero_shot_source", f"_{name}" if several else "", value)
+                    for name, value in (own.items() if several else [("", own)])]
+    for section, suffix, value in entries:
+        for key, name in (("return_mean", "return_mean"), ("return_std", "return_std"),
+                          ("terminated_episodes", "falls"), ("length_mean", "length_mean")):
+            logger.log_scalar(f"{section}/{name}{suffix}", float(value[key]), step=0)
 
 
 def finetune_overrides(cfg, run_dir: Path) -> list[str]:
@@ -179,15 +202,22 @@ def main(argv=None) -> dict:
         result = {"config": OmegaConf.to_container(cfg), "source": str(cfg.checkpoint), "source_robot": source_robot,
                   "robot": target, "model": spec["model"], "normalize": spec["normalize"] or "none",
                   "zero_shot": zero_shot(source, robot_spec(spec, env_id, env_kwargs), episodes=cfg.zero_shot.episodes,
-                                         max_steps=cfg.zero_shot.max_steps, seed=cfg.seed + 40_000)}
+                                         max_steps=cfg.zero_shot.max_steps, seed=cfg.seed + 40_000,
+                                         progress=f"zero-shot on {target}")}
         if cfg.zero_shot.source:  # a source of several robots: on each of them
             sources = {source_robot: spec} if not spec.get("bodies") else {
                 name: robot_spec(spec, spec["env_id"], body) for name, body in zip(source_robots, spec["bodies"])}
             evaluations = {name: zero_shot(source, own, episodes=cfg.zero_shot.episodes,
-                                           max_steps=cfg.zero_shot.max_steps, seed=cfg.seed + 40_000)
+                                           max_steps=cfg.zero_shot.max_steps, seed=cfg.seed + 40_000,
+                                           progress=f"zero-shot on {name}")
                            for name, own in sources.items()}
             result["source_zero_shot"] = evaluations[source_robot] if not spec.get("bodies") else evaluations
-        run_dir.mkdir(parents=True, exist_ok=True)
+        logger = make_logger(cfg.logger.backend, run_dir, video=cfg.eval.video)  # makes run_dir
+        log_zero_shot(logger, result)
+        if cfg.eval.video:  # the policy as it arrives on the target; the fine-tuned one's is finetune/'s
+            video = zero_shot_video(source, robot_spec(spec, env_id, env_kwargs), logger,
+                                    max_steps=cfg.zero_shot.max_steps, seed=cfg.seed + 40_000)
+            result["zero_shot_video"] = None if video is None else str(video)
         (run_dir / "zero_shot.json").write_text(json.dumps(result, indent=2))
         print(f"zero-shot on {target}: {result['zero_shot']['return_mean']:.1f} +- "
               f"{result['zero_shot']['return_std']:.1f} over {cfg.zero_shot.episodes} episodes", flush=True)
@@ -222,6 +252,11 @@ def main(argv=None) -> dict:
         if key in summary:
             summary[key] = without_returns(summary[key])
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    zero = summary["zero_shot"]
+    plot_reward_curves({"zero-shot (frame 0), then fine-tuned": [(0, zero["return_mean"], zero["return_std"])] +
+                        [tuple(p[:3]) for p in finetuned.get("curve", [])]}, run_dir / "reward_curve.png",
+                       title=f"{summary['model']} from {summary['source_robot']} on {summary['robot']}",
+                       xlabel="fine-tuning frames", ylabel="deterministic evaluation return")
     print(json.dumps({k: v for k, v in summary.items() if k not in ("curve", "train_curve")}), flush=True)
     return summary
 

@@ -137,10 +137,19 @@ def test_normaliser_transfer_to_a_larger_robot():
     moved = norm.transfer_to(g8)
     names6, names8 = env6.graph.node_names, g8.graph.node_names
     same = names8.index("ankle_3")
-    torch.testing.assert_close(moved.mean[same], norm.mean[names6.index("ankle_3")])
+    for stat in ("mean", "var", "count"):  # a node both robots have: its own statistics
+        torch.testing.assert_close(getattr(moved, stat)[same], getattr(norm, stat)[names6.index("ankle_3")])
     new = names8.index("lefthip_6")  # Centipede-6 has no leg 6: the lefthip average
     hips = [i for i, t in enumerate(env6.graph.node_type_names) if t == "lefthip"]
-    torch.testing.assert_close(moved.mean[new], norm.mean[hips].mean(0))
+    for stat in ("mean", "var", "count"):
+        torch.testing.assert_close(getattr(moved, stat)[new], getattr(norm, stat)[hips].mean(0))
+    assert not torch.equal(moved.mean[new], moved.mean[names8.index("lefthip_0")])  # the average, not a copy
+    # transfer_policy puts the same statistics into the target env's normaliser, frozen
+    env8 = gnnpolicy.make_env("gnnpolicy/Centipede-8-v0", num_envs=1, normalize="element")
+    gnnpolicy.transfer_policy(gnnpolicy.make_ggnn_actor(env6, num_steps=1), env8, normalizer=norm)
+    for stat in ("mean", "var", "count"):
+        torch.testing.assert_close(getattr(env8.normalizer, stat), getattr(moved, stat))
+    assert env8.normalizer.frozen
     by_type = GraphObservationNorm(env6.obs_map, "node_type")
     by_type.update(raw)
     torch.testing.assert_close(by_type.transfer_to(g8).mean, by_type.mean)

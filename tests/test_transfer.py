@@ -11,6 +11,7 @@ from gnnpolicy.modules.transfer import graph_net, load_transferred, mlpaa_transf
 from gnnpolicy.runs import centipede, load_run, transfer_critic, transfer_policy
 from gnnpolicy.runs.transfer import frames_to_reach
 from gnnpolicy.utils import import_recipe
+from test_td3_recipe import CANNOT_RECORD
 
 ROOT = Path(__file__).resolve().parents[1]
 TARGETS = [(4, False, 10), (8, False, 22), (10, False, 28), (8, True, 18)]
@@ -193,11 +194,42 @@ def test_transfer_recipe_zero_shot_then_finetune_then_resume(sources, tmp_path):
     assert all(length == 20 if not fell else 1 <= length <= 20
                for length, fell in zip(episodes["lengths"], episodes["terminated"]))
     assert saved["zero_shot"]["terminated_episodes"] == sum(episodes["terminated"])
+    for name, key in (("zero_shot", "zero_shot"), ("zero_shot_source", "source_zero_shot")):  # through the logger
+        logged = (run_dir / "logs" / "scalars" / name / "return_mean.csv").read_text().split(",")
+        assert int(logged[0]) == 0 and float(logged[1]) == pytest.approx(saved[key]["return_mean"])
+    assert (run_dir / "reward_curve.png").stat().st_size > 0
     finetuned = load_run(run_dir / "finetune")
     assert finetuned.env.graph.num_actions == 16 and finetuned.frames == 256
     recipe = import_recipe(ROOT / "recipes" / "transfer_centipede.py")
     resumed = recipe.main([f"resume={run_dir}", "finetune.frames=512"])
     assert resumed["frames"] == 512 and resumed["zero_shot"] == saved["zero_shot"]
+
+
+def test_a_transfer_run_killed_while_fine_tuning_resumes_as_if_never_stopped(sources, tmp_path, killed_after_checkpoint):
+    args = ("finetune.frames=384", "optim.anneal_lr=false")
+    transfer(sources / "ggnn", tmp_path / "whole", *args)
+    with killed_after_checkpoint(256):
+        transfer(sources / "ggnn", tmp_path / "killed", *args)
+    logs = lambda run, name: run / "finetune" / "logs" / "scalars" / "train" / f"{name}.csv"  # noqa: E731
+    logs(tmp_path / "killed", "loss_objective").write_text("")  # a restart from frame 0 would log 128 and 256 again
+    recipe = import_recipe(ROOT / "recipes" / "transfer_centipede.py")
+    resumed = recipe.main([f"resume={tmp_path / 'killed'}"])
+    whole = json.loads((tmp_path / "whole" / "summary.json").read_text())
+    assert resumed["frames"] == 384 and resumed["curve"] == whole["curve"]
+    assert logs(tmp_path / "killed", "loss_critic").read_text() == logs(tmp_path / "whole", "loss_critic").read_text()
+    rows = logs(tmp_path / "killed", "loss_objective").read_text().split()
+    assert rows == logs(tmp_path / "whole", "loss_objective").read_text().split()[-1:]  # only the batch after 256
+
+
+@pytest.mark.skipif(CANNOT_RECORD is not None, reason=str(CANNOT_RECORD))
+def test_eval_video_records_the_zero_shot_policy_on_the_target(sources, tmp_path):
+    from torchcodec.decoders import VideoDecoder
+
+    summary = transfer(sources / "ggnn", tmp_path / "v", "finetune.frames=0", "eval.video=true", "zero_shot.max_steps=12")
+    assert summary["zero_shot_video"] == str(tmp_path / "v" / "logs" / "videos" / "zero_shot_video_0.mp4")
+    decoder = VideoDecoder(summary["zero_shot_video"])
+    assert 2 <= decoder.metadata.num_frames <= 13  # the reset frame and one per step
+    assert decoder[0].shape == (3, 240, 320)
 
 
 def test_finetuning_starts_from_the_transferred_weights(sources, tmp_path):

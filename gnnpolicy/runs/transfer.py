@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from pathlib import Path
 
 from gnnpolicy.runs.agent import Run, build_env, transfer_policy
 from gnnpolicy.utils.evaluation import evaluate_episodes
 
-__all__ = ["robot_spec", "zero_shot", "frames_to_reach"]
+__all__ = ["robot_spec", "zero_shot", "zero_shot_video", "frames_to_reach"]
 
 
 def robot_spec(spec: dict, env_id: str, env_kwargs: dict) -> dict:
@@ -18,13 +19,14 @@ def robot_spec(spec: dict, env_id: str, env_kwargs: dict) -> dict:
 
 
 def zero_shot(run: Run, spec: dict, *, episodes: int = 100, max_steps: int = 1000, seed: int = 0,
-              mlpaa: bool = True) -> dict:
+              mlpaa: bool = True, progress: str | None = None) -> dict:
     """``run``'s policy, moved as it is to the robot of ``spec`` (:func:`robot_spec`;
     :func:`~gnnpolicy.transfer_policy`, an MLP by MLPAA when ``mlpaa``, the normaliser's
     statistics carried over and frozen), on ``episodes`` deterministic episodes (one per env,
     seeded ``seed``): ``{"return_mean", "return_std", "episodes", "terminated_episodes",
     "length_mean", "returns", "lengths", "terminated"}``; ``terminated_episodes`` counts the
     episodes that ended by termination (a Centipede's fall) before the time limit.
+    ``progress``: a progress bar of the finished episodes with this label.
 
     Example:
         >>> run = gnnpolicy.load_run("runs/ppo_centipede/ggnn-mlp-critic-Centipede-6-s0")  # doctest: +SKIP
@@ -36,7 +38,7 @@ def zero_shot(run: Run, spec: dict, *, episodes: int = 100, max_steps: int = 100
     env = build_env(spec, num_envs=episodes, seed=seed)
     try:
         actor = transfer_policy(run.actor, env, normalizer=run.normalizer, mlpaa=mlpaa)
-        out = evaluate_episodes(env, actor, max_steps)
+        out = evaluate_episodes(env, actor, max_steps, progress=progress)
     finally:
         env.close()
     returns = out["returns"]
@@ -44,6 +46,25 @@ def zero_shot(run: Run, spec: dict, *, episodes: int = 100, max_steps: int = 100
             "episodes": episodes, "terminated_episodes": int(out["terminated"].sum()),
             "length_mean": out["lengths"].float().mean().item(), "returns": returns.tolist(),
             "lengths": out["lengths"].tolist(), "terminated": out["terminated"].tolist()}
+
+
+def zero_shot_video(run: Run, spec: dict, logger, *, max_steps: int = 1000, seed: int = 0, mlpaa: bool = True,
+                    tag: str = "zero_shot_video", width: int = 320, height: int = 240) -> Path | None:
+    """One deterministic episode of ``run``'s policy moved to the robot of ``spec`` (as
+    :func:`zero_shot` moves it) as a video through ``logger`` (a TorchRL logger; MP4 with
+    ``make_logger(..., video=True)``), at step 0 (:func:`gnnpolicy.runs.video.record_episode`).
+    Returns the file a CSV logger wrote (``<run>/logs/videos/<tag>_0.mp4``), else None."""
+    from gnnpolicy.runs.video import record_episode
+
+    env = build_env(spec, num_envs=1, seed=seed)
+    try:
+        actor = transfer_policy(run.actor, env, normalizer=run.normalizer, mlpaa=mlpaa)
+        record_episode(env, actor, logger, tag=tag, step=0, max_steps=max_steps, width=width, height=height)
+    finally:
+        env.close()
+    videos = Path(getattr(getattr(logger, "experiment", None), "log_dir", "") or "") / "videos"
+    found = sorted(videos.glob(f"{tag}_0.*")) if videos.is_dir() else []
+    return found[0] if found else None
 
 
 def frames_to_reach(curve: Sequence[Sequence[float]], target: float, start: float | None = None) -> int | None:

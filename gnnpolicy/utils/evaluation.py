@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import torch
+from tqdm.auto import tqdm
 from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
 
 __all__ = ["evaluate", "evaluate_episodes"]
@@ -30,11 +31,12 @@ def evaluate(env: EnvBase, policy, max_steps: int = 1000, *, device: torch.devic
 
 @torch.no_grad()
 def evaluate_episodes(env: EnvBase, policy, max_steps: int = 1000, *,
-                      device: torch.device | str | None = None) -> dict[str, torch.Tensor]:
+                      device: torch.device | str | None = None, progress: str | None = None) -> dict[str, torch.Tensor]:
     """:func:`evaluate`'s episodes in full: ``{"returns", "lengths", "terminated"}``, each
     ``[num_envs]``: the return, the steps the episode ran (at most ``max_steps``) and whether it
     ended by termination (a Centipede's fall; a reaching task's success), not by the time limit
-    or ``max_steps``.
+    or ``max_steps``. ``progress``: a progress bar of the finished episodes with this label
+    (tqdm, on stderr); ``None``: no bar.
 
     Example:
         >>> import gnnpolicy
@@ -53,7 +55,8 @@ def evaluate_episodes(env: EnvBase, policy, max_steps: int = 1000, *,
     lengths = torch.zeros(env.batch_size, dtype=torch.long)
     terminated = torch.zeros(env.batch_size, dtype=torch.bool)
     finished = torch.zeros(env.batch_size, dtype=torch.bool)
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
+    bar = tqdm(total=finished.numel(), desc=progress, unit="episode", disable=progress is None)
+    with bar, set_exploration_type(ExplorationType.DETERMINISTIC):
         td = env.reset()
         for _ in range(max_steps):
             td = policy(td.to(device)).to(env.device)
@@ -63,6 +66,7 @@ def evaluate_episodes(env: EnvBase, policy, max_steps: int = 1000, *,
             returns[done] = out["next", "episode_reward"].reshape(env.batch_size).cpu()[done]
             terminated |= done & out["next", "terminated"].reshape(env.batch_size).cpu()
             finished |= done
+            bar.update(int(done.sum()))
             if finished.all():
                 break
         if not finished.all():
