@@ -144,7 +144,7 @@ class OptimConfig:
     epochs: int = 4  # epochs per iteration (NerveNet: 10; 4 trained 2.2x faster here: docs/results.md)
     minibatch_size: int = 64  # samples per gradient step
     target_kl: float = 0.01  # stop an iteration's epochs when the approx. KL passes it; 0: off
-    critic_warmup_frames: int = 0  # frames at the start whose updates train the critic alone (the actor held): fine-tuning a transferred policy with a fresh critic (init=)
+    critic_warmup_frames: int = 0  # frames at the start whose updates train the critic alone (the actor held), whole batches (a multiple of collector.frames_per_batch): fine-tuning a transferred policy with a fresh critic (init=)
     compile: Optional[bool] = None  # torch.compile the loss forward and backward: true | false | null (null: when the actor or critic is a GGNN; docs/results.md)
 
 
@@ -260,8 +260,9 @@ def load_config(argv):
         (cfg.collector.frames_per_batch % cfg.optim.minibatch_size == 0,
          "collector.frames_per_batch must be a multiple of optim.minibatch_size"),
         (cfg.loss.reward_scale > 0, f"loss.reward_scale={cfg.loss.reward_scale}: must be positive"),
-        (cfg.optim.critic_warmup_frames >= 0,
-         f"optim.critic_warmup_frames={cfg.optim.critic_warmup_frames}: 0 (no warm-up) or more"),
+        (cfg.optim.critic_warmup_frames >= 0 and cfg.optim.critic_warmup_frames % cfg.collector.frames_per_batch == 0,
+         f"optim.critic_warmup_frames={cfg.optim.critic_warmup_frames}: 0 (no warm-up) or a positive multiple of "
+         f"collector.frames_per_batch ({cfg.collector.frames_per_batch}): the warm-up is whole batches"),
         (cfg.collector.workers >= 1 and cfg.env.num_envs % cfg.collector.workers == 0,
          f"collector.workers={cfg.collector.workers}: must be at least 1 and divide env.num_envs ({cfg.env.num_envs})"),
     ]
@@ -349,8 +350,10 @@ def build(cfg, device: torch.device) -> SimpleNamespace:
                           compile=compile_update(cfg))
     # the critic's loss alone, for the warm-up; the actor's loss is only reported
     critic_update = GradientStep(loss_module, optimizer, ["loss_critic"], ["loss_objective", "kl_approx", "clip_fraction"],
-                                 max_grad_norm=cfg.optim.max_grad_norm,
-                                 compile=compile_update(cfg)) if cfg.optim.critic_warmup_frames else None
+                                 max_grad_norm=cfg.optim.max_grad_norm, compile=compile_update(cfg),
+                                 params=[p for name, p in loss_module.named_parameters()
+                                         if name.startswith("critic_network_params.")],
+                                 ) if cfg.optim.critic_warmup_frames else None
     return SimpleNamespace(
         env=env, eval_env=eval_env, actor=actor, critic=critic, robot=robot(cfg)[2], spec=spec, loss_module=loss_module,
         advantage=GAE(gamma=cfg.loss.gamma, lmbda=cfg.loss.gae_lambda, value_network=critic, average_gae=False),

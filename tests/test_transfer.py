@@ -261,8 +261,10 @@ def test_a_critic_warm_up_holds_the_actor_and_trains_the_critic(sources, tmp_pat
     assert not changed(start.actor, warm.actor) and changed(start.critic, warm.critic)
     ppo.main(_ppo_tiny(tmp_path / "after", *args))  # a second batch, after the warm-up: the actor learns
     assert changed(start.actor, load_run(tmp_path / "after").actor)
-    with pytest.raises(ValueError, match=r"optim.critic_warmup_frames=-1: 0 \(no warm-up\) or more"):
-        ppo.load_config(_ppo_tiny(tmp_path / "bad", "optim.critic_warmup_frames=-1"))
+    for bad in (-128, 100):
+        with pytest.raises(ValueError, match=rf"optim.critic_warmup_frames={bad}: 0 \(no warm-up\) or a positive "
+                                             r"multiple of collector.frames_per_batch \(128\)"):
+            ppo.load_config(_ppo_tiny(tmp_path / "bad", f"optim.critic_warmup_frames={bad}"))
 
 
 def test_zero_shot_only_and_no_normalisation(sources, tmp_path):

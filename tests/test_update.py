@@ -37,6 +37,31 @@ def test_gradient_step_sums_the_loss_terms_and_clips():
         misspelt(TensorDict({"x": torch.ones(2)}))
 
 
+@pytest.mark.parametrize("compile", [False, True])
+def test_a_step_of_some_parameters_leaves_the_others_without_grads_or_optimiser_state(compile):
+    class Two(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.trained, self.held = torch.nn.Linear(2, 1), torch.nn.Linear(2, 1)
+
+        def forward(self, td):
+            # the held layer is in the graph (as the actor is in ClipPPOLoss's), its term not summed
+            return TensorDict({"loss_a": self.trained(td["x"]).pow(2).mean(), "loss_b": self.held(td["x"]).mean()})
+
+    loss = Two()
+    optimizer = torch.optim.Adam(loss.parameters(), lr=0.1)
+    held = [p.detach().clone() for p in loss.held.parameters()]
+    step = GradientStep(loss, optimizer, ["loss_a"], ["loss_b"], compile=compile,
+                        params=list(loss.trained.parameters()))
+    for _ in range(3):
+        step(TensorDict({"x": torch.ones(4, 2)}))
+    for p, before in zip(loss.held.parameters(), held):
+        assert p.grad is None and p not in optimizer.state and torch.equal(p, before)
+    assert all(p in optimizer.state for p in loss.trained.parameters())
+    with pytest.raises(ValueError, match="must be one of the optimizer's"):
+        GradientStep(loss, optimizer, ["loss_a"], params=[torch.nn.Parameter(torch.ones(1))])
+
+
 def test_compiled_ppo_step_matches_the_eager_step():
     r = recipe()
     cfg = parse_overrides(r.Config, ["env.num_envs=2", "collector.frames_per_batch=128", "optim.minibatch_size=64",

@@ -75,10 +75,11 @@ class PPOStepper(OptimizationStepper):
     ``report`` over the iteration's steps as ``train/<key>``, with ``train/epochs``,
     ``train/kl_approx`` (the last epoch's mean), ``train/lr`` and ``extra()``'s values.
 
-    Critic warm-up: the batches up to ``critic_warmup_frames`` collected frames go through
-    ``critic_update`` instead (a step of the critic's loss alone; the actor's loss is reported,
-    not followed), so that a fresh critic first fits the returns of a transferred policy before
-    its advantages move that policy.
+    Critic warm-up: the batches that end by ``critic_warmup_frames`` collected frames go through
+    ``critic_update`` instead (a step of the critic's loss and parameters alone: a
+    :class:`GradientStep` with ``params`` the critic's; the actor's loss is reported, not
+    followed), so that a fresh critic first fits the returns of a transferred policy before its
+    advantages move that policy.
 
     ``register(trainer)`` puts its gate first among the ``process_optim_batch`` hooks: register
     it before the minibatch sampler.
@@ -98,7 +99,8 @@ class PPOStepper(OptimizationStepper):
         self._reset()
 
     def warming_up(self, trainer) -> bool:
-        """Whether the batch being optimised is one of the warm-up's (the Trainer has counted it)."""
+        """Whether the batch being optimised is one of the warm-up's (the Trainer has counted its
+        frames into ``collected_frames`` before its optimisation steps)."""
         return trainer.collected_frames <= self.critic_warmup_frames
 
     def _reset(self) -> None:

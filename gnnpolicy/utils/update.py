@@ -27,6 +27,10 @@ class GradientStep:
         report_keys: further output entries returned, detached (``kl_approx``, ``clip_fraction``).
         max_grad_norm: the gradient norm clip; ``None`` for none.
         compile: compile the loss forward and backward.
+        params: the parameters this step trains (default: all of ``optimizer``'s). The others'
+            gradients are set to ``None`` after the backward, so that the optimiser skips them
+            and keeps no state for them (a compiled backward gives unused parameters zero
+            gradients, on which Adam would still count steps).
 
     Returns (of a call): a dict of the detached loss terms, the ``report_keys`` and ``grad_norm``.
 
@@ -56,6 +60,7 @@ class GradientStep:
         optional_keys: Sequence[str] = (),
         max_grad_norm: float | None = None,
         compile: bool = False,
+        params: Sequence[torch.nn.Parameter] | None = None,
     ):
         self.loss_module = loss_module
         self.optimizer = optimizer
@@ -64,7 +69,12 @@ class GradientStep:
         self.report_keys = tuple(report_keys)
         self.max_grad_norm = max_grad_norm
         self.compiled = compile
-        self._params = [p for group in optimizer.param_groups for p in group["params"]]
+        every = [p for group in optimizer.param_groups for p in group["params"]]
+        self._params = every if params is None else list(params)
+        trained = {id(p) for p in self._params}
+        if not trained <= {id(p) for p in every}:
+            raise ValueError("params: every parameter this step trains must be one of the optimizer's")
+        self._held = [p for p in every if id(p) not in trained]
         self._forward_backward: Callable = torch.compile(self._grads) if compile else self._grads
 
     def _grads(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
@@ -81,6 +91,8 @@ class GradientStep:
     def __call__(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
         self.optimizer.zero_grad(set_to_none=True)
         out = self._forward_backward(batch)
+        for p in self._held:
+            p.grad = None
         if self.max_grad_norm is not None:
             out["grad_norm"] = torch.nn.utils.clip_grad_norm_(self._params, self.max_grad_norm).detach()
         self.optimizer.step()
