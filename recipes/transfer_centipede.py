@@ -48,7 +48,7 @@ from pathlib import Path  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
 from gnnpolicy.runs import CRITIC_RULES, centipede, load_run  # noqa: E402
-from gnnpolicy.runs.logger import check_video, make_logger  # noqa: E402
+from gnnpolicy.runs.logger import check_video, close_logger, make_logger  # noqa: E402
 from gnnpolicy.runs.transfer import frames_to_reach, robot_spec, zero_shot, zero_shot_video  # noqa: E402
 from gnnpolicy.utils import (check_logger, import_recipe, new_run_dir, parse_overrides, plot_reward_curves,  # noqa: E402
                              resumed_run_dir)
@@ -218,6 +218,7 @@ def main(argv=None) -> dict:
             video = zero_shot_video(source, robot_spec(spec, env_id, env_kwargs), logger,
                                     max_steps=cfg.zero_shot.max_steps, seed=cfg.seed + 40_000)
             result["zero_shot_video"] = None if video is None else str(video)
+        close_logger(logger)  # the fine-tuning opens its own (a W&B run of its own)
         (run_dir / "zero_shot.json").write_text(json.dumps(result, indent=2))
         print(f"zero-shot on {target}: {result['zero_shot']['return_mean']:.1f} +- "
               f"{result['zero_shot']['return_std']:.1f} over {cfg.zero_shot.episodes} episodes", flush=True)

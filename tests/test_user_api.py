@@ -326,3 +326,18 @@ def test_a_resumed_runs_tensorboard_logs_drop_the_steps_after_its_checkpoint(tmp
     events.Reload()
     assert [(e.step, e.value) for e in events.Scalars("train/loss")] == [(100, 100.0), (200, 200.0), (300, -300.0),
                                                                          (400, -400.0)]
+
+
+def test_close_logger_finishes_a_wandb_run_or_closes_a_writer(tmp_path):
+    from types import SimpleNamespace
+
+    from gnnpolicy.runs.logger import close_logger, make_logger
+
+    calls = []
+    close_logger(SimpleNamespace(experiment=SimpleNamespace(finish=lambda: calls.append("finish"))))  # a W&B run
+    close_logger(SimpleNamespace(experiment=SimpleNamespace(close=lambda: calls.append("close"))))  # a SummaryWriter
+    assert calls == ["finish", "close"]
+    csv = make_logger("csv", tmp_path)
+    csv.log_scalar("zero_shot/return_mean", 1.0, step=0)
+    close_logger(csv)  # nothing held open: a no-op
+    assert (tmp_path / "logs" / "scalars" / "zero_shot" / "return_mean.csv").read_text().startswith("0,1.0")

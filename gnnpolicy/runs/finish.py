@@ -75,7 +75,7 @@ def final_video(evaluation: Evaluation, make_env: Callable[[], object], logger, 
     training env's statistics, frozen) as a video through TorchRL's ``VideoRecorder`` and
     ``logger``, at step ``frames`` (:func:`gnnpolicy.runs.video.record_episode`). Returns the
     file the logger wrote when it is a CSV logger (``<run>/logs/videos/eval_video_<frames>.mp4``)."""
-    from gnnpolicy.runs.video import record_episode
+    from gnnpolicy.runs.video import logged_video, record_episode
 
     env = make_env()
     try:
@@ -86,9 +86,7 @@ def final_video(evaluation: Evaluation, make_env: Callable[[], object], logger, 
                        height=height)
     finally:
         env.close()
-    videos = Path(getattr(getattr(logger, "experiment", None), "log_dir", "") or "") / "videos"
-    found = sorted(videos.glob(f"eval_video_{frames}.*")) if videos.is_dir() else []
-    return found[0] if found else None
+    return logged_video(logger, "eval_video", frames)
 
 
 def write_summary(run_dir: str | os.PathLike, summary: dict, *, curve, train_curve, title: str) -> dict:

@@ -17,7 +17,7 @@ from torchrl.record.loggers.tensorboard import TensorboardLogger
 from gnnpolicy.utils.logs import drop_scalars_after
 from gnnpolicy.utils.setup import check_logger
 
-__all__ = ["make_logger", "check_video", "PurgingTensorboardLogger"]
+__all__ = ["make_logger", "check_video", "close_logger", "PurgingTensorboardLogger"]
 
 
 class PurgingTensorboardLogger(TensorboardLogger):
@@ -76,3 +76,14 @@ def make_logger(backend: str, run_dir: str | os.PathLike, *, resumed_at: int | N
             drop_scalars_after(run_dir / "logs", resumed_at)
         return CSVLogger("logs", log_dir=str(run_dir), video_format="mp4" if video else "pt")
     return get_logger(backend, logger_name=str(run_dir), experiment_name="logs")
+
+
+def close_logger(logger) -> None:
+    """Finish what ``logger`` holds open: a W&B run (``finish``) or a TensorBoard writer
+    (``close``), so that the next logger of the same process starts its own; CSV files are
+    written row by row and hold nothing open."""
+    experiment = getattr(logger, "experiment", None)
+    for method in ("finish", "close"):
+        if callable(getattr(experiment, method, None)):
+            getattr(experiment, method)()
+            return

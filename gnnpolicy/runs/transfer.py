@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from contextlib import contextmanager
 from pathlib import Path
 
 from gnnpolicy.runs.agent import Run, build_env, transfer_policy
@@ -35,12 +36,8 @@ def zero_shot(run: Run, spec: dict, *, episodes: int = 100, max_steps: int = 100
     """
     if episodes < 1:
         raise ValueError(f"episodes={episodes}: at least 1")
-    env = build_env(spec, num_envs=episodes, seed=seed)
-    try:
-        actor = transfer_policy(run.actor, env, normalizer=run.normalizer, mlpaa=mlpaa)
+    with _moved(run, spec, num_envs=episodes, seed=seed, mlpaa=mlpaa) as (env, actor):
         out = evaluate_episodes(env, actor, max_steps, progress=progress)
-    finally:
-        env.close()
     returns = out["returns"]
     return {"return_mean": returns.mean().item(), "return_std": returns.std().item() if episodes > 1 else 0.0,
             "episodes": episodes, "terminated_episodes": int(out["terminated"].sum()),
@@ -54,17 +51,21 @@ def zero_shot_video(run: Run, spec: dict, logger, *, max_steps: int = 1000, seed
     :func:`zero_shot` moves it) as a video through ``logger`` (a TorchRL logger; MP4 with
     ``make_logger(..., video=True)``), at step 0 (:func:`gnnpolicy.runs.video.record_episode`).
     Returns the file a CSV logger wrote (``<run>/logs/videos/<tag>_0.mp4``), else None."""
-    from gnnpolicy.runs.video import record_episode
+    from gnnpolicy.runs.video import logged_video, record_episode
 
-    env = build_env(spec, num_envs=1, seed=seed)
-    try:
-        actor = transfer_policy(run.actor, env, normalizer=run.normalizer, mlpaa=mlpaa)
+    with _moved(run, spec, num_envs=1, seed=seed, mlpaa=mlpaa) as (env, actor):
         record_episode(env, actor, logger, tag=tag, step=0, max_steps=max_steps, width=width, height=height)
+    return logged_video(logger, tag, 0)
+
+
+@contextmanager
+def _moved(run: Run, spec: dict, *, num_envs: int, seed: int, mlpaa: bool):
+    """An env of ``spec``'s robot and ``run``'s policy moved onto it (statistics frozen); the env closed after."""
+    env = build_env(spec, num_envs=num_envs, seed=seed)
+    try:
+        yield env, transfer_policy(run.actor, env, normalizer=run.normalizer, mlpaa=mlpaa)
     finally:
         env.close()
-    videos = Path(getattr(getattr(logger, "experiment", None), "log_dir", "") or "") / "videos"
-    found = sorted(videos.glob(f"{tag}_0.*")) if videos.is_dir() else []
-    return found[0] if found else None
 
 
 def frames_to_reach(curve: Sequence[Sequence[float]], target: float, start: float | None = None) -> int | None:

@@ -11,6 +11,8 @@ the calling thread, and closed before returning.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import mujoco
 import torch
 from tensordict import TensorDict
@@ -18,7 +20,7 @@ from torchrl.envs import ExplorationType, set_exploration_type
 from torchrl.envs.utils import step_mdp
 from torchrl.record import VideoRecorder
 
-__all__ = ["record_episode"]
+__all__ = ["record_episode", "logged_video"]
 
 
 @torch.no_grad()
@@ -81,3 +83,11 @@ def record_episode(env, policy, logger, *, tag: str = "eval_video", step: int = 
     finally:
         renderer.close()
     return frames
+
+
+def logged_video(logger, tag: str, step: int) -> Path | None:
+    """The file a CSV logger wrote for video ``tag`` at ``step``
+    (``<run>/logs/videos/<tag>_<step>.mp4``, or ``.pt``); None for other loggers or none written."""
+    videos = Path(getattr(getattr(logger, "experiment", None), "log_dir", "") or "") / "videos"
+    found = sorted(videos.glob(f"{tag}_{step}.*")) if videos.is_dir() else []
+    return found[0] if found else None

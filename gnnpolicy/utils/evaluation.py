@@ -72,4 +72,5 @@ def evaluate_episodes(env: EnvBase, policy, max_steps: int = 1000, *,
         if not finished.all():
             last = out["next", "episode_reward"].reshape(env.batch_size).cpu()
             returns[~finished] = last[~finished]
+            bar.update(int((~finished).sum()))  # cut off by max_steps: counted with what they reached
     return {"returns": returns, "lengths": lengths, "terminated": terminated}
