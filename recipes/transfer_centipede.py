@@ -95,6 +95,11 @@ class EvalConfig:
 
 
 @dataclass
+class OptimConfig(ppo.OptimConfig):
+    lr: float = 1e-4  # Adam learning rate of the fine-tuning (decayed linearly to 0 when anneal_lr); not the PPO recipe's 3e-4, at which policies that already walked fell back (docs/transfer.md)
+
+
+@dataclass
 class LoggerConfig:
     backend: str = "csv"  # csv | tensorboard | wandb
     dir: str = ""  # the run folder; default: runs/transfer_centipede/<model>-<source>-to-<target>-s<seed>
@@ -112,7 +117,7 @@ class Config:
     finetune: FinetuneConfig = field(default_factory=FinetuneConfig)
     collector: CollectorConfig = field(default_factory=CollectorConfig)
     loss: ppo.LossConfig = field(default_factory=ppo.LossConfig)
-    optim: ppo.OptimConfig = field(default_factory=ppo.OptimConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
 

@@ -200,6 +200,7 @@ def test_transfer_recipe_zero_shot_then_finetune_then_resume(sources, tmp_path):
     assert (run_dir / "reward_curve.png").stat().st_size > 0
     finetuned = load_run(run_dir / "finetune")
     assert finetuned.env.graph.num_actions == 16 and finetuned.frames == 256
+    assert finetuned.config["optim"]["lr"] == pytest.approx(1e-4)  # the transfer recipe's rate, not PPO's 3e-4
     recipe = import_recipe(ROOT / "recipes" / "transfer_centipede.py")
     resumed = recipe.main([f"resume={run_dir}", "finetune.frames=512"])
     assert resumed["frames"] == 512 and resumed["zero_shot"] == saved["zero_shot"]

@@ -63,17 +63,17 @@ def parse_overrides(defaults, argv: Sequence[str]) -> DictConfig:
 
 def field_docs(cls, prefix: str = "") -> dict[str, str]:
     """The trailing ``# comment`` of each field of a dataclass config, by dotted key (nested
-    dataclasses included)."""
+    dataclasses included; a subclass's field keeps its base's comment unless it has its own)."""
     comments: dict[str, str] = {}
-    source = inspect.getsource(cls)
     names = {f.name for f in dataclasses.fields(cls)}
-    line_name: dict[int, str] = {}
-    for token in tokenize.generate_tokens(io.StringIO(source).readline):
-        row = token.start[0]
-        if token.type == tokenize.NAME and token.string in names and row not in line_name and token.start[1] == 4:
-            line_name[row] = token.string
-        elif token.type == tokenize.COMMENT and row in line_name:
-            comments[line_name[row]] = token.string.lstrip("#").strip()
+    for klass in reversed([k for k in cls.__mro__ if dataclasses.is_dataclass(k)]):  # the subclass's last
+        line_name: dict[int, str] = {}
+        for token in tokenize.generate_tokens(io.StringIO(inspect.getsource(klass)).readline):
+            row = token.start[0]
+            if token.type == tokenize.NAME and token.string in names and row not in line_name and token.start[1] == 4:
+                line_name[row] = token.string
+            elif token.type == tokenize.COMMENT and row in line_name:
+                comments[line_name[row]] = token.string.lstrip("#").strip()
     docs = {}
     for f in dataclasses.fields(cls):
         factory = f.default_factory if f.default_factory is not dataclasses.MISSING else None
