@@ -17,6 +17,8 @@ Every run goes into its own folder under `dir`; a run whose summary.json exists 
 stopped part way (killed, or a signal) is resumed, so running the same command again continues
 the study. `extra` are overrides for every PPO run (source, from scratch and fine-tuning).
 `train=false` trains nothing: the table and figures of the seeds whose runs all finished.
+The fine-tuning runs start at the transfer recipe's `optim.lr` (1e-4), the source and from-scratch
+runs at the PPO recipe's (3e-4); `extra=[optim.lr=X]` sets both.
 """
 
 from __future__ import annotations

@@ -296,7 +296,7 @@ def test_transfer_help_lists_every_key(capsys):
     assert exit_.value.code == 0
     text = capsys.readouterr().out
     for key in ("checkpoint=", "env.legs=8", "zero_shot.episodes=100", "finetune.frames=", "finetune.target_return=",
-                "finetune.critic='fresh'", "eval.interval=20000"):
+                "finetune.critic='fresh'", "eval.interval=20000", "optim.lr=0.0001"):
         assert key in text
     assert all("  " in line.strip() for line in text.splitlines()[2:] if line.strip())  # a doc on every key
 

@@ -67,8 +67,12 @@ def field_docs(cls, prefix: str = "") -> dict[str, str]:
     comments: dict[str, str] = {}
     names = {f.name for f in dataclasses.fields(cls)}
     for klass in reversed([k for k in cls.__mro__ if dataclasses.is_dataclass(k)]):  # the subclass's last
+        try:
+            source = inspect.getsource(klass)
+        except (OSError, TypeError):  # no source file (a dataclass made at run time): no comments
+            continue
         line_name: dict[int, str] = {}
-        for token in tokenize.generate_tokens(io.StringIO(inspect.getsource(klass)).readline):
+        for token in tokenize.generate_tokens(io.StringIO(source).readline):
             row = token.start[0]
             if token.type == tokenize.NAME and token.string in names and row not in line_name and token.start[1] == 4:
                 line_name[row] = token.string
