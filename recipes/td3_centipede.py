@@ -16,8 +16,9 @@ time limit is a truncation (targets bootstrap through it; TorchRL's TD3Loss stop
 The loop is TorchRL's `Trainer` (`torchrl.trainers`): `Collector` with random actions for the
 first `collector.init_random_frames` frames, `ReplayBufferTrainer` on a `TensorDictReplayBuffer`
 (`LazyTensorStorage`, optionally prioritised), `TD3Loss` with target-policy smoothing (noise in
-units of the motors' half range, as Fujimoto's code), gnnpolicy's `TD3Stepper` (delayed actor
-and `SoftUpdate` target steps), `AdditiveGaussianModule` exploration, and gnnpolicy's run hooks
+units of the motors' half range, as Fujimoto's code; gnnpolicy's `FirstCriticTD3Loss`, whose
+actor loss runs only the first Q network), gnnpolicy's `TD3Stepper` (delayed actor and
+`SoftUpdate` target steps, each loss's forward and backward compiled for the GGNN), `AdditiveGaussianModule` exploration, and gnnpolicy's run hooks
 (`gnnpolicy.runs`: episode logs, evaluation and `best.pt`, checkpoints). Observations are not
 normalised (as in Fujimoto's and the report's TD3 code): a running normaliser would change the
 meaning of the observations already in the replay buffer.
@@ -42,19 +43,21 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # off-screen rendering (eval.video), 
 import sys  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402
 from types import SimpleNamespace  # noqa: E402
+from typing import Optional  # noqa: E402
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 from torchrl.data import LazyTensorStorage, TensorDictPrioritizedReplayBuffer, TensorDictReplayBuffer  # noqa: E402
 from torchrl.envs import StepCounter  # noqa: E402
-from torchrl.objectives import SoftUpdate, TD3Loss  # noqa: E402
+from torchrl.objectives import SoftUpdate  # noqa: E402
 from torchrl.trainers import ReplayBufferTrainer, Trainer, UpdateWeights  # noqa: E402
 
 from gnnpolicy.collectors import make_collector  # noqa: E402
 from gnnpolicy.modules import MODELS  # noqa: E402
 from gnnpolicy.modules.td3 import OUTPUT_STAGES, make_td3_actor_critic, td3_exploration, td3_noise  # noqa: E402
 from gnnpolicy.nn.ggnn import ACTIVATIONS  # noqa: E402
+from gnnpolicy.objectives import FirstCriticTD3Loss  # noqa: E402
 from gnnpolicy.runs import agent_spec, build_env, centipede, check_resumable  # noqa: E402
 from gnnpolicy.runs.finish import train_and_finish  # noqa: E402
 from gnnpolicy.runs.hooks import (  # noqa: E402
@@ -134,6 +137,7 @@ class BufferConfig:
 class OptimConfig:
     lr: float = 3e-4  # Adam learning rate of the actor and the Q networks (Rusinov: 3e-4 for the GGNN)
     updates_per_frame: float = 1.0  # updates per collected frame (Fujimoto: 1)
+    compile: Optional[bool] = None  # torch.compile each loss's forward and backward: true | false | null (null: for the GGNN; docs/results.md)
 
 
 @dataclass
@@ -244,14 +248,15 @@ def build(cfg, device: torch.device) -> SimpleNamespace:
     actor, qvalue = make_td3_actor_critic(cfg.model, env, **spec["actor_kwargs"])
     actor, qvalue = actor.to(device), qvalue.to(device)
     action_spec = env.action_spec_unbatched.to(device)
-    loss = TD3Loss(actor, qvalue, action_spec=action_spec, num_qvalue_nets=2, loss_function="l2",
+    loss = FirstCriticTD3Loss(actor, qvalue, action_spec=action_spec, num_qvalue_nets=2, loss_function="l2",
                    **td3_noise(action_spec, cfg.td3.policy_noise, cfg.td3.noise_clip))
     loss.make_value_estimator(gamma=cfg.td3.gamma)
     target_updater = SoftUpdate(loss, tau=cfg.td3.tau)
     stepper = TD3Stepper(
-        torch.optim.Adam(loss.actor_network_params.values(True, True), lr=cfg.optim.lr),
-        torch.optim.Adam(loss.qvalue_network_params.values(True, True), lr=cfg.optim.lr),
+        torch.optim.Adam(loss.actor_network_params.values(True, True), lr=cfg.optim.lr, fused=True),
+        torch.optim.Adam(loss.qvalue_network_params.values(True, True), lr=cfg.optim.lr, fused=True),
         target_updater, policy_update_delay=cfg.td3.policy_delay,
+        compile=cfg.optim.compile if cfg.optim.compile is not None else cfg.model == "ggnn",
     )
     storage = LazyTensorStorage(min(cfg.buffer.size, cfg.collector.total_frames), device=device)
     if cfg.buffer.prioritized:

@@ -7,6 +7,7 @@ from torchrl.objectives.utils import ValueEstimators
 
 import gnnpolicy
 from gnnpolicy.modules import BoundedOutput, make_td3_actor_critic, td3_noise
+from gnnpolicy.objectives import FirstCriticTD3Loss
 
 
 def env_of(env_id, num_envs=4):
@@ -104,3 +105,33 @@ def test_target_policy_noise_is_relative_to_the_bounds():
         td3_noise(Bounded(torch.tensor([-1.0, 0.0]), torch.tensor([1.0, 0.5]), shape=(2,)))
     humanoid.close()
     centipede.close()
+
+
+@pytest.mark.parametrize("model", ["ggnn", "mlp"])
+def test_the_first_critic_actor_loss_is_torchrls_with_the_same_gradients(model):
+    env = env_of("gnnpolicy/Centipede-6-v0")
+    actor, qvalue = make_td3_actor_critic(model, env, num_steps=2, critic_steps=2)
+    batch = env.rollout(8, actor, break_when_any_done=False).reshape(-1)
+    ours = FirstCriticTD3Loss(actor, qvalue, action_spec=env.action_spec_unbatched)
+    theirs = TD3Loss(actor, qvalue, action_spec=env.action_spec_unbatched)
+    theirs.load_state_dict(ours.state_dict())
+    with torch.no_grad():  # the two critics differ, so a loss through the second would show
+        for p in ours.qvalue_network_params.values(True, True):
+            if p.requires_grad:
+                p[1].add_(0.1 * torch.randn_like(p[1]))
+        theirs.load_state_dict(ours.state_dict())
+    results = []
+    for loss in (ours, theirs):
+        value, metadata = loss.actor_loss(batch)
+        params = [p for p in loss.actor_network_params.values(True, True) if p.requires_grad]
+        results.append((value, torch.autograd.grad(value, params), metadata["state_action_value_actor"]))
+    (ours_value, ours_grads, ours_q), (their_value, their_grads, their_q) = results
+    torch.testing.assert_close(ours_value, their_value)
+    for mine, reference in zip(ours_grads, their_grads, strict=True):
+        torch.testing.assert_close(mine, reference)
+    assert ours_q.shape == (1, 32)
+    torch.testing.assert_close(ours_q[0], their_q[0])  # vmapped or not: float32 rounding
+    assert not torch.allclose(their_q[0], their_q[1]), "the second critic must differ for the test to tell"
+    critic_grads = [p.grad for p in ours.qvalue_network_params.values(True, True)]
+    assert all(g is None for g in critic_grads), "the actor loss trains no critic"
+    env.close()

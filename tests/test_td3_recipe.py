@@ -76,6 +76,43 @@ def test_td3_recipe_with_ggnn_networks(tmp_path):
         assert torch.equal(value, saved["loss"][f"qvalue_network_params.{key}"][0])
 
 
+def test_the_compiled_td3_steps_match_the_eager_steps(tmp_path):
+    """Four updates (two actor steps) of the recipe's GGNN run on the same batches, eager and
+    compiled: the same losses and parameters to float32 rounding. Target-policy noise is off:
+    compiled random numbers differ from eager ones."""
+    from types import SimpleNamespace
+
+    r = recipe()
+    overrides = tiny(tmp_path, 512, "model=ggnn", "ggnn.hidden_size=16", "ggnn.num_steps=2", "ggnn.critic_steps=2",
+                     "td3.policy_noise=0", "optim.compile=false")
+    runs = {}
+    for compile in (False, True):
+        torch.manual_seed(0)
+        runs[compile] = r.build(parse_overrides(r.Config, overrides), torch.device("cpu"))
+        runs[compile].stepper.compile = compile
+    eager, compiled = runs[False], runs[True]
+    compiled.loss.load_state_dict(eager.loss.state_dict())
+    with torch.no_grad():
+        batches = eager.env.rollout(32, eager.actor, break_when_any_done=False).reshape(-1).split(16)
+    initial = {name: p.detach().clone() for name, p in eager.loss.named_parameters()}
+    outs = {}
+    for compile, run in runs.items():
+        trainer = SimpleNamespace(loss_module=run.loss, replay_buffer=None)
+        outs[compile] = [run.stepper.step(trainer, batch.clone()) for batch in batches]
+    assert eager.stepper.actor_updates == compiled.stepper.actor_updates == 2
+    for e, c in zip(outs[False], outs[True], strict=True):
+        torch.testing.assert_close(c["loss_qvalue"], e["loss_qvalue"], rtol=1e-4, atol=1e-5)
+        torch.testing.assert_close(c["loss_actor"], e["loss_actor"], rtol=1e-4, atol=1e-5)
+    moved = 0
+    for (name, e), c in zip(eager.loss.named_parameters(), compiled.loss.parameters(), strict=True):
+        torch.testing.assert_close(c, e, rtol=1e-4, atol=1e-5)
+        moved += not torch.equal(e, initial[name])
+    assert moved == len(initial), "every parameter, the targets' included, moved"
+    for run in runs.values():
+        run.env.close()
+        run.eval_env.close()
+
+
 def test_time_limit_targets_bootstrap_and_falls_do_not(tmp_path):
     """A hand-built batch through the recipe's own TD3Loss: two transitions alike but for how
     they ended. At a truncated step (time limit) the target is r + gamma * Q'(s', a'); at a

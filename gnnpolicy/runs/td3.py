@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import time
 
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torch import optim
 from torchrl.objectives.utils import TargetNetUpdater
 from torchrl.trainers.algorithms.td3 import TD3OptimizationStepper
+
+from gnnpolicy.utils.update import GradientStep
 
 __all__ = ["TD3Stepper"]
 
@@ -18,6 +20,13 @@ class TD3Stepper(TD3OptimizationStepper):
     Fujimoto's TD3 ("delayed policy updates": actor and targets every ``d`` critic steps).
     TorchRL's ``TD3Trainer`` registers its ``SoftUpdate`` after every critic step instead.
 
+    Each step is a :class:`~gnnpolicy.utils.GradientStep` of the trainer's loss
+    (``value_loss``, then ``actor_loss``): with ``compile=True`` each loss's forward and
+    backward is one ``torch.compile``d function (the first update compiles, a minute or more
+    on 2 cores). ``max_grad_norm`` clips each step's gradients (the trainer's own
+    ``clip_norm`` is not read: pass it here). Prioritised replay's priorities are updated from
+    the critic step's TD errors, as TorchRL's stepper does.
+
     ``seconds``: the time spent in ``step`` (the updates alone, for their rate).
     A critic-only step reports the last actor loss (TorchRL's reports 0 there, which halves the
     logged average at ``policy_update_delay=2``). ``actor_updates`` counts the actor and target
@@ -25,24 +34,51 @@ class TD3Stepper(TD3OptimizationStepper):
     """
 
     def __init__(self, optimizer_actor: optim.Optimizer, optimizer_critic: optim.Optimizer,
-                 target_updater: TargetNetUpdater, *, policy_update_delay: int = 2) -> None:
+                 target_updater: TargetNetUpdater, *, policy_update_delay: int = 2, compile: bool = False,
+                 max_grad_norm: float | None = None) -> None:
         if policy_update_delay < 1:
             raise ValueError(f"policy_update_delay must be at least 1, got {policy_update_delay}")
         super().__init__(optimizer_actor, optimizer_critic, policy_update_delay=policy_update_delay)
         self.target_updater = target_updater
+        self.compile = compile
+        self.max_grad_norm = max_grad_norm
         self.actor_updates = 0
         self._last_actor_loss = None
+        self._steps = None
         self.seconds = 0.0
+
+    def _gradient_steps(self, loss_module) -> tuple[GradientStep, GradientStep]:
+        def critic_terms(batch):
+            value_loss, metadata = loss_module.value_loss(batch)
+            return {self.critic_loss_key: value_loss, "td_error": metadata["td_error"].max(0)[0]}
+
+        def actor_terms(batch):
+            return {self.actor_loss_key: loss_module.actor_loss(batch)[0]}
+
+        options = {"max_grad_norm": self.max_grad_norm, "compile": self.compile}
+        return (GradientStep(critic_terms, self.optimizer_critic, [self.critic_loss_key], ["td_error"], **options),
+                GradientStep(actor_terms, self.optimizer_actor, [self.actor_loss_key], **options))
 
     def step(self, trainer, sub_batch: TensorDictBase) -> TensorDictBase:
         start = time.perf_counter()
-        out = super().step(trainer, sub_batch)
+        if self._steps is None:
+            self._steps = self._gradient_steps(trainer.loss_module)
+        critic_step, actor_step = self._steps
+        self._update_counter += 1
+        critic = critic_step(sub_batch)
+        out = TensorDict({self.critic_loss_key: critic[self.critic_loss_key]}, batch_size=[])
         if self._update_counter % self.policy_update_delay == 0:
+            self._last_actor_loss = actor_step(sub_batch)[self.actor_loss_key]
             self.target_updater.step()
             self.actor_updates += 1
-            self._last_actor_loss = out[self.actor_loss_key]
-        elif self._last_actor_loss is not None:
+        if self._last_actor_loss is not None:
             out[self.actor_loss_key] = self._last_actor_loss
+        else:
+            out[self.actor_loss_key] = critic[self.critic_loss_key].new_zeros(())
+        replay_buffer = getattr(trainer, "replay_buffer", None)
+        if replay_buffer is not None and hasattr(replay_buffer, "update_tensordict_priority"):
+            sub_batch.set(getattr(trainer.loss_module.tensor_keys, "priority", "td_error"), critic["td_error"])
+            replay_buffer.update_tensordict_priority(sub_batch)
         self.seconds += time.perf_counter() - start
         return out
 
