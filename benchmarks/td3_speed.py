@@ -9,7 +9,8 @@ defaults otherwise: MlpPolicy 400-300, one env, ``learning_starts`` set to those
 the recipe's defaults otherwise, 8 envs, but 256 frames per batch so that a short run has
 several rounds of updates, and evaluation off). Frames per
 second count collection and updates over the whole run, random frames included; updates per
-second count the time in the updates alone (SB3's ``train``, the recipe's ``TD3Stepper.step``).
+second count the time in the updates alone (SB3's ``train``, the recipe's ``TD3Stepper.step``),
+with the first update (the recipe's compile, when compiled) and without it.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "td3_centipede.py"
 RANDOM_FRAMES = 1024
 
 
-def sb3(frames: int) -> tuple[float, float, int]:
+def sb3(frames: int) -> tuple[float, float, float, int]:
     from stable_baselines3 import TD3
 
     model = TD3("MlpPolicy", gym.make("gnnpolicy/Centipede-6-v0"), seed=0, device="cpu", verbose=0,
@@ -51,17 +52,19 @@ def sb3(frames: int) -> tuple[float, float, int]:
     model.learn(total_timesteps=frames)
     fps = frames / (time.perf_counter() - start)
     updates = model._n_updates
-    return fps, updates / seconds[0], updates
+    return fps, updates / seconds[0], float("nan"), updates
 
 
-def recipe(frames: int, *overrides: str) -> tuple[float, float, int]:
+def recipe(frames: int, *overrides: str) -> tuple[float, float, float, int]:
     module = import_recipe(RECIPE)
     with tempfile.TemporaryDirectory() as run_dir:
         summary = module.main([f"collector.total_frames={frames}", f"collector.init_random_frames={RANDOM_FRAMES}",
                                "collector.frames_per_batch=256",
                                "eval.interval=100000000", "eval.max_steps=1", "eval.final_episodes=1",
                                f"logger.dir={run_dir}", *overrides])
-    return summary["fps"], summary["updates_per_second"], summary["updates"]
+    updates, first = summary["updates"], summary["first_update_seconds"]
+    seconds = updates / summary["updates_per_second"]
+    return summary["fps"], summary["updates_per_second"], (updates - 1) / (seconds - first), updates
 
 
 def main() -> None:
@@ -72,17 +75,19 @@ def main() -> None:
     args = parser.parse_args()
     trainers = [
         (f"SB3 TD3, MlpPolicy (its defaults, learning_starts={RANDOM_FRAMES})", lambda: sb3(args.frames)),
-        ("gnnpolicy recipe, model=ggnn (defaults: 4-step actor, 2-step critics)", lambda: recipe(args.frames, "model=ggnn")),
+        ("gnnpolicy recipe, model=ggnn (defaults: 4-step actor, 2-step critics, compiled)",
+         lambda: recipe(args.frames, "model=ggnn")),
+        ("gnnpolicy recipe, model=ggnn optim.compile=false", lambda: recipe(args.frames, "model=ggnn", "optim.compile=false")),
         ("gnnpolicy recipe, model=mlp (defaults: 256-256)", lambda: recipe(args.frames, "model=mlp")),
     ]
     rows = [(name, *run()) for name, run in trainers if not args.only or any(text in name for text in args.only)]
     print(f"\n# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
           f"{torch.get_num_threads()} threads; Centipede-6, {args.frames} frames each ({RANDOM_FRAMES} random), "
           "1 update per frame, batch 256")
-    print("| trainer | frames/s (whole run) | updates/s (in the updates alone) | updates |")
-    print("|---|---|---|---|")
-    for name, fps, ups, updates in rows:
-        print(f"| {name} | {fps:.1f} | {ups:.1f} | {updates} |")
+    print("| trainer | frames/s (whole run) | updates/s (in the updates alone) | the same, after the first update | updates |")
+    print("|---|---|---|---|---|")
+    for name, fps, ups, later, updates in rows:
+        print(f"| {name} | {fps:.1f} | {ups:.1f} | {'' if later != later else f'{later:.1f}'} | {updates} |")
 
 
 if __name__ == "__main__":

@@ -333,6 +333,7 @@ def main(argv=None) -> dict:
         summary=lambda: {"eval_episodes_during_training": cfg.env.eval_envs, "updates": stepper._update_counter,
                          "actor_updates": stepper.actor_updates,
                          "updates_per_second": stepper._update_counter / max(stepper.seconds, 1e-9),
+                         "first_update_seconds": stepper.first_step_seconds,  # the compile, when compiled
                          "model": cfg.model, "robot": run.robot, "env": env.env_id, "env_kwargs": run.spec["env_kwargs"],
                          "seed": cfg.seed, "device": str(device)},
     )

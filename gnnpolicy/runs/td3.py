@@ -27,7 +27,8 @@ class TD3Stepper(TD3OptimizationStepper):
     ``clip_norm`` is not read: pass it here). Prioritised replay's priorities are updated from
     the critic step's TD errors, as TorchRL's stepper does.
 
-    ``seconds``: the time spent in ``step`` (the updates alone, for their rate).
+    ``seconds``: the time spent in ``step`` (the updates alone, for their rate);
+    ``first_step_seconds``: the first step's part of it (with ``compile``, the compile).
     A critic-only step reports the last actor loss (TorchRL's reports 0 there, which halves the
     logged average at ``policy_update_delay=2``). ``actor_updates`` counts the actor and target
     steps.
@@ -46,6 +47,7 @@ class TD3Stepper(TD3OptimizationStepper):
         self._last_actor_loss = None
         self._steps = None
         self.seconds = 0.0
+        self.first_step_seconds = 0.0
 
     def _gradient_steps(self, loss_module) -> tuple[GradientStep, GradientStep]:
         def critic_terms(batch):
@@ -79,7 +81,10 @@ class TD3Stepper(TD3OptimizationStepper):
         if replay_buffer is not None and hasattr(replay_buffer, "update_tensordict_priority"):
             sub_batch.set(getattr(trainer.loss_module.tensor_keys, "priority", "td_error"), critic["td_error"])
             replay_buffer.update_tensordict_priority(sub_batch)
-        self.seconds += time.perf_counter() - start
+        seconds = time.perf_counter() - start
+        if self._update_counter == 1:
+            self.first_step_seconds = seconds
+        self.seconds += seconds
         return out
 
     def state_dict(self) -> dict:
