@@ -14,7 +14,7 @@ timed (median of about 2 s after warm-up):
 - ``gather``: each node's few in-neighbours gathered by index (padded to the largest degree) and
   summed with their weights, instead of the dense ``[N, N]`` products.
 - ``folded``: the message weights folded into the GRU's input weights (``W_msg @ W_ih^T``): one
-  product fewer per step, 20% more multiply-adds.
+  product fewer per step, 12% more multiply-adds per step.
 """
 
 from __future__ import annotations

@@ -123,8 +123,12 @@ def test_the_first_critic_actor_loss_is_torchrls_with_the_same_gradients(model):
     results = []
     for loss in (ours, theirs):
         value, metadata = loss.actor_loss(batch)
-        params = [p for p in loss.actor_network_params.values(True, True) if p.requires_grad]
-        results.append((value, torch.autograd.grad(value, params), metadata["state_action_value_actor"]))
+        value.backward()
+        actor_params = [p for p in loss.actor_network_params.values(True, True) if p.requires_grad]
+        critic_params = [p for p in loss.qvalue_network_params.values(True, True) if p.requires_grad]
+        results.append((value.detach(), [p.grad.clone() for p in actor_params], metadata["state_action_value_actor"]))
+        assert all(p.grad is None for p in critic_params), "the actor loss trains no critic"
+        loss.zero_grad(set_to_none=True)
     (ours_value, ours_grads, ours_q), (their_value, their_grads, their_q) = results
     torch.testing.assert_close(ours_value, their_value)
     for mine, reference in zip(ours_grads, their_grads, strict=True):
@@ -132,6 +136,8 @@ def test_the_first_critic_actor_loss_is_torchrls_with_the_same_gradients(model):
     assert ours_q.shape == (1, 32)
     torch.testing.assert_close(ours_q[0], their_q[0])  # vmapped or not: float32 rounding
     assert not torch.allclose(their_q[0], their_q[1]), "the second critic must differ for the test to tell"
-    critic_grads = [p.grad for p in ours.qvalue_network_params.values(True, True)]
-    assert all(g is None for g in critic_grads), "the actor loss trains no critic"
+
+    # With prioritised replay's importance weights, as TorchRL weighs its actor loss
+    batch[ours.tensor_keys.priority_weight] = torch.rand(batch.shape[0])
+    torch.testing.assert_close(ours.actor_loss(batch)[0], theirs.actor_loss(batch)[0])
     env.close()

@@ -25,7 +25,7 @@ def tiny(run_dir, total=512, *extra):
         f"collector.total_frames={total}", "collector.frames_per_batch=128", "collector.init_random_frames=256",
         "env.num_envs=2", "buffer.batch_size=32", "optim.updates_per_frame=0.0625", "eval.interval=256",
         "env.eval_envs=2", "eval.max_steps=20", "eval.final_episodes=2", "logger.checkpoint_interval=256",
-        "model=mlp", "mlp.hidden_sizes=[32,32]", f"logger.dir={run_dir}", *extra,
+        "model=mlp", "mlp.hidden_sizes=[32,32]", "optim.compile=false", f"logger.dir={run_dir}", *extra,
     ]
 
 
@@ -76,41 +76,106 @@ def test_td3_recipe_with_ggnn_networks(tmp_path):
         assert torch.equal(value, saved["loss"][f"qvalue_network_params.{key}"][0])
 
 
-def test_the_compiled_td3_steps_match_the_eager_steps(tmp_path):
-    """Four updates (two actor steps) of the recipe's GGNN run on the same batches, eager and
-    compiled: the same losses and parameters to float32 rounding. Target-policy noise is off:
-    compiled random numbers differ from eager ones."""
-    from types import SimpleNamespace
-
+def ggnn_run(tmp_path, compile):
+    """The recipe's tiny GGNN run with target-policy noise off (compiled random numbers differ
+    from eager ones), built from seed 0."""
     r = recipe()
     overrides = tiny(tmp_path, 512, "model=ggnn", "ggnn.hidden_size=16", "ggnn.num_steps=2", "ggnn.critic_steps=2",
-                     "td3.policy_noise=0", "optim.compile=false")
-    runs = {}
-    for compile in (False, True):
-        torch.manual_seed(0)
-        runs[compile] = r.build(parse_overrides(r.Config, overrides), torch.device("cpu"))
-        runs[compile].stepper.compile = compile
-    eager, compiled = runs[False], runs[True]
+                     "td3.policy_noise=0", f"optim.compile={str(compile).lower()}")
+    torch.manual_seed(0)
+    return r.build(parse_overrides(r.Config, overrides), torch.device("cpu"))
+
+
+def assert_same_state(loss, reference, **tolerance):
+    """The same parameters and target parameters (``state_dict``: the targets are buffers)."""
+    ours, theirs = loss.state_dict(), reference.state_dict()
+    assert ours.keys() == theirs.keys()
+    for key in ours:
+        torch.testing.assert_close(ours[key], theirs[key], **tolerance, msg=lambda m: f"{key}: {m}")
+
+
+def test_the_compiled_td3_steps_match_the_eager_steps(tmp_path):
+    """Four updates (two actor and target steps) of the recipe's GGNN run on the same batches,
+    eager and compiled: the same losses, parameters and target parameters to float32 rounding."""
+    from types import SimpleNamespace
+
+    eager, compiled = ggnn_run(tmp_path, False), ggnn_run(tmp_path, True)
     compiled.loss.load_state_dict(eager.loss.state_dict())
     with torch.no_grad():
         batches = eager.env.rollout(32, eager.actor, break_when_any_done=False).reshape(-1).split(16)
-    initial = {name: p.detach().clone() for name, p in eager.loss.named_parameters()}
+    initial = {key: value.clone() for key, value in eager.loss.state_dict().items()}
     outs = {}
-    for compile, run in runs.items():
-        trainer = SimpleNamespace(loss_module=run.loss, replay_buffer=None)
-        outs[compile] = [run.stepper.step(trainer, batch.clone()) for batch in batches]
+    for name, run in (("eager", eager), ("compiled", compiled)):
+        trainer = SimpleNamespace(loss_module=run.loss, replay_buffer=None, clip_norm=None)
+        outs[name] = [run.stepper.step(trainer, batch.clone()) for batch in batches]
     assert eager.stepper.actor_updates == compiled.stepper.actor_updates == 2
-    for e, c in zip(outs[False], outs[True], strict=True):
+    for e, c in zip(outs["eager"], outs["compiled"], strict=True):
         torch.testing.assert_close(c["loss_qvalue"], e["loss_qvalue"], rtol=1e-4, atol=1e-5)
         torch.testing.assert_close(c["loss_actor"], e["loss_actor"], rtol=1e-4, atol=1e-5)
-    moved = 0
-    for (name, e), c in zip(eager.loss.named_parameters(), compiled.loss.parameters(), strict=True):
-        torch.testing.assert_close(c, e, rtol=1e-4, atol=1e-5)
-        moved += not torch.equal(e, initial[name])
-    assert moved == len(initial), "every parameter, the targets' included, moved"
-    for run in runs.values():
+    assert_same_state(compiled.loss, eager.loss, rtol=1e-4, atol=1e-5)
+    moved = [key for key, value in eager.loss.state_dict().items() if not torch.equal(value, initial[key])]
+    assert any(key.startswith("target_actor") for key in moved) and any(key.startswith("target_qvalue") for key in moved)
+    assert any(key.startswith("actor_network") for key in moved) and any(key.startswith("qvalue") for key in moved)
+    for run in (eager, compiled):
         run.env.close()
         run.eval_env.close()
+
+
+def test_the_stepper_does_what_torchrls_stepper_and_loss_did_with_prioritised_replay(tmp_path):
+    """TD3Stepper with FirstCriticTD3Loss against TorchRL's TD3OptimizationStepper with TorchRL's
+    TD3Loss and a target update after every actor step (the recipe before both changes), eager,
+    on the same prioritised buffer: the same losses, parameters, targets and priorities."""
+    from types import SimpleNamespace
+
+    from torchrl.data import LazyTensorStorage, TensorDictPrioritizedReplayBuffer
+    from torchrl.objectives import SoftUpdate, TD3Loss
+    from torchrl.trainers.algorithms.td3 import TD3OptimizationStepper
+
+    from gnnpolicy.runs.td3 import TD3Stepper
+
+    ours = ggnn_run(tmp_path, False)
+    spec = ours.env.action_spec_unbatched
+    reference = TD3Loss(ours.actor, ours.qvalue, action_spec=spec, num_qvalue_nets=2, loss_function="l2",
+                        policy_noise=0.0, noise_clip=ours.loss.noise_clip)
+    reference.make_value_estimator(gamma=float(ours.loss.value_estimator.gamma))
+    reference.load_state_dict(ours.loss.state_dict())
+    reference_updater = SoftUpdate(reference, eps=ours.target_updater.eps)
+
+    def sgd(params):  # not Adam: it turns rounding-level differences of near-zero gradients into +-lr
+        return torch.optim.SGD(list(params), lr=0.05)
+
+    reference_stepper = TD3OptimizationStepper(sgd(reference.actor_network_params.values(True, True)),
+                                               sgd(reference.qvalue_network_params.values(True, True)),
+                                               policy_update_delay=2)
+    ours_stepper = TD3Stepper(sgd(ours.loss.actor_network_params.values(True, True)),
+                              sgd(ours.loss.qvalue_network_params.values(True, True)), ours.target_updater,
+                              policy_update_delay=2)
+    with torch.no_grad():
+        data = ours.env.rollout(32, ours.actor, break_when_any_done=False).reshape(-1)
+    buffers = []
+    for _ in range(2):
+        buffer = TensorDictPrioritizedReplayBuffer(alpha=0.6, beta=0.4, storage=LazyTensorStorage(64), batch_size=16)
+        buffer.extend(data.clone())
+        buffers.append(buffer)
+    torch.manual_seed(1)
+    batches = [buffers[0].sample() for _ in range(4)]
+    for name, loss, stepper, buffer in (("ours", ours.loss, ours_stepper, buffers[0]),
+                                        ("reference", reference, reference_stepper, buffers[1])):
+        trainer = SimpleNamespace(loss_module=loss, replay_buffer=buffer, clip_norm=None, clip_grad_norm=True,
+                                  compute_loss=lambda batch, method, loss=loss: getattr(loss, method)(batch))
+        for batch in batches:
+            out = stepper.step(trainer, batch.clone())
+            if stepper is reference_stepper and stepper._update_counter % 2 == 0:
+                reference_updater.step()
+            if name == "ours":
+                assert out["loss_qvalue"].ndim == 0
+    assert_same_state(ours.loss, reference, rtol=1e-4, atol=1e-6)
+    priorities = [buffer.sampler._sum_tree[i] for buffer in buffers for i in range(64)]
+    assert priorities[:64] == pytest.approx(priorities[64:], rel=1e-5)
+    assert len(set(priorities[:64])) > 2, "the TD errors set the priorities of the sampled transitions"
+
+    with pytest.raises(ValueError, match="clip_norm=1.0 is not applied by TD3Stepper"):
+        ggnn_run(tmp_path, False).stepper.step(SimpleNamespace(loss_module=ours.loss, clip_norm=1.0), batches[0])
 
 
 def test_time_limit_targets_bootstrap_and_falls_do_not(tmp_path):
@@ -245,8 +310,9 @@ def test_eval_video_writes_an_mp4_of_one_deterministic_episode(tmp_path):
 
 def test_a_ggnn_run_killed_between_checkpoints_resumes_with_prioritised_replay(tmp_path, killed_after_checkpoint):
     r = recipe()
+    # Compiled, as the recipe's GGNN default: the one end-to-end run of the compiled steps with prioritised replay.
     args = tiny(tmp_path, 768, "model=ggnn", "ggnn.hidden_size=16", "ggnn.num_steps=1", "ggnn.critic_steps=1",
-                "buffer.prioritized=true", "eval.interval=1000000")
+                "buffer.prioritized=true", "eval.interval=1000000", "optim.compile=true")
 
     with killed_after_checkpoint(512):
         r.main(args)

@@ -98,3 +98,26 @@ def test_compiled_ppo_step_matches_the_eager_step():
         torch.testing.assert_close(compiled_params[name], eager_params[name], rtol=1e-4, atol=1e-5)
     moved = [name for name in eager_params if not torch.equal(eager_params[name], initial[name])]
     assert len(moved) == len(initial)  # every parameter moved
+
+
+def test_a_fused_adam_stays_fused_when_it_loads_a_plain_adams_state():
+    from gnnpolicy.utils.update import keep_implementation
+
+    plain_net, fused_net = torch.nn.Linear(3, 2), torch.nn.Linear(3, 2)
+    plain = torch.optim.Adam(plain_net.parameters(), lr=0.1)
+    plain_net(torch.ones(3)).sum().backward()
+    plain.step()
+    fused_net.load_state_dict(plain_net.state_dict())  # a checkpoint of both after one step
+    fused = torch.optim.Adam(fused_net.parameters(), lr=0.1, fused=True)
+    without = torch.optim.Adam(torch.nn.Linear(3, 2).parameters(), lr=0.1, fused=True)
+    without.load_state_dict(plain.state_dict())
+    assert not without.param_groups[0]["fused"], "torch takes the switches from the saved groups"
+    with keep_implementation(fused):
+        fused.load_state_dict(plain.state_dict())
+    assert fused.param_groups[0]["fused"] is True
+    for net, optimizer in ((plain_net, plain), (fused_net, fused)):  # the next step is the same step
+        optimizer.zero_grad()
+        net(torch.ones(3)).sum().backward()
+        optimizer.step()
+    for mine, reference in zip(fused_net.parameters(), plain_net.parameters()):
+        torch.testing.assert_close(mine, reference)

@@ -9,7 +9,7 @@ from torch import optim
 from torchrl.objectives.utils import TargetNetUpdater
 from torchrl.trainers.algorithms.td3 import TD3OptimizationStepper
 
-from gnnpolicy.utils.update import GradientStep
+from gnnpolicy.utils.update import GradientStep, keep_implementation
 
 __all__ = ["TD3Stepper"]
 
@@ -20,18 +20,19 @@ class TD3Stepper(TD3OptimizationStepper):
     Fujimoto's TD3 ("delayed policy updates": actor and targets every ``d`` critic steps).
     TorchRL's ``TD3Trainer`` registers its ``SoftUpdate`` after every critic step instead.
 
-    Each step is a :class:`~gnnpolicy.utils.GradientStep` of the trainer's loss
+    Each step is a :class:`~gnnpolicy.utils.GradientStep` of the trainer's ``loss_module``
     (``value_loss``, then ``actor_loss``): with ``compile=True`` each loss's forward and
-    backward is one ``torch.compile``d function (the first update compiles, a minute or more
-    on 2 cores). ``max_grad_norm`` clips each step's gradients (the trainer's own
-    ``clip_norm`` is not read: pass it here). Prioritised replay's priorities are updated from
-    the critic step's TD errors, as TorchRL's stepper does.
+    backward is one ``torch.compile``d function, compiled at its first call (the critic's at
+    the first update, the actor's at the second). ``max_grad_norm`` clips each step's gradients;
+    the trainer's own ``clip_norm`` is refused (pass it here). Prioritised replay's priorities
+    are updated from the critic step's TD errors, as TorchRL's stepper does.
 
-    ``seconds``: the time spent in ``step`` (the updates alone, for their rate);
-    ``first_step_seconds``: the first step's part of it (with ``compile``, the compile).
+    Timing, for the update rate: ``seconds`` is the time spent in ``step`` in this process and
+    ``updates`` the steps it made (a resumed run counts from the resume); ``first_updates_seconds``
+    is the part of ``seconds`` spent in this process's first two updates, which hold the compiles.
     A critic-only step reports the last actor loss (TorchRL's reports 0 there, which halves the
     logged average at ``policy_update_delay=2``). ``actor_updates`` counts the actor and target
-    steps.
+    steps (over the whole run).
     """
 
     def __init__(self, optimizer_actor: optim.Optimizer, optimizer_critic: optim.Optimizer,
@@ -47,7 +48,8 @@ class TD3Stepper(TD3OptimizationStepper):
         self._last_actor_loss = None
         self._steps = None
         self.seconds = 0.0
-        self.first_step_seconds = 0.0
+        self.updates = 0
+        self.first_updates_seconds = 0.0
 
     def _gradient_steps(self, loss_module) -> tuple[GradientStep, GradientStep]:
         def critic_terms(batch):
@@ -64,6 +66,9 @@ class TD3Stepper(TD3OptimizationStepper):
     def step(self, trainer, sub_batch: TensorDictBase) -> TensorDictBase:
         start = time.perf_counter()
         if self._steps is None:
+            if getattr(trainer, "clip_norm", None) is not None:
+                raise ValueError(f"the trainer's clip_norm={trainer.clip_norm} is not applied by TD3Stepper: build the "
+                                 "Trainer with clip_norm=None and pass TD3Stepper(max_grad_norm=...)")
             self._steps = self._gradient_steps(trainer.loss_module)
         critic_step, actor_step = self._steps
         self._update_counter += 1
@@ -82,14 +87,16 @@ class TD3Stepper(TD3OptimizationStepper):
             sub_batch.set(getattr(trainer.loss_module.tensor_keys, "priority", "td_error"), critic["td_error"])
             replay_buffer.update_tensordict_priority(sub_batch)
         seconds = time.perf_counter() - start
-        if self._update_counter == 1:
-            self.first_step_seconds = seconds
+        self.updates += 1
         self.seconds += seconds
+        if self.updates <= 2:
+            self.first_updates_seconds += seconds
         return out
 
     def state_dict(self) -> dict:
         return {**super().state_dict(), "actor_updates": self.actor_updates}
 
     def load_state_dict(self, state_dict: dict) -> None:
-        super().load_state_dict(state_dict)
+        with keep_implementation(self.optimizer_actor), keep_implementation(self.optimizer_critic):
+            super().load_state_dict(state_dict)
         self.actor_updates = int(state_dict.get("actor_updates", 0))

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 
 import torch
 from tensordict import TensorDictBase
-from torch import nn
 
 
 class GradientStep:
@@ -19,7 +19,8 @@ class GradientStep:
     not recompile.
 
     Args:
-        loss_module: a TorchRL loss (``ClipPPOLoss``, ...) whose output holds ``loss_keys``.
+        loss_module: a TorchRL loss (``ClipPPOLoss``, ...), or any callable of the batch, whose
+            output (a TensorDict or a dict) holds ``loss_keys``.
         optimizer: steps ``loss_module``'s parameters.
         loss_keys: the loss terms summed into the objective; each must be in the loss's output.
         optional_keys: terms summed when the output has them (``loss_entropy``, which
@@ -52,7 +53,7 @@ class GradientStep:
 
     def __init__(
         self,
-        loss_module: nn.Module,
+        loss_module: Callable[[TensorDictBase], TensorDictBase | dict],
         optimizer: torch.optim.Optimizer,
         loss_keys: Sequence[str],
         report_keys: Sequence[str] = (),
@@ -97,3 +98,19 @@ class GradientStep:
             out["grad_norm"] = torch.nn.utils.clip_grad_norm_(self._params, self.max_grad_norm).detach()
         self.optimizer.step()
         return out
+
+
+@contextmanager
+def keep_implementation(optimizer: torch.optim.Optimizer) -> Iterator[None]:
+    """Keep ``optimizer``'s implementation switches (``fused``, ``foreach``) across a
+    ``load_state_dict`` inside the block, which takes them from the saved groups: a checkpoint
+    written by a plain-loop Adam would turn a fused one back into the loop."""
+    switches = [{key: group[key] for key in ("fused", "foreach") if key in group} for group in optimizer.param_groups]
+    yield
+    for group, kept in zip(optimizer.param_groups, switches):
+        group.update(kept)
+        if group.get("fused"):  # a fused step wants its step count as float32 on the parameter's device
+            for param in group["params"]:
+                step = optimizer.state.get(param, {}).get("step")
+                if torch.is_tensor(step):
+                    optimizer.state[param]["step"] = step.to(device=param.device, dtype=torch.float32)
