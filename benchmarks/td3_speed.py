@@ -10,8 +10,8 @@ the recipe's defaults otherwise, 8 envs, but 256 frames per batch so that a shor
 several rounds of updates, and evaluation off). Frames per
 second count collection and updates over the whole run, random frames included; updates per
 second count the time in the updates alone (SB3's ``train``, the recipe's ``TD3Stepper.step``),
-with the first two updates (the recipe's compiles, when compiled: the critic's at the first, the
-actor's at the second) and without them.
+with the first updates (the recipe's compiles, when compiled: the critic's at the first update,
+the actor's at the first actor step) and without them.
 """
 
 from __future__ import annotations
@@ -63,9 +63,9 @@ def recipe(frames: int, *overrides: str) -> tuple[float, float, float, int]:
                                "collector.frames_per_batch=256",
                                "eval.interval=100000000", "eval.max_steps=1", "eval.final_episodes=1",
                                f"logger.dir={run_dir}", *overrides])
-    updates, first = summary["updates"], summary["first_updates_seconds"]
-    seconds = updates / summary["updates_per_second"]
-    return summary["fps"], summary["updates_per_second"], (updates - 2) / (seconds - first), updates
+    later = summary["updates_this_process"] - summary["first_updates"]
+    later_seconds = summary["update_seconds"] - summary["first_updates_seconds"]
+    return summary["fps"], summary["updates_per_second"], later / later_seconds, summary["updates"]
 
 
 def main() -> None:
@@ -85,7 +85,7 @@ def main() -> None:
     print(f"\n# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
           f"{torch.get_num_threads()} threads; Centipede-6, {args.frames} frames each ({RANDOM_FRAMES} random), "
           "1 update per frame, batch 256")
-    print("| trainer | frames/s (whole run) | updates/s (in the updates alone) | the same, after the first two updates | updates |")
+    print("| trainer | frames/s (whole run) | updates/s (in the updates alone) | the same, after the first critic and actor steps | updates |")
     print("|---|---|---|---|---|")
     for name, fps, ups, later, updates in rows:
         print(f"| {name} | {fps:.1f} | {ups:.1f} | {'' if later != later else f'{later:.1f}'} | {updates} |")

@@ -332,9 +332,10 @@ def main(argv=None) -> dict:
         video=cfg.eval.video, title=f"TD3 {cfg.model} on {run.robot}", build_env=build_env,
         summary=lambda: {"eval_episodes_during_training": cfg.env.eval_envs, "updates": stepper._update_counter,
                          "actor_updates": stepper.actor_updates,
-                         # this process's rate (a resumed run's from the resume); its first two updates hold the compiles
+                         # this process's updates (a resumed run's from the resume); the first ones hold the compiles
                          "updates_per_second": stepper.updates / max(stepper.seconds, 1e-9),
-                         "first_updates_seconds": stepper.first_updates_seconds,
+                         "updates_this_process": stepper.updates, "update_seconds": stepper.seconds,
+                         "first_updates": stepper.first_updates, "first_updates_seconds": stepper.first_updates_seconds,
                          "model": cfg.model, "robot": run.robot, "env": env.env_id, "env_kwargs": run.spec["env_kwargs"],
                          "seed": cfg.seed, "device": str(device)},
     )

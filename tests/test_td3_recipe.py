@@ -124,7 +124,9 @@ def test_the_compiled_td3_steps_match_the_eager_steps(tmp_path):
 def test_the_stepper_does_what_torchrls_stepper_and_loss_did_with_prioritised_replay(tmp_path):
     """TD3Stepper with FirstCriticTD3Loss against TorchRL's TD3OptimizationStepper with TorchRL's
     TD3Loss and a target update after every actor step (the recipe before both changes), eager,
-    on the same prioritised buffer: the same losses, parameters, targets and priorities."""
+    on networks of their own and the same prioritised batches (unequal priorities, so unequal
+    importance weights): the same losses, parameters, targets and priorities. (With an untrained critic
+    the weights barely move the actor loss here; test_td3_modules checks the weighted actor loss.)"""
     from types import SimpleNamespace
 
     from torchrl.data import LazyTensorStorage, TensorDictPrioritizedReplayBuffer
@@ -133,12 +135,13 @@ def test_the_stepper_does_what_torchrls_stepper_and_loss_did_with_prioritised_re
 
     from gnnpolicy.runs.td3 import TD3Stepper
 
-    ours = ggnn_run(tmp_path, False)
-    spec = ours.env.action_spec_unbatched
-    reference = TD3Loss(ours.actor, ours.qvalue, action_spec=spec, num_qvalue_nets=2, loss_function="l2",
-                        policy_noise=0.0, noise_clip=ours.loss.noise_clip)
+    ours, other = ggnn_run(tmp_path, False), ggnn_run(tmp_path, False)
+    reference = TD3Loss(other.actor, other.qvalue, action_spec=other.env.action_spec_unbatched, num_qvalue_nets=2,
+                        loss_function="l2", policy_noise=0.0, noise_clip=ours.loss.noise_clip)
     reference.make_value_estimator(gamma=float(ours.loss.value_estimator.gamma))
     reference.load_state_dict(ours.loss.state_dict())
+    shared = {id(p) for p in ours.loss.parameters()} & {id(p) for p in reference.parameters()}
+    assert not shared, "the two losses must not share parameters for the comparison to mean anything"
     reference_updater = SoftUpdate(reference, eps=ours.target_updater.eps)
 
     def sgd(params):  # not Adam: it turns rounding-level differences of near-zero gradients into +-lr
@@ -152,30 +155,42 @@ def test_the_stepper_does_what_torchrls_stepper_and_loss_did_with_prioritised_re
                               policy_update_delay=2)
     with torch.no_grad():
         data = ours.env.rollout(32, ours.actor, break_when_any_done=False).reshape(-1)
-    buffers = []
+    buffers, start_priorities = [], torch.rand(64) + 0.1
     for _ in range(2):
         buffer = TensorDictPrioritizedReplayBuffer(alpha=0.6, beta=0.4, storage=LazyTensorStorage(64), batch_size=16)
         buffer.extend(data.clone())
+        buffer.update_priority(torch.arange(64), start_priorities)
         buffers.append(buffer)
     torch.manual_seed(1)
     batches = [buffers[0].sample() for _ in range(4)]
+    weights = torch.cat([batch[ours.loss.tensor_keys.priority_weight] for batch in batches])
+    assert weights.std() > 0.01, "unequal importance weights"
+    outs = {}
     for name, loss, stepper, buffer in (("ours", ours.loss, ours_stepper, buffers[0]),
                                         ("reference", reference, reference_stepper, buffers[1])):
         trainer = SimpleNamespace(loss_module=loss, replay_buffer=buffer, clip_norm=None, clip_grad_norm=True,
                                   compute_loss=lambda batch, method, loss=loss: getattr(loss, method)(batch))
+        outs[name] = []
         for batch in batches:
-            out = stepper.step(trainer, batch.clone())
+            outs[name].append(stepper.step(trainer, batch.clone()))
             if stepper is reference_stepper and stepper._update_counter % 2 == 0:
                 reference_updater.step()
-            if name == "ours":
-                assert out["loss_qvalue"].ndim == 0
+    for step, (mine, theirs) in enumerate(zip(outs["ours"], outs["reference"], strict=True), start=1):
+        torch.testing.assert_close(mine["loss_qvalue"], theirs["loss_qvalue"], rtol=1e-4, atol=1e-6)
+        if step % 2 == 0:  # TorchRL's stepper reports 0 between actor steps
+            torch.testing.assert_close(mine["loss_actor"], theirs["loss_actor"], rtol=1e-4, atol=1e-6)
     assert_same_state(ours.loss, reference, rtol=1e-4, atol=1e-6)
     priorities = [buffer.sampler._sum_tree[i] for buffer in buffers for i in range(64)]
     assert priorities[:64] == pytest.approx(priorities[64:], rel=1e-5)
-    assert len(set(priorities[:64])) > 2, "the TD errors set the priorities of the sampled transitions"
+    assert priorities[:64] != pytest.approx((start_priorities ** 0.6).tolist(), rel=1e-3), "the TD errors moved them"
 
+    bare = TD3Stepper(sgd([torch.nn.Parameter(torch.zeros(1))]), sgd([torch.nn.Parameter(torch.zeros(1))]),
+                      ours.target_updater)
     with pytest.raises(ValueError, match="clip_norm=1.0 is not applied by TD3Stepper"):
-        ggnn_run(tmp_path, False).stepper.step(SimpleNamespace(loss_module=ours.loss, clip_norm=1.0), batches[0])
+        bare.step(SimpleNamespace(loss_module=ours.loss, clip_norm=1.0), batches[0])
+    for run in (ours, other):
+        run.env.close()
+        run.eval_env.close()
 
 
 def test_time_limit_targets_bootstrap_and_falls_do_not(tmp_path):

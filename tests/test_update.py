@@ -106,15 +106,23 @@ def test_a_fused_adam_stays_fused_when_it_loads_a_plain_adams_state():
     plain_net, fused_net = torch.nn.Linear(3, 2), torch.nn.Linear(3, 2)
     plain = torch.optim.Adam(plain_net.parameters(), lr=0.1)
     plain_net(torch.ones(3)).sum().backward()
-    plain.step()
+    default = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float64)  # a plain Adam's step count is then float64: the fused one wants float32
+    try:
+        plain.step()
+    finally:
+        torch.set_default_dtype(default)
+    assert plain.state[plain_net.weight]["step"].dtype == torch.float64
     fused_net.load_state_dict(plain_net.state_dict())  # a checkpoint of both after one step
     fused = torch.optim.Adam(fused_net.parameters(), lr=0.1, fused=True)
     without = torch.optim.Adam(torch.nn.Linear(3, 2).parameters(), lr=0.1, fused=True)
-    without.load_state_dict(plain.state_dict())
+    saved = copy.deepcopy(plain.state_dict())  # as from a checkpoint file: tensors of its own
+    without.load_state_dict(copy.deepcopy(saved))
     assert not without.param_groups[0]["fused"], "torch takes the switches from the saved groups"
     with keep_implementation(fused):
-        fused.load_state_dict(plain.state_dict())
+        fused.load_state_dict(saved)
     assert fused.param_groups[0]["fused"] is True
+    assert all(fused.state[p]["step"].dtype == torch.float32 for p in fused_net.parameters())
     for net, optimizer in ((plain_net, plain), (fused_net, fused)):  # the next step is the same step
         optimizer.zero_grad()
         net(torch.ones(3)).sum().backward()

@@ -23,13 +23,14 @@ class TD3Stepper(TD3OptimizationStepper):
     Each step is a :class:`~gnnpolicy.utils.GradientStep` of the trainer's ``loss_module``
     (``value_loss``, then ``actor_loss``): with ``compile=True`` each loss's forward and
     backward is one ``torch.compile``d function, compiled at its first call (the critic's at
-    the first update, the actor's at the second). ``max_grad_norm`` clips each step's gradients;
+    this process's first update, the actor's at its first actor step). ``max_grad_norm`` clips each step's gradients;
     the trainer's own ``clip_norm`` is refused (pass it here). Prioritised replay's priorities
     are updated from the critic step's TD errors, as TorchRL's stepper does.
 
     Timing, for the update rate: ``seconds`` is the time spent in ``step`` in this process and
-    ``updates`` the steps it made (a resumed run counts from the resume); ``first_updates_seconds``
-    is the part of ``seconds`` spent in this process's first two updates, which hold the compiles.
+    ``updates`` the steps it made (a resumed run counts from the resume); ``first_updates`` (1 or
+    2) and ``first_updates_seconds`` are the updates that made this process's first critic step
+    and first actor step, which hold the compiles, and their part of ``seconds``.
     A critic-only step reports the last actor loss (TorchRL's reports 0 there, which halves the
     logged average at ``policy_update_delay=2``). ``actor_updates`` counts the actor and target
     steps (over the whole run).
@@ -49,7 +50,9 @@ class TD3Stepper(TD3OptimizationStepper):
         self._steps = None
         self.seconds = 0.0
         self.updates = 0
+        self.first_updates = 0
         self.first_updates_seconds = 0.0
+        self._actor_stepped = False
 
     def _gradient_steps(self, loss_module) -> tuple[GradientStep, GradientStep]:
         def critic_terms(batch):
@@ -72,12 +75,15 @@ class TD3Stepper(TD3OptimizationStepper):
             self._steps = self._gradient_steps(trainer.loss_module)
         critic_step, actor_step = self._steps
         self._update_counter += 1
+        first = self.updates == 0
         critic = critic_step(sub_batch)
         out = TensorDict({self.critic_loss_key: critic[self.critic_loss_key]}, batch_size=[])
         if self._update_counter % self.policy_update_delay == 0:
             self._last_actor_loss = actor_step(sub_batch)[self.actor_loss_key]
             self.target_updater.step()
             self.actor_updates += 1
+            first = first or not self._actor_stepped
+            self._actor_stepped = True
         if self._last_actor_loss is not None:
             out[self.actor_loss_key] = self._last_actor_loss
         else:
@@ -89,7 +95,8 @@ class TD3Stepper(TD3OptimizationStepper):
         seconds = time.perf_counter() - start
         self.updates += 1
         self.seconds += seconds
-        if self.updates <= 2:
+        if first:
+            self.first_updates += 1
             self.first_updates_seconds += seconds
         return out
 

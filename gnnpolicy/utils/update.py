@@ -106,11 +106,22 @@ def keep_implementation(optimizer: torch.optim.Optimizer) -> Iterator[None]:
     ``load_state_dict`` inside the block, which takes them from the saved groups: a checkpoint
     written by a plain-loop Adam would turn a fused one back into the loop."""
     switches = [{key: group[key] for key in ("fused", "foreach") if key in group} for group in optimizer.param_groups]
-    yield
-    for group, kept in zip(optimizer.param_groups, switches):
-        group.update(kept)
-        if group.get("fused"):  # a fused step wants its step count as float32 on the parameter's device
+    try:
+        yield
+    finally:
+        for group, kept in zip(optimizer.param_groups, switches):
+            group.update(kept)
+            fused, capturable = group.get("fused"), group.get("capturable")
             for param in group["params"]:
                 step = optimizer.state.get(param, {}).get("step")
-                if torch.is_tensor(step):
+                if not torch.is_tensor(step):
+                    continue
+                if fused:  # the fused kernels want the step count as float32 on the parameter's device
                     optimizer.state[param]["step"] = step.to(device=param.device, dtype=torch.float32)
+                elif not capturable:  # the loop keeps it on the CPU (on a GPU: no sync per step)
+                    optimizer.state[param]["step"] = step.to(device="cpu", dtype=_scalar_dtype())
+
+
+def _scalar_dtype() -> torch.dtype:
+    """The dtype torch's optimisers give their step counts (``torch.optim.optimizer._get_scalar_dtype``)."""
+    return torch.float64 if torch.get_default_dtype() == torch.float64 else torch.float32
