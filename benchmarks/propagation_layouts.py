@@ -21,26 +21,13 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
-import time
 
 import torch
 from torch.nn import functional as F
+from update_rate import timed  # benchmarks/: the same median-of-calls timing
 
 import gnnpolicy
 from gnnpolicy.nn import GGNN
-
-
-def timed(fn, seconds: float = 2.0) -> float:
-    for _ in range(3):
-        fn()
-    times, total = [], 0.0
-    while total < seconds or len(times) < 5:
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-        total += times[-1]
-    return statistics.median(times)
 
 
 def layouts(net: GGNN, batch: int) -> dict:
@@ -51,7 +38,7 @@ def layouts(net: GGNN, batch: int) -> dict:
     def weights():  # per call: the parameters' graph is freed by each backward
         return conv.message_weight.view(e, h, h)[used], adjacency.sum(-1).T @ conv.message_bias[used]  # [K, H, H], [N, H]
 
-    def gru_gates(input_gates, state):
+    def gru_gates(input_gates, state):  # conv.gru_update, from the input gates (the folded layout computes them)
         input_r, input_z, input_n = input_gates.chunk(3, -1)
         hidden_r, hidden_z, hidden_n = F.linear(state, gru.weight_hh, gru.bias_hh).chunk(3, -1)
         reset, update = torch.sigmoid(input_r + hidden_r), torch.sigmoid(input_z + hidden_z)
@@ -69,7 +56,7 @@ def layouts(net: GGNN, batch: int) -> dict:
             transformed = torch.stack([state @ message_weight[t] for t in range(k)])  # [K, N*B, H]
             message = (by_source @ transformed.reshape(k * n, batch * h)).view(n * batch, h)
             message = (message.view(n, batch, h) + bias.unsqueeze(1)).reshape(n * batch, h)
-            state = gru_gates(F.linear(message, gru.weight_ih, gru.bias_ih), state)
+            state = conv.gru_update(message, state)
         return state.view(n, batch, h).transpose(0, 1)
 
     neighbours = [[torch.nonzero(adjacency[t, i]).flatten().tolist() for i in range(n)] for t in range(k)]
@@ -88,7 +75,7 @@ def layouts(net: GGNN, batch: int) -> dict:
         for _ in range(conv.num_steps):
             gathered = (state[:, index.reshape(-1)].view(batch, n, k, degree, h) * weight).sum(3)
             message = gathered.reshape(batch, n, k * h) @ stacked + bias
-            state = gru_gates(F.linear(message, gru.weight_ih, gru.bias_ih), state)
+            state = conv.gru_update(message, state)
         return state
 
     def folded(x):
