@@ -18,7 +18,8 @@ Measures, on this machine and in this process:
    and two GGNN Q networks (the action as an extra feature of its motor's node, mean-pooled),
    targets evaluated without gradients, critic step every update and actor step every second
    (TD3's policy delay), eager and compiled. Each as FLOP/s and as a share of the fp32 rate of
-   the large product.
+   the large product, measured at the start and again at the end of the run (the higher of the
+   two: on these machines one measurement moved by up to half between runs).
 """
 
 from __future__ import annotations
@@ -233,8 +234,8 @@ def main() -> None:
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else cpu_model()
     print(f"# {name}, {os.cpu_count()} cores, torch {torch.__version__}, {torch.get_num_threads()} threads, "
           f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', '')}")
-    peak = matmul_rate(2048, 2048, 2048, torch.float32, device)
-    rows = [("fp32 matrix product 2048 x 2048 x 2048", None, peak, None)]
+    first_peak = matmul_rate(2048, 2048, 2048, torch.float32, device)
+    rows = [("fp32 matrix product 2048 x 2048 x 2048, at the start", None, first_peak, None)]
     rows.append(("fp32 matrix product [1088, 64] @ [64, 192] (the GRU at minibatch 64)", None,
                  matmul_rate(1088, 64, 192, torch.float32, device), None))
     if bf16_available(device):
@@ -260,7 +261,12 @@ def main() -> None:
         seconds = timed(critic_step, device=device) + timed(actor_step, device=device) / 2
         rows.append((f"(c) TD3-style update, batch 256, GGNN actor + 2 GGNN Q, {mode} (updates/s)", flops,
                      flops / seconds, 1 / seconds))
-    print("| what | MFLOP per call (matmuls) | GFLOP/s | share of the fp32 2048 rate | ms or updates/s |")
+    # Measured again at the end: one measurement of it moved by up to half between runs here, and the
+    # machine's rate is the higher of the two.
+    last_peak = matmul_rate(2048, 2048, 2048, torch.float32, device)
+    rows.insert(1, ("fp32 matrix product 2048 x 2048 x 2048, at the end", None, last_peak, None))
+    peak = max(first_peak, last_peak)
+    print("| what | MFLOP per call (matmuls) | GFLOP/s | share of the fp32 2048 rate (the higher) | ms or updates/s |")
     print("|---|---|---|---|---|")
     for what, flops, rate, extra in rows:
         print(f"| {what} | {'' if flops is None else f'{flops / 1e6:.1f}'} | {rate / 1e9:.1f} | "
