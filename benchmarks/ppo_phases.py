@@ -3,6 +3,7 @@
     python benchmarks/ppo_phases.py                                  # the recipe's defaults
     python benchmarks/ppo_phases.py critic=ggnn env.num_envs=16      # any recipe override
     python benchmarks/ppo_phases.py --compile                        # torch.compile the propagation
+    python benchmarks/ppo_phases.py --compile-policy                 # the collector's policy compiled (TorchRL's compile_policy)
 
 Builds the recipe's own parts (recipes/ppo_centipede.py `build`: env, actor, critic, GAE,
 ClipPPOLoss, Adam, buffer) from its config with the given overrides, so the numbers follow its
@@ -40,7 +41,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("overrides", nargs="*", help="recipe overrides, key=value")
     parser.add_argument("--iterations", type=int, default=4)
-    parser.add_argument("--compile", action="store_true")
+    parser.add_argument("--compile", action="store_true", help="torch.compile the GGNN propagation layers")
+    parser.add_argument("--compile-policy", action="store_true",
+                        help="the collector compiles its policy (TorchRL's Collector(compile_policy=True))")
     args = parser.parse_args()
     recipe = load_recipe()
     cfg = parse_overrides(recipe.Config, args.overrides)
@@ -54,7 +57,7 @@ def main() -> None:
     frames_per_batch = cfg.collector.frames_per_batch
     collector = Collector(run.env, actor, frames_per_batch=frames_per_batch,
                           total_frames=frames_per_batch * (args.iterations + 1),
-                          auto_register_policy_transforms=False)
+                          auto_register_policy_transforms=False, compile_policy=args.compile_policy or None)
     times = {key: [] for key in ("collect", "gae", "loss forward", "backward", "optimiser step", "recipe step")}
     start = time.perf_counter()
     for data in collector:
@@ -93,7 +96,7 @@ def main() -> None:
     epoch = sum(medians[key] for key in ("loss forward", "backward", "optimiser step"))
     print(f"# {run.robot}, actor {cfg.model}, critic {cfg.critic}, {cfg.env.num_envs} envs, "
           f"{frames_per_batch} frames per batch, minibatch {cfg.optim.minibatch_size}"
-          f"{', compiled propagation' if args.compile else ''}; medians of {args.iterations} iterations")
+          f"{', compiled propagation' if args.compile else ''}{', compiled collector policy' if args.compile_policy else ''}; medians of {args.iterations} iterations")
     print(f"| phase | seconds per {frames_per_batch} frames |")
     print("|---|---|")
     for key in ("collect", "gae"):
