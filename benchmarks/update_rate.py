@@ -19,7 +19,7 @@ Measures, on this machine and in this process:
    targets evaluated without gradients, critic step every update and actor step every second
    (TD3's policy delay), eager and compiled. Each as FLOP/s and as a share of the fp32 rate of
    the large product, measured at the start and again at the end of the run (the higher of the
-   two: on these machines one measurement moved by up to half between runs).
+   two: a first-timed product once came out a third below the same product timed later).
 """
 
 from __future__ import annotations
@@ -261,8 +261,8 @@ def main() -> None:
         seconds = timed(critic_step, device=device) + timed(actor_step, device=device) / 2
         rows.append((f"(c) TD3-style update, batch 256, GGNN actor + 2 GGNN Q, {mode} (updates/s)", flops,
                      flops / seconds, 1 / seconds))
-    # Measured again at the end: one measurement of it moved by up to half between runs here, and the
-    # machine's rate is the higher of the two.
+    # Measured again at the end: a first-timed product once came out a third low (124 against 171 to
+    # 189 GFLOP/s in later runs); the machine's rate is the higher of the two.
     last_peak = matmul_rate(2048, 2048, 2048, torch.float32, device)
     rows.insert(1, ("fp32 matrix product 2048 x 2048 x 2048, at the end", None, last_peak, None))
     peak = max(first_peak, last_peak)
