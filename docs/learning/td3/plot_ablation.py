@@ -10,15 +10,13 @@ evaluations every seed has (the frames of the 10k-frame evaluations; seed 0's re
 one at 61k that the others lack), from 20k frames: the one at 10k is of the untrained actor, at
 the end of the random frames (-20 down to -4338 in these runs), and would set the scale.
 """
-import csv
 import sys
-from pathlib import Path
 
 import numpy as np
 
 from gnnpolicy.utils import plot_reward_curves
+from plot import HERE, latest, rows  # the TD3 figure's own readers (this folder)
 
-HERE = Path(__file__).resolve().parent
 FIRST_FRAME, LAST_FRAME = 20_000, 150_528
 VARIANTS = {
     "tanh x bound, tanh (as the report)": "td3-ggnn-s{seed}",
@@ -27,19 +25,13 @@ VARIANTS = {
 }
 
 
-def evaluations(run: Path) -> dict[int, float]:
-    with open(run / "scalars/eval/return_mean.csv") as file:
-        return {int(float(frame)): float(value) for frame, value in csv.reader(file)}
-
-
 def seeds(pattern: str) -> list[dict[int, float]]:
     runs = []
     for seed in range(10):
-        run = HERE / pattern.format(seed=seed)
-        if (run.parent / f"{run.name}-ext").exists():
-            run = run.parent / f"{run.name}-ext"
-        if run.exists():
-            runs.append({f: v for f, v in evaluations(run).items() if FIRST_FRAME <= f <= LAST_FRAME})
+        run = latest(pattern.format(seed=seed))
+        if (HERE / run).exists():
+            evaluations = rows(HERE / run / "scalars/eval/return_mean.csv")
+            runs.append({f: v for f, v in evaluations.items() if FIRST_FRAME <= f <= LAST_FRAME})
     return runs
 
 
