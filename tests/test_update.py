@@ -129,3 +129,49 @@ def test_a_fused_adam_stays_fused_when_it_loads_a_plain_adams_state():
         optimizer.step()
     for mine, reference in zip(fused_net.parameters(), plain_net.parameters()):
         torch.testing.assert_close(mine, reference)
+
+
+def test_the_compiled_step_is_one_graph_without_a_break():
+    # A graph break (``backward`` inside the compiled function was one) makes Dynamo trace the
+    # whole loss twice: about 7 s more of the PPO recipe's first step.
+    from torch._dynamo.utils import counters
+
+    loss = torch.nn.Linear(2, 1)
+    step = GradientStep(lambda td: TensorDict({"loss": loss(td["x"]).pow(2).mean()}),
+                        torch.optim.SGD(loss.parameters(), lr=0.1), ["loss"], compile=True)
+    torch._dynamo.reset()
+    counters.clear()
+    step(TensorDict({"x": torch.ones(4, 2)}))
+    assert dict(counters["graph_break"]) == {}
+    assert counters["stats"]["unique_graphs"] == 1
+    assert loss.weight.grad is not None
+
+
+def test_the_ppo_minibatches_hold_what_the_loss_reads():
+    from gnnpolicy.runs.ppo import PPOBatch, ppo_minibatch_keys
+    from torchrl.data import LazyTensorStorage, ReplayBuffer
+
+    r = recipe()
+    cfg = parse_overrides(r.Config, ["env.num_envs=2", "collector.frames_per_batch=128", "optim.compile=false"])
+    run = r.build(cfg, torch.device("cpu"))
+    collector = Collector(run.env, run.actor, frames_per_batch=128, total_frames=128,
+                          auto_register_policy_transforms=False)
+    data = next(iter(collector))
+    collector.shutdown()
+    run.eval_env.close()
+    keys = ppo_minibatch_keys(run.loss_module)
+    assert {"action", "action_log_prob", "advantage", "value_target"} <= set(keys)
+    assert not [key for key in keys if isinstance(key, tuple) and key[0] == "next"]
+    buffer = ReplayBuffer(storage=LazyTensorStorage(128))
+    PPOBatch(run.advantage, buffer, keep=keys)(data)
+    stored = buffer.storage[:]
+    assert set(stored.keys(include_nested=True, leaves_only=True)) == set(keys)
+    full = data.reshape(-1)
+    torch.manual_seed(0)
+    on_full = run.loss_module(full.clone())
+    torch.manual_seed(0)
+    on_kept = run.loss_module(stored.clone())
+    for key in ("loss_objective", "loss_critic", "kl_approx"):
+        torch.testing.assert_close(on_kept[key], on_full[key], rtol=0, atol=0)
+    with pytest.raises(KeyError, match="the PPO minibatches need action_log_prob, which the batch does not have"):
+        PPOBatch(run.advantage, buffer, keep=keys)(data.exclude("action_log_prob"))

@@ -76,22 +76,27 @@ class GradientStep:
         if not trained <= {id(p) for p in every}:
             raise ValueError("params: every parameter this step trains must be one of the optimizer's")
         self._held = [p for p in every if id(p) not in trained]
-        self._forward_backward: Callable = torch.compile(self._grads) if compile else self._grads
+        # The backward is called outside the compiled function: ``Tensor.backward`` inside it is a
+        # graph break, on which Dynamo traces the whole loss a second time (docs/results.md,
+        # "The compile's time"). AOTAutograd compiles the backward graph of the forward either way.
+        self._objective: Callable = torch.compile(self._losses) if compile else self._losses
 
-    def _grads(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+    def _losses(self, batch: TensorDictBase) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         out = self.loss_module(batch)
         missing = [key for key in (*self.loss_keys, *self.report_keys) if key not in out.keys()]
         if missing:
             raise KeyError(f"the loss wrote no {missing}; it wrote {sorted(out.keys())}")
         terms = {key: out[key] for key in self.loss_keys}
         terms |= {key: out[key] for key in self.optional_keys if key in out.keys()}
-        sum(terms.values()).backward()
-        return {key: value.detach() for key, value in terms.items()} | {
+        # stack-then-sum: Dynamo (torch 2.16) returned the builtin ``sum`` of a single term without
+        # its grad_fn when the term's detached copy is returned beside it.
+        return torch.stack(list(terms.values())).sum(), {key: value.detach() for key, value in terms.items()} | {
             key: out[key].detach() for key in self.report_keys}
 
     def __call__(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
         self.optimizer.zero_grad(set_to_none=True)
-        out = self._forward_backward(batch)
+        objective, out = self._objective(batch)
+        objective.backward()
         for p in self._held:
             p.grad = None
         if self.max_grad_norm is not None:
