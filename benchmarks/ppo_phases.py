@@ -10,7 +10,10 @@ ClipPPOLoss, Adam, buffer) from its config with the given overrides, so the numb
 defaults, then times a few iterations: collecting a batch, GAE, and one epoch of minibatch
 updates split into loss forward, backward and optimiser step (eager), then one more epoch through
 the recipe's own gradient step (compiled by default when a network is a GGNN). Medians over
-the iterations after the first.
+the iterations after the first; the recipe's first gradient step (which holds the compile)
+apart. The compile's time depends on torch's compile cache (``TORCHINDUCTOR_CACHE_DIR``, by
+default under the system's temporary directory): point it at an empty directory to time a
+first run on a fresh machine.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ import torch  # noqa: E402
 from torchrl.collectors import Collector  # noqa: E402
 
 from gnnpolicy.nn import DenseGatedGraphConv  # noqa: E402
+from gnnpolicy.runs.ppo import ppo_minibatch_keys  # noqa: E402
 from gnnpolicy.utils import import_recipe, parse_overrides  # noqa: E402
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "ppo_centipede.py"
@@ -59,6 +63,8 @@ def main() -> None:
                           total_frames=frames_per_batch * (args.iterations + 1),
                           auto_register_policy_transforms=False, compile_policy=args.compile_policy or None)
     times = {key: [] for key in ("collect", "gae", "loss forward", "backward", "optimiser step", "recipe step")}
+    minibatch_keys = ppo_minibatch_keys(loss_module)
+    first_step = None
     start = time.perf_counter()
     for data in collector:
         times["collect"].append(time.perf_counter() - start)
@@ -66,7 +72,7 @@ def main() -> None:
         with torch.no_grad():
             advantage(data)
         times["gae"].append(time.perf_counter() - tick)
-        buffer.extend(data.reshape(-1))
+        buffer.extend(data.reshape(-1).select(*minibatch_keys))  # what the recipe's PPOBatch stores
         split = {"loss forward": 0.0, "backward": 0.0, "optimiser step": 0.0}
         for batch in buffer:
             t0 = time.perf_counter()
@@ -87,6 +93,8 @@ def main() -> None:
         tick = time.perf_counter()
         for batch in buffer:
             run.update(batch)  # the recipe's own step: compiled by default for a GGNN
+            if first_step is None:  # the process's first call holds the compile
+                first_step = time.perf_counter() - tick
         times["recipe step"].append(time.perf_counter() - tick)
         start = time.perf_counter()
     collector.shutdown()
@@ -106,6 +114,7 @@ def main() -> None:
     print(f"| per minibatch | {epoch / minibatches * 1e3:.1f} ms |")
     print(f"| one epoch, the recipe's gradient step ({'compiled' if run.update.compiled else 'eager'}) | "
           f"{medians['recipe step']:.2f} ({medians['recipe step'] / minibatches * 1e3:.1f} ms per minibatch) |")
+    print(f"| the recipe's first gradient step (with the compile, if compiled) | {first_step:.1f} |")
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""One gradient step of a TorchRL loss, eager or compiled as a whole (forward and backward)."""
+"""One gradient step of a TorchRL loss, eager or compiled as a whole (forward and its backward)."""
 
 from __future__ import annotations
 
@@ -12,11 +12,12 @@ from tensordict import TensorDictBase
 class GradientStep:
     """Loss forward, sum of ``loss_keys``, backward, gradient clip and optimiser step on a batch.
 
-    With ``compile=True`` the loss forward and backward are one ``torch.compile``d function (as
-    TorchRL's LeanRL scripts do): the GGNN's many small element-wise kernels are fused, which
-    made a CPU minibatch of the PPO recipe 1.3x to 1.5x faster (``docs/results.md``, "Update
-    speed"). The first call compiles (about 20 to 63 s on 2 cores); batches of one size do
-    not recompile.
+    With ``compile=True`` the loss forward is one ``torch.compile``d graph and its backward the
+    graph AOTAutograd derives from it (as in TorchRL's LeanRL scripts): the GGNN's many small
+    element-wise kernels are fused, which made a CPU minibatch of the PPO recipe 1.3x to 1.5x
+    faster (``docs/results.md``, "Update speed"). The first call compiles: on 2 cores about 45 s
+    with torch's compile cache empty, about 10 s once the cache holds the kernels
+    (``docs/results.md``, "The compile's time"); batches of one size do not recompile.
 
     Args:
         loss_module: a TorchRL loss (``ClipPPOLoss``, ...), or any callable of the batch, whose
@@ -77,7 +78,7 @@ class GradientStep:
             raise ValueError("params: every parameter this step trains must be one of the optimizer's")
         self._held = [p for p in every if id(p) not in trained]
         # The backward is called outside the compiled function: ``Tensor.backward`` inside it is a
-        # graph break, on which Dynamo traces the whole loss a second time (docs/results.md,
+        # graph break, on which Dynamo traced the whole loss a second time (about 7 s; docs/results.md,
         # "The compile's time"). AOTAutograd compiles the backward graph of the forward either way.
         self._objective: Callable = torch.compile(self._losses) if compile else self._losses
 
