@@ -72,7 +72,8 @@ def main() -> None:
         with torch.no_grad():
             advantage(data)
         times["gae"].append(time.perf_counter() - tick)
-        buffer.extend(data.reshape(-1).select(*minibatch_keys))  # what the recipe's PPOBatch stores
+        flat = data.reshape(-1)  # the minibatches hold what the recipe's PPOBatch stores
+        buffer.extend(flat if minibatch_keys is None else flat.select(*minibatch_keys))
         split = {"loss forward": 0.0, "backward": 0.0, "optimiser step": 0.0}
         for batch in buffer:
             t0 = time.perf_counter()

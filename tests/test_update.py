@@ -144,12 +144,27 @@ def test_the_compiled_step_is_one_graph_without_a_break():
     step(TensorDict({"x": torch.ones(4, 2)}))
     assert dict(counters["graph_break"]) == {}
     assert counters["stats"]["unique_graphs"] == 1
+    # one term, kept apart from its detached copy: the gradient of (w x + b)^2 at x = 1
+    expected = 2 * (loss.weight.detach().sum() + loss.bias.detach())
     assert loss.weight.grad is not None
+    step.optimizer.zero_grad()
+    objective, _ = step._objective(TensorDict({"x": torch.ones(4, 2)}))
+    objective.backward()
+    torch.testing.assert_close(loss.bias.grad, expected)
+
+
+def test_a_loss_term_that_is_not_one_value_is_refused():
+    w = torch.nn.Parameter(torch.ones(3))
+    step = GradientStep(lambda td: TensorDict({"loss": w * td["x"]}), torch.optim.SGD([w], lr=0.1), ["loss"])
+    with pytest.raises(ValueError, match=r"each loss term must be a single value; \{'loss': \(3,\)\}"):
+        step(TensorDict({"x": torch.ones(3)}))
 
 
 def test_the_ppo_minibatches_hold_what_the_loss_reads():
-    from gnnpolicy.runs.ppo import PPOBatch, ppo_minibatch_keys
     from torchrl.data import LazyTensorStorage, ReplayBuffer
+    from torchrl.objectives import ClipPPOLoss, KLPENPPOLoss
+
+    from gnnpolicy.runs.ppo import PPOBatch, ppo_minibatch_keys
 
     r = recipe()
     cfg = parse_overrides(r.Config, ["env.num_envs=2", "collector.frames_per_batch=128", "optim.compile=false"])
@@ -175,3 +190,10 @@ def test_the_ppo_minibatches_hold_what_the_loss_reads():
         torch.testing.assert_close(on_kept[key], on_full[key], rtol=0, atol=0)
     with pytest.raises(KeyError, match="the PPO minibatches need action_log_prob, which the batch does not have"):
         PPOBatch(run.advantage, buffer, keep=keys)(data.exclude("action_log_prob"))
+    with pytest.raises(ValueError, match=r"takes out \['advantage'\], which the loss reads"):
+        PPOBatch(run.advantage, buffer, keep=keys, exclude=["advantage"])
+    # KLPENPPOLoss also reads the old distribution's parameters; clip_value the old value
+    kl_keys = ppo_minibatch_keys(KLPENPPOLoss(run.actor, run.critic))
+    assert {"loc", "scale"} <= set(kl_keys) and "state_value" not in kl_keys
+    assert "state_value" in ppo_minibatch_keys(ClipPPOLoss(run.actor, run.critic, clip_value=0.2))
+    assert ppo_minibatch_keys(torch.nn.Linear(1, 1)) is None  # not a PPO loss: the whole batch

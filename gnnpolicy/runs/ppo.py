@@ -42,18 +42,29 @@ class LinearDecay:
 
 
 def ppo_minibatch_keys(loss_module) -> list | None:
-    """The entries a PPO loss (``ClipPPOLoss``, ``KLPENPPOLoss``, ...) reads from a minibatch once
-    the batch has its advantages and value targets: the actor's and critic's inputs, the action,
-    its log-probability, the advantage, the value target, and the old value with ``clip_value``.
-    ``None`` for a loss without TorchRL's PPO key names. The loss's own ``in_keys`` also list
-    the ``next`` entries that it reads only when it computes the advantage itself."""
-    keys, actor, critic = getattr(loss_module, "tensor_keys", None), getattr(loss_module, "actor_network", None), \
-        getattr(loss_module, "critic_network", None)
-    if keys is None or actor is None:
+    """The entries a TorchRL PPO loss (``ClipPPOLoss``, ``KLPENPPOLoss``, ``PPOLoss``) reads from a
+    minibatch once the batch has its advantages and value targets: the loss's own ``in_keys``
+    (the actor's and critic's inputs, the action and its log-probability, and for
+    ``KLPENPPOLoss`` the old distribution's parameters) without their ``next`` entries, which it
+    reads only to compute the advantage itself, plus the advantage, the value target, the old
+    value with ``clip_value``, and the loss-mask entries TorchRL's losses look for.
+    ``None`` for a loss without TorchRL's PPO key names (keep the whole batch)."""
+    keys = getattr(loss_module, "tensor_keys", None)
+    names = ("advantage", "value_target", "value")
+    if keys is None or not all(hasattr(keys, name) for name in names) or not hasattr(loss_module, "in_keys"):
         return None
-    wanted = [*actor.in_keys, *(critic.in_keys if critic is not None else ()), keys.action, keys.sample_log_prob,
-              keys.advantage, keys.value_target, *((keys.value,) if getattr(loss_module, "clip_value", None) else ())]
+    wanted = [key for key in loss_module.in_keys if not (isinstance(key, tuple) and key[0] == "next")]
+    wanted += [keys.advantage, keys.value_target]
+    if getattr(loss_module, "clip_value", None):
+        wanted.append(keys.value)
     return list(dict.fromkeys(wanted))
+
+
+def loss_mask_keys(loss_module) -> list:
+    """The optional mask entries TorchRL's losses read when a batch has them (``shifted_valid``,
+    ``("collector", "mask")``): kept in the minibatches where the batch has them."""
+    masks = getattr(loss_module, "_loss_mask_keys", None)
+    return list(masks()) if callable(masks) else []
 
 
 class PPOBatch:
@@ -61,14 +72,17 @@ class PPOBatch:
     ``reward_scale`` (the logged episode returns are kept as they were), compute the advantages
     and value targets once (``advantage``: TorchRL's ``GAE``), note the critic's explained
     variance and the mean action scale, and fill ``buffer`` (the minibatch sampler's storage)
-    with the batch's ``keep`` entries (all when ``None``) minus ``exclude`` (keys the loss never
-    reads, such as camera images). Keeping only what the loss reads (:func:`ppo_minibatch_keys`)
+    with the batch's ``keep`` entries (all when ``None``; with them the ``masks`` entries the
+    batch has) minus ``exclude`` (keys the loss never reads, such as camera images). Keeping only what the loss reads (:func:`ppo_minibatch_keys`)
     makes each minibatch's draw about 3 times cheaper (about 0.3 ms of a 16 ms step; the
     next observations are half the batch)."""
 
-    def __init__(self, advantage, buffer, reward_scale: float = 1.0, exclude=(), keep=None) -> None:
+    def __init__(self, advantage, buffer, reward_scale: float = 1.0, exclude=(), keep=None, masks=()) -> None:
         self.advantage, self.buffer, self.reward_scale = advantage, buffer, reward_scale
-        self.exclude, self.keep = tuple(exclude), None if keep is None else list(keep)
+        self.exclude, self.keep, self.masks = tuple(exclude), None if keep is None else list(keep), list(masks)
+        clash = [key for key in self.exclude if self.keep is not None and key in self.keep]
+        if clash:
+            raise ValueError(f"exclude={list(self.exclude)} takes out {clash}, which the loss reads (keep={self.keep})")
         self.explained_variance = self.action_scale = float("nan")
 
     @torch.no_grad()
@@ -81,11 +95,12 @@ class PPOBatch:
         self.action_scale = batch["scale"].mean().item() if "scale" in batch.keys() else float("nan")
         stored = batch
         if self.keep is not None:
-            missing = [key for key in self.keep if key not in batch.keys(include_nested=True)]
+            present = batch.keys(include_nested=True)
+            missing = [key for key in self.keep if key not in present]
             if missing:
                 raise KeyError(f"the PPO minibatches need {', '.join(map(str, missing))}, which the batch does not "
-                               f"have (it has {', '.join(sorted(map(str, batch.keys())))})")
-            stored = batch.select(*self.keep)
+                               f"have (it has {', '.join(sorted(map(str, batch.keys(True, True))))})")
+            stored = batch.select(*self.keep, *[key for key in self.masks if key in present])
         if self.exclude:
             stored = stored.exclude(*self.exclude)
         self.buffer.extend(stored.reshape(-1))
@@ -194,7 +209,7 @@ def ppo_trainer(collector, loss_module, update: GradientStep, advantage, buffer,
     Returns ``trainer``, ``prep`` (the :class:`PPOBatch`), ``stepper``, ``rate`` and ``episodes``.
     """
     prep = PPOBatch(advantage, buffer, reward_scale=reward_scale, exclude=buffer_exclude,
-                    keep=ppo_minibatch_keys(loss_module))
+                    keep=ppo_minibatch_keys(loss_module), masks=loss_mask_keys(loss_module))
     rate = FrameRate()
     stepper = PPOStepper(update, target_kl=target_kl, critic_update=critic_update,
                          critic_warmup_frames=critic_warmup_frames, extra=lambda: {

@@ -15,9 +15,10 @@ class GradientStep:
     With ``compile=True`` the loss forward is one ``torch.compile``d graph and its backward the
     graph AOTAutograd derives from it (as in TorchRL's LeanRL scripts): the GGNN's many small
     element-wise kernels are fused, which made a CPU minibatch of the PPO recipe 1.3x to 1.5x
-    faster (``docs/results.md``, "Update speed"). The first call compiles: on 2 cores about 45 s
-    with torch's compile cache empty, about 10 s once the cache holds the kernels
-    (``docs/results.md``, "The compile's time"); batches of one size do not recompile.
+    faster (``docs/results.md``, "Update speed"). The first call compiles: on 2 cores the PPO
+    recipe's first step took 34 to 42 s with torch's compile cache empty and about 9 s with the
+    cache holding its kernels (``docs/results.md``, "The compile's time"); batches of one size
+    do not recompile.
 
     Args:
         loss_module: a TorchRL loss (``ClipPPOLoss``, ...), or any callable of the batch, whose
@@ -89,9 +90,13 @@ class GradientStep:
             raise KeyError(f"the loss wrote no {missing}; it wrote {sorted(out.keys())}")
         terms = {key: out[key] for key in self.loss_keys}
         terms |= {key: out[key] for key in self.optional_keys if key in out.keys()}
+        shaped = {key: tuple(value.shape) for key, value in terms.items() if value.numel() != 1}
+        if shaped:
+            raise ValueError(f"each loss term must be a single value; {shaped} are not (reduce them in the loss)")
         # stack-then-sum: Dynamo (torch 2.16) returned the builtin ``sum`` of a single term without
         # its grad_fn when the term's detached copy is returned beside it.
-        return torch.stack(list(terms.values())).sum(), {key: value.detach() for key, value in terms.items()} | {
+        objective = torch.stack([value.reshape(()) for value in terms.values()]).sum()
+        return objective, {key: value.detach() for key, value in terms.items()} | {
             key: out[key].detach() for key in self.report_keys}
 
     def __call__(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
