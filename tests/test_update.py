@@ -16,6 +16,20 @@ def recipe():
     return import_recipe(Path(__file__).resolve().parents[1] / "recipes" / "ppo_centipede.py")
 
 
+def a_run_and_a_batch():
+    """The PPO recipe's parts on 2 robots (eager) and one collected batch of 128 frames."""
+    r = recipe()
+    cfg = parse_overrides(r.Config, ["env.num_envs=2", "collector.frames_per_batch=128", "optim.minibatch_size=64",
+                                     "optim.compile=false"])
+    run = r.build(cfg, torch.device("cpu"))
+    collector = Collector(run.env, run.actor, frames_per_batch=128, total_frames=128,
+                          auto_register_policy_transforms=False)
+    data = next(iter(collector))
+    collector.shutdown()
+    run.eval_env.close()
+    return run, data
+
+
 def test_gradient_step_sums_the_loss_terms_and_clips():
     class Loss(torch.nn.Module):
         def __init__(self):
@@ -63,15 +77,7 @@ def test_a_step_of_some_parameters_leaves_the_others_without_grads_or_optimiser_
 
 
 def test_compiled_ppo_step_matches_the_eager_step():
-    r = recipe()
-    cfg = parse_overrides(r.Config, ["env.num_envs=2", "collector.frames_per_batch=128", "optim.minibatch_size=64",
-                                     "optim.compile=false"])
-    run = r.build(cfg, torch.device("cpu"))
-    collector = Collector(run.env, run.actor, frames_per_batch=128, total_frames=128,
-                          auto_register_policy_transforms=False)
-    data = next(iter(collector))
-    collector.shutdown()
-    run.eval_env.close()
+    run, data = a_run_and_a_batch()
     with torch.no_grad():
         run.advantage(data)
     batches = data.reshape(-1).split(64)
@@ -166,14 +172,7 @@ def test_the_ppo_minibatches_hold_what_the_loss_reads():
 
     from gnnpolicy.runs.ppo import PPOBatch, ppo_minibatch_keys
 
-    r = recipe()
-    cfg = parse_overrides(r.Config, ["env.num_envs=2", "collector.frames_per_batch=128", "optim.compile=false"])
-    run = r.build(cfg, torch.device("cpu"))
-    collector = Collector(run.env, run.actor, frames_per_batch=128, total_frames=128,
-                          auto_register_policy_transforms=False)
-    data = next(iter(collector))
-    collector.shutdown()
-    run.eval_env.close()
+    run, data = a_run_and_a_batch()
     keys = ppo_minibatch_keys(run.loss_module)
     assert {"action", "action_log_prob", "advantage", "value_target"} <= set(keys)
     assert not [key for key in keys if isinstance(key, tuple) and key[0] == "next"]
