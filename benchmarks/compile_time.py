@@ -5,7 +5,8 @@
     python benchmarks/compile_time.py critic=ggnn                        # any recipe override
 
 Builds the recipe's parts (recipes/ppo_centipede.py `build`), collects one batch, computes its
-advantages and times the recipe's first `GradientStep` call on a minibatch (the compile, its
+advantages, stores the entries the recipe's minibatches hold, and times the recipe's first
+`GradientStep` call on a minibatch (the compile, its
 run, and the backward whose graph compiles on first use), then the median of the next steps.
 Prints torch's compile metrics (`torch._dynamo.utils.compile_times`): the compile attempts (a
 second attempt is Dynamo's restart after a graph break), bytecode tracing, Inductor's code
@@ -21,7 +22,6 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import argparse  # noqa: E402
-import platform  # noqa: E402
 import statistics  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -30,8 +30,14 @@ import gnnpolicy  # noqa: E402, F401  (before torchrl: the env's threading setti
 import torch  # noqa: E402
 from torch._dynamo.utils import compile_times  # noqa: E402
 from torchrl.collectors import Collector  # noqa: E402
+from update_rate import cpu_model  # noqa: E402
 
 from gnnpolicy.utils import import_recipe, parse_overrides  # noqa: E402
+
+try:  # what the recipe's PPOBatch stores (since f70bdee); an older gnnpolicy stored the whole batch
+    from gnnpolicy.runs.ppo import loss_mask_keys, ppo_minibatch_keys
+except ImportError:
+    loss_mask_keys = ppo_minibatch_keys = None
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "ppo_centipede.py"
 SHOWN = ("_compile.compile_inner", "compile_attempt_0", "compile_attempt_1", "compile_attempt_2", "bytecode_tracing",
@@ -54,7 +60,11 @@ def main() -> None:
     run.eval_env.close()
     with torch.no_grad():
         run.advantage(data)
-    run.buffer.extend(data.reshape(-1))
+    flat = data.reshape(-1)
+    keys = ppo_minibatch_keys(run.loss_module) if ppo_minibatch_keys is not None else None
+    if keys is not None:
+        flat = flat.select(*keys, *[key for key in loss_mask_keys(run.loss_module) if key in flat.keys(True)])
+    run.buffer.extend(flat)
     batch = run.buffer.sample()
     tick = time.perf_counter()
     run.update(batch)
@@ -72,7 +82,7 @@ def main() -> None:
         tick = time.perf_counter()
         run.update(batch)
         steps.append(time.perf_counter() - tick)
-    print(f"# {platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads, torch "
+    print(f"# {cpu_model()}, {torch.get_num_threads()} torch threads, torch "
           f"{torch.__version__}; TORCHINDUCTOR_CACHE_DIR={os.environ.get('TORCHINDUCTOR_CACHE_DIR', '(default)')}; "
           f"actor {cfg.model}, critic {cfg.critic}, minibatch {cfg.optim.minibatch_size}")
     print("| what | seconds |")

@@ -31,7 +31,7 @@ import torch  # noqa: E402
 from torchrl.collectors import Collector  # noqa: E402
 
 from gnnpolicy.nn import DenseGatedGraphConv  # noqa: E402
-from gnnpolicy.runs.ppo import ppo_minibatch_keys  # noqa: E402
+from gnnpolicy.runs.ppo import loss_mask_keys, ppo_minibatch_keys  # noqa: E402
 from gnnpolicy.utils import import_recipe, parse_overrides  # noqa: E402
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "ppo_centipede.py"
@@ -73,7 +73,9 @@ def main() -> None:
             advantage(data)
         times["gae"].append(time.perf_counter() - tick)
         flat = data.reshape(-1)  # the minibatches hold what the recipe's PPOBatch stores
-        buffer.extend(flat if minibatch_keys is None else flat.select(*minibatch_keys))
+        if minibatch_keys is not None:
+            flat = flat.select(*minibatch_keys, *[key for key in loss_mask_keys(loss_module) if key in flat.keys(True)])
+        buffer.extend(flat)
         split = {"loss forward": 0.0, "backward": 0.0, "optimiser step": 0.0}
         for batch in buffer:
             t0 = time.perf_counter()

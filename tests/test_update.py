@@ -92,8 +92,12 @@ def test_compiled_ppo_step_matches_the_eager_step():
         outs = [step(batch.clone()) for batch in batches]
         return outs, {name: p.detach().clone() for name, p in run.loss_module.named_parameters()}
 
+    from torch._dynamo.utils import counters
+
     eager_outs, eager_params = two_steps(False)
+    counters.clear()
     compiled_outs, compiled_params = two_steps(True)
+    assert dict(counters["graph_break"]) == {}  # the whole PPO loss is one graph
     # Fused kernels sum in another order: float32 rounding, relative 1e-4.
     for eager, compiled in zip(eager_outs, compiled_outs):
         assert set(eager) == set(compiled)
@@ -170,7 +174,7 @@ def test_the_ppo_minibatches_hold_what_the_loss_reads():
     from torchrl.data import LazyTensorStorage, ReplayBuffer
     from torchrl.objectives import ClipPPOLoss, KLPENPPOLoss
 
-    from gnnpolicy.runs.ppo import PPOBatch, ppo_minibatch_keys
+    from gnnpolicy.runs.ppo import PPOBatch, loss_mask_keys, ppo_minibatch_keys
 
     run, data = a_run_and_a_batch()
     keys = ppo_minibatch_keys(run.loss_module)
@@ -187,6 +191,12 @@ def test_the_ppo_minibatches_hold_what_the_loss_reads():
     on_kept = run.loss_module(stored.clone())
     for key in ("loss_objective", "loss_critic", "kl_approx"):
         torch.testing.assert_close(on_kept[key], on_full[key], rtol=0, atol=0)
+    # a mask entry the batch has is kept (PPO's advantage standardisation reads shifted_valid)
+    masked = data.clone()
+    masked["shifted_valid"] = torch.ones(masked.shape, dtype=torch.bool)
+    buffer.empty()
+    PPOBatch(run.advantage, buffer, keep=keys, masks=loss_mask_keys(run.loss_module))(masked)
+    assert set(buffer.storage[:].keys(include_nested=True, leaves_only=True)) == {*keys, "shifted_valid"}
     with pytest.raises(KeyError, match="the PPO minibatches need action_log_prob, which the batch does not have"):
         PPOBatch(run.advantage, buffer, keep=keys)(data.exclude("action_log_prob"))
     with pytest.raises(ValueError, match=r"takes out \['advantage'\], which the loss reads"):

@@ -21,7 +21,7 @@ from torchrl.trainers import OptimizationStepper, Trainer, UpdateWeights
 from gnnpolicy.runs.hooks import EpisodeLog, FrameRate
 from gnnpolicy.utils.update import GradientStep
 
-__all__ = ["PPOBatch", "LinearDecay", "PPOStepper", "ppo_minibatch_keys", "ppo_trainer"]
+__all__ = ["PPOBatch", "LinearDecay", "PPOStepper", "loss_mask_keys", "ppo_minibatch_keys", "ppo_trainer"]
 
 
 class LinearDecay:
@@ -46,9 +46,9 @@ def ppo_minibatch_keys(loss_module) -> list | None:
     minibatch once the batch has its advantages and value targets: the loss's own ``in_keys``
     (the actor's and critic's inputs, the action and its log-probability, and for
     ``KLPENPPOLoss`` the old distribution's parameters) without their ``next`` entries, which it
-    reads only to compute the advantage itself, plus the advantage, the value target, the old
-    value with ``clip_value``, and the loss-mask entries TorchRL's losses look for.
-    ``None`` for a loss without TorchRL's PPO key names (keep the whole batch)."""
+    reads only to compute the advantage itself, plus the advantage, the value target and the old
+    value with ``clip_value``. ``None`` for a loss without TorchRL's PPO key names (keep the
+    whole batch). The optional mask entries: :func:`loss_mask_keys`."""
     keys = getattr(loss_module, "tensor_keys", None)
     names = ("advantage", "value_target", "value")
     if keys is None or not all(hasattr(keys, name) for name in names) or not hasattr(loss_module, "in_keys"):
@@ -61,10 +61,12 @@ def ppo_minibatch_keys(loss_module) -> list | None:
 
 
 def loss_mask_keys(loss_module) -> list:
-    """The optional mask entries TorchRL's losses read when a batch has them (``shifted_valid``,
-    ``("collector", "mask")``): kept in the minibatches where the batch has them."""
+    """The optional mask entries TorchRL's losses read when a batch has them: ``shifted_valid``
+    (GAE with ``shifted=True``; PPO's advantage standardisation reads it even without a loss
+    mask) and the loss's own mask keys (``("collector", "mask")``). :class:`PPOBatch` keeps
+    those the batch has."""
     masks = getattr(loss_module, "_loss_mask_keys", None)
-    return list(masks()) if callable(masks) else []
+    return list(dict.fromkeys(["shifted_valid", *(masks() if callable(masks) else ())]))
 
 
 class PPOBatch:

@@ -16,9 +16,9 @@ class GradientStep:
     graph AOTAutograd derives from it (as in TorchRL's LeanRL scripts): the GGNN's many small
     element-wise kernels are fused, which made a CPU minibatch of the PPO recipe 1.3x to 1.5x
     faster (``docs/results.md``, "Update speed"). The first call compiles: on 2 cores the PPO
-    recipe's first step took 34 to 42 s with torch's compile cache empty and about 9 s with the
-    cache holding its kernels (``docs/results.md``, "The compile's time"); batches of one size
-    do not recompile.
+    recipe's first step took about 40 s with torch's compile cache empty and about 9 s with the
+    cache holding its kernels (one run each, ``docs/results.md``, "The compile's time");
+    batches of one size do not recompile.
 
     Args:
         loss_module: a TorchRL loss (``ClipPPOLoss``, ...), or any callable of the batch, whose
@@ -90,6 +90,8 @@ class GradientStep:
             raise KeyError(f"the loss wrote no {missing}; it wrote {sorted(out.keys())}")
         terms = {key: out[key] for key in self.loss_keys}
         terms |= {key: out[key] for key in self.optional_keys if key in out.keys()}
+        if not terms:
+            raise KeyError(f"the loss wrote none of {[*self.loss_keys, *self.optional_keys]}; it wrote {sorted(out.keys())}")
         shaped = {key: tuple(value.shape) for key, value in terms.items() if value.numel() != 1}
         if shaped:
             raise ValueError(f"each loss term must be a single value; {shaped} are not (reduce them in the loss)")
