@@ -57,7 +57,10 @@ def ppo_minibatch_keys(loss_module) -> list | None:
     wanted += [keys.advantage, keys.value_target]
     if getattr(loss_module, "clip_value", None):
         wanted.append(keys.value)
-    return list(dict.fromkeys(wanted))
+    # sorted: the loss's in_keys come from a set, whose order changes from process to process
+    # (string hashing); a minibatch with its entries in another order is another graph to
+    # torch.compile, and the next run would miss the compile cache.
+    return sorted(dict.fromkeys(wanted), key=str)
 
 
 def loss_mask_keys(loss_module) -> list:
@@ -66,7 +69,7 @@ def loss_mask_keys(loss_module) -> list:
     mask) and the loss's own mask keys (``("collector", "mask")``). :class:`PPOBatch` keeps
     those the batch has."""
     masks = getattr(loss_module, "_loss_mask_keys", None)
-    return list(dict.fromkeys(["shifted_valid", *(masks() if callable(masks) else ())]))
+    return sorted(dict.fromkeys(["shifted_valid", *(masks() if callable(masks) else ())]), key=str)
 
 
 class PPOBatch:
