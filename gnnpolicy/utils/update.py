@@ -16,8 +16,8 @@ class GradientStep:
     graph AOTAutograd derives from it (as in TorchRL's LeanRL scripts): the GGNN's many small
     element-wise kernels are fused, which made a CPU minibatch of the PPO recipe 1.3x to 1.5x
     faster (``docs/results.md``, "Update speed"). The first call compiles: on 2 cores the PPO
-    recipe's first step took about 40 s with torch's compile cache empty and about 9 s with the
-    cache holding its kernels (one run each, ``docs/results.md``, "The compile's time");
+    recipe's first step took about 40 s with torch's compile cache empty and 8 to 12 s with the
+    cache holding its kernels (a few runs, ``docs/results.md``, "The compile's time");
     batches of one size do not recompile.
 
     Args:
