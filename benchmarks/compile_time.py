@@ -34,10 +34,11 @@ from update_rate import cpu_model  # noqa: E402
 
 from gnnpolicy.utils import import_recipe, parse_overrides  # noqa: E402
 
-try:  # what the recipe's PPOBatch stores (since f70bdee); an older gnnpolicy stored the whole batch
-    from gnnpolicy.runs.ppo import loss_mask_keys, ppo_minibatch_keys
+try:  # what the recipe's PPOBatch stores; an older gnnpolicy (before f70bdee) stored the whole batch
+    from gnnpolicy.runs.ppo import minibatch_entries
 except ImportError:
-    loss_mask_keys = ppo_minibatch_keys = None
+    def minibatch_entries(batch, loss_module):
+        return batch
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "ppo_centipede.py"
 SHOWN = ("_compile.compile_inner", "compile_attempt_0", "compile_attempt_1", "compile_attempt_2", "bytecode_tracing",
@@ -60,11 +61,7 @@ def main() -> None:
     run.eval_env.close()
     with torch.no_grad():
         run.advantage(data)
-    flat = data.reshape(-1)
-    keys = ppo_minibatch_keys(run.loss_module) if ppo_minibatch_keys is not None else None
-    if keys is not None:
-        flat = flat.select(*keys, *[key for key in loss_mask_keys(run.loss_module) if key in flat.keys(True)])
-    run.buffer.extend(flat)
+    run.buffer.extend(minibatch_entries(data.reshape(-1), run.loss_module))
     batch = run.buffer.sample()
     tick = time.perf_counter()
     run.update(batch)

@@ -31,7 +31,7 @@ import torch  # noqa: E402
 from torchrl.collectors import Collector  # noqa: E402
 
 from gnnpolicy.nn import DenseGatedGraphConv  # noqa: E402
-from gnnpolicy.runs.ppo import loss_mask_keys, ppo_minibatch_keys  # noqa: E402
+from gnnpolicy.runs.ppo import minibatch_entries  # noqa: E402
 from gnnpolicy.utils import import_recipe, parse_overrides  # noqa: E402
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "ppo_centipede.py"
@@ -63,7 +63,6 @@ def main() -> None:
                           total_frames=frames_per_batch * (args.iterations + 1),
                           auto_register_policy_transforms=False, compile_policy=args.compile_policy or None)
     times = {key: [] for key in ("collect", "gae", "loss forward", "backward", "optimiser step", "recipe step")}
-    minibatch_keys = ppo_minibatch_keys(loss_module)
     first_step = None
     start = time.perf_counter()
     for data in collector:
@@ -72,10 +71,7 @@ def main() -> None:
         with torch.no_grad():
             advantage(data)
         times["gae"].append(time.perf_counter() - tick)
-        flat = data.reshape(-1)  # the minibatches hold what the recipe's PPOBatch stores
-        if minibatch_keys is not None:
-            flat = flat.select(*minibatch_keys, *[key for key in loss_mask_keys(loss_module) if key in flat.keys(True)])
-        buffer.extend(flat)
+        buffer.extend(minibatch_entries(data.reshape(-1), loss_module))  # what the recipe's PPOBatch stores
         split = {"loss forward": 0.0, "backward": 0.0, "optimiser step": 0.0}
         for batch in buffer:
             t0 = time.perf_counter()

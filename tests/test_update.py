@@ -174,7 +174,7 @@ def test_the_ppo_minibatches_hold_what_the_loss_reads():
     from torchrl.data import LazyTensorStorage, ReplayBuffer
     from torchrl.objectives import ClipPPOLoss, KLPENPPOLoss
 
-    from gnnpolicy.runs.ppo import PPOBatch, loss_mask_keys, ppo_minibatch_keys
+    from gnnpolicy.runs.ppo import PPOBatch, loss_mask_keys, minibatch_entries, ppo_minibatch_keys
 
     run, data = a_run_and_a_batch()
     keys = ppo_minibatch_keys(run.loss_module)
@@ -184,6 +184,7 @@ def test_the_ppo_minibatches_hold_what_the_loss_reads():
     PPOBatch(run.advantage, buffer, keep=keys)(data)
     stored = buffer.storage[:]
     assert set(stored.keys(include_nested=True, leaves_only=True)) == set(keys)
+    assert set(minibatch_entries(data, run.loss_module).keys(True, True)) == set(keys)  # the benchmarks' helper
     full = data.reshape(-1)
     torch.manual_seed(0)
     on_full = run.loss_module(full.clone())

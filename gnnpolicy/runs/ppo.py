@@ -21,7 +21,7 @@ from torchrl.trainers import OptimizationStepper, Trainer, UpdateWeights
 from gnnpolicy.runs.hooks import EpisodeLog, FrameRate
 from gnnpolicy.utils.update import GradientStep
 
-__all__ = ["PPOBatch", "LinearDecay", "PPOStepper", "loss_mask_keys", "ppo_minibatch_keys", "ppo_trainer"]
+__all__ = ["PPOBatch", "LinearDecay", "PPOStepper", "loss_mask_keys", "minibatch_entries", "ppo_minibatch_keys", "ppo_trainer"]
 
 
 class LinearDecay:
@@ -72,15 +72,32 @@ def loss_mask_keys(loss_module) -> list:
     return sorted(dict.fromkeys(["shifted_valid", *(masks() if callable(masks) else ())]), key=str)
 
 
+def minibatch_entries(batch: TensorDictBase, loss_module) -> TensorDictBase:
+    """``batch`` with only the entries ``loss_module``'s minibatches read
+    (:func:`ppo_minibatch_keys` and the :func:`loss_mask_keys` it has), or all of it for a loss
+    without TorchRL's PPO key names. A KeyError names an entry the loss needs and the batch lacks."""
+    keep = ppo_minibatch_keys(loss_module)
+    return batch if keep is None else _select(batch, keep, loss_mask_keys(loss_module))
+
+
+def _select(batch: TensorDictBase, keep, masks) -> TensorDictBase:
+    present = batch.keys(include_nested=True)
+    missing = [key for key in keep if key not in present]
+    if missing:
+        raise KeyError(f"the PPO minibatches need {', '.join(map(str, missing))}, which the batch does not "
+                       f"have (it has {', '.join(sorted(map(str, batch.keys(True, True))))})")
+    return batch.select(*keep, *[key for key in masks if key in present])
+
+
 class PPOBatch:
     """Prepare a collected batch for PPO's epochs (``batch_process``): multiply the rewards by
     ``reward_scale`` (the logged episode returns are kept as they were), compute the advantages
     and value targets once (``advantage``: TorchRL's ``GAE``), note the critic's explained
     variance and the mean action scale, and fill ``buffer`` (the minibatch sampler's storage)
     with the batch's ``keep`` entries (all when ``None``; with them the ``masks`` entries the
-    batch has) minus ``exclude`` (keys the loss never reads, such as camera images). Keeping only what the loss reads (:func:`ppo_minibatch_keys`)
-    makes each minibatch's draw about 3 times cheaper (about 0.3 ms of a 16 ms step; the
-    next observations are half the batch)."""
+    batch has) minus ``exclude`` (keys the loss never reads, such as camera images). Keeping
+    only what the loss reads (:func:`ppo_minibatch_keys`) makes each minibatch's draw about 3
+    times cheaper (about 0.3 ms of a 16 ms step; the next observations are half the batch)."""
 
     def __init__(self, advantage, buffer, reward_scale: float = 1.0, exclude=(), keep=None, masks=()) -> None:
         self.advantage, self.buffer, self.reward_scale = advantage, buffer, reward_scale
@@ -98,14 +115,7 @@ class PPOBatch:
         target, value = batch["value_target"], batch["state_value"]
         self.explained_variance = (1 - (target - value).var() / target.var()).item()
         self.action_scale = batch["scale"].mean().item() if "scale" in batch.keys() else float("nan")
-        stored = batch
-        if self.keep is not None:
-            present = batch.keys(include_nested=True)
-            missing = [key for key in self.keep if key not in present]
-            if missing:
-                raise KeyError(f"the PPO minibatches need {', '.join(map(str, missing))}, which the batch does not "
-                               f"have (it has {', '.join(sorted(map(str, batch.keys(True, True))))})")
-            stored = batch.select(*self.keep, *[key for key in self.masks if key in present])
+        stored = batch if self.keep is None else _select(batch, self.keep, self.masks)
         if self.exclude:
             stored = stored.exclude(*self.exclude)
         self.buffer.extend(stored.reshape(-1))
