@@ -17,16 +17,14 @@ temporary directory) makes the next process's compile shorter.
 
 from __future__ import annotations
 
-import os
-
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+import gnnpolicy  # first: it sets OpenMP's thread waiting before torch loads
 
 import argparse  # noqa: E402
+import os  # noqa: E402
 import statistics  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-import gnnpolicy  # noqa: E402, F401  (before torchrl: the env's threading settings)
 import torch  # noqa: E402
 from torch._dynamo.utils import compile_times  # noqa: E402
 from torchrl.collectors import Collector  # noqa: E402
@@ -82,6 +80,7 @@ def main() -> None:
     print(f"# {cpu_model()}, {torch.get_num_threads()} torch threads, torch "
           f"{torch.__version__}; TORCHINDUCTOR_CACHE_DIR={os.environ.get('TORCHINDUCTOR_CACHE_DIR', '(default)')}; "
           f"actor {cfg.model}, critic {cfg.critic}, minibatch {cfg.optim.minibatch_size}")
+    print(f"# {gnnpolicy.openmp_settings()}")
     print("| what | seconds |")
     print("|---|---|")
     print(f"| first gradient step (compile and run) | {first:.1f} |")

@@ -11,12 +11,11 @@ does); the raw limit steps the physics only, from a healthy start, with no reset
 
 from __future__ import annotations
 
-import os
-
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+import gnnpolicy  # first: it sets OpenMP's thread waiting before torch loads
 
 import argparse  # noqa: E402
 import json  # noqa: E402
+import os  # noqa: E402
 import platform  # noqa: E402
 import statistics  # noqa: E402
 import time  # noqa: E402
@@ -27,7 +26,6 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from mujoco import rollout  # noqa: E402
 
-import gnnpolicy  # noqa: E402
 
 FRAME_SKIP = 5
 
@@ -104,6 +102,7 @@ def main() -> None:
 
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"torch {torch.__version__}, mujoco {mujoco.__version__}, gymnasium {gym.__version__}")
+    print(f"# {gnnpolicy.openmp_settings()}")
     header = ("| robot | num_envs | raw limit (mujoco.rollout) | Gymnasium sync vector | "
               "Gymnasium async vector | gnnpolicy env | gnnpolicy / raw |")
     print(header)

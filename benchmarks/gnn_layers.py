@@ -15,6 +15,8 @@ would build it.
 
 from __future__ import annotations
 
+import gnnpolicy  # first: it sets OpenMP's thread waiting before torch loads
+
 import argparse
 import os
 import platform
@@ -23,7 +25,6 @@ import time
 
 import torch
 
-import gnnpolicy
 from gnnpolicy.graph import EDGE_TYPES
 from gnnpolicy.nn import DenseGatedGraphConv, DenseGCNConv
 
@@ -100,6 +101,7 @@ def main() -> None:
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
           f"{torch.get_num_threads()} threads; {b} graphs of Centipede-6 ({n} nodes), hidden {h}, "
           f"GGNN steps {args.steps}; forward+backward, median of {args.repeats}")
+    print(f"# {gnnpolicy.openmp_settings()}")
     print("| layer | gnnpolicy (dense) ms | PyG ms | PyG / gnnpolicy |")
     print("|---|---|---|---|")
     for name, mine, theirs in rows:

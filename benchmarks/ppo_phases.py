@@ -18,9 +18,7 @@ first run on a fresh machine.
 
 from __future__ import annotations
 
-import os
-
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+import gnnpolicy  # first: it sets OpenMP's thread waiting before torch loads
 
 import argparse  # noqa: E402
 import statistics  # noqa: E402
@@ -104,6 +102,7 @@ def main() -> None:
     print(f"# {run.robot}, actor {cfg.model}, critic {cfg.critic}, {cfg.env.num_envs} envs, "
           f"{frames_per_batch} frames per batch, minibatch {cfg.optim.minibatch_size}"
           f"{', compiled propagation' if args.compile else ''}{', compiled collector policy' if args.compile_policy else ''}; medians of {args.iterations} iterations")
+    print(f"# {gnnpolicy.openmp_settings()}")
     print(f"| phase | seconds per {frames_per_batch} frames |")
     print("|---|---|")
     for key in ("collect", "gae"):

@@ -19,14 +19,14 @@ timed (median of about 2 s after warm-up):
 
 from __future__ import annotations
 
+import gnnpolicy  # first: it sets OpenMP's thread waiting before torch loads
+
 import argparse
-import os
 
 import torch
 from torch.nn import functional as F
 from update_rate import timed  # benchmarks/: the same median-of-calls timing
 
-import gnnpolicy
 from gnnpolicy.nn import GGNN
 
 
@@ -105,7 +105,7 @@ def main() -> None:
     x0 = torch.randn(args.batch, graph.num_nodes, net.propagation.channels)
     reference = fns["dense"](x0)
     print(f"# torch {torch.__version__}, {torch.get_num_threads()} threads, "
-          f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', '')}; batch {args.batch} x {graph.num_nodes} nodes")
+          f"{gnnpolicy.openmp_settings()}; batch {args.batch} x {graph.num_nodes} nodes")
     print("| layout | max abs difference from the layer | eager ms | compiled ms |")
     print("|---|---|---|---|")
     for name, fn in fns.items():

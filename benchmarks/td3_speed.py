@@ -16,11 +16,10 @@ the actor's at the first actor step) and without them.
 
 from __future__ import annotations
 
-import os
-
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+import gnnpolicy  # first: it sets OpenMP's thread waiting before torch loads
 
 import argparse  # noqa: E402
+import os  # noqa: E402
 import platform  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -29,7 +28,6 @@ from pathlib import Path  # noqa: E402
 import gymnasium as gym  # noqa: E402
 import torch  # noqa: E402
 
-import gnnpolicy  # noqa: E402, F401
 from gnnpolicy.utils import import_recipe  # noqa: E402
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "td3_centipede.py"
@@ -85,6 +83,7 @@ def main() -> None:
     print(f"\n# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
           f"{torch.get_num_threads()} threads; Centipede-6, {args.frames} frames each ({RANDOM_FRAMES} random), "
           "1 update per frame, batch 256")
+    print(f"# {gnnpolicy.openmp_settings()}")
     print("| trainer | frames/s (whole run) | updates/s (in the updates alone) | the same, after the first critic and actor steps | updates |")
     print("|---|---|---|---|---|")
     for name, fps, ups, later, updates in rows:

@@ -15,11 +15,10 @@ understates the recipe's average speed over a whole run (see summary.json's fps 
 
 from __future__ import annotations
 
-import os
-
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+import gnnpolicy  # first: it sets OpenMP's thread waiting before torch loads
 
 import argparse  # noqa: E402
+import os  # noqa: E402
 import platform  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -28,7 +27,6 @@ from pathlib import Path  # noqa: E402
 import gymnasium as gym  # noqa: E402
 import torch  # noqa: E402
 
-import gnnpolicy  # noqa: E402, F401
 from gnnpolicy.utils import import_recipe  # noqa: E402
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "ppo_centipede.py"
@@ -85,6 +83,7 @@ def main() -> None:
     rows = [(name, run()) for name, run in trainers if not args.only or any(text in name for text in args.only)]
     print(f"\n# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}; "
           f"Centipede-6, {args.frames} frames each")
+    print(f"# {gnnpolicy.openmp_settings()}")
     print("| trainer | frames/s |")
     print("|---|---|")
     for name, fps in rows:

@@ -24,6 +24,8 @@ Measures, on this machine and in this process:
 
 from __future__ import annotations
 
+import gnnpolicy  # first: it sets OpenMP's thread waiting before torch loads
+
 import argparse
 import copy
 import os
@@ -37,7 +39,6 @@ import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils.flop_counter import flop_registry
 
-import gnnpolicy
 from gnnpolicy.nn import GGNN
 from gnnpolicy.utils import import_recipe
 
@@ -233,7 +234,7 @@ def main() -> None:
     device = torch.device(args.device)
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else cpu_model()
     print(f"# {name}, {os.cpu_count()} cores, torch {torch.__version__}, {torch.get_num_threads()} threads, "
-          f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', '')}")
+          f"{gnnpolicy.openmp_settings()}")
     first_peak = matmul_rate(2048, 2048, 2048, torch.float32, device)
     rows = [("fp32 matrix product 2048 x 2048 x 2048, at the start", None, first_peak, None)]
     rows.append(("fp32 matrix product [1088, 64] @ [64, 192] (the GRU at minibatch 64)", None,

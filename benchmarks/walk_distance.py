@@ -9,9 +9,7 @@ their means. The env, normaliser statistics and policy are the run's own (`gnnpo
 
 from __future__ import annotations
 
-import os
-
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+import gnnpolicy  # noqa: F401  (first: it sets OpenMP's thread waiting before torch loads)
 
 import argparse  # noqa: E402
 
@@ -19,7 +17,6 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from torchrl.envs import ExplorationType, set_exploration_type  # noqa: E402
 
-import gnnpolicy  # noqa: E402
 
 
 @torch.no_grad()

@@ -4,10 +4,20 @@ import importlib as _importlib
 import os as _os
 import sys as _sys
 
-# Spinning OpenMP workers (torch's intra-op threads) take the cores from the MuJoCo threads of
-# BatchedMujocoEnv and cost 40% of its speed. OpenMP reads this when torch is first imported,
-# so it only helps where gnnpolicy is imported before torch; set it in the shell otherwise.
-_os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+# How torch's idle OpenMP threads wait (GNU libgomp in torch's Linux wheels): a worker with no work
+# spins GOMP_SPINCOUNT times, then sleeps. Spinning without end (OMP_WAIT_POLICY=ACTIVE) takes the
+# cores from the MuJoCo threads of BatchedMujocoEnv (40% of its speed); sleeping at once (PASSIVE
+# alone) makes each of the compiled update's hundreds of small kernels wait for a sleeping worker to
+# wake. A short spin keeps the worker awake between the update's kernels and lets it sleep while the
+# physics runs (docs/scaling.md, "Threads"). OpenMP reads these once, when torch is first imported:
+# they apply where gnnpolicy is imported before torch, or are set in the shell. Either one set by
+# the user leaves both as they are.
+_TORCH_BEFORE = "torch" in _sys.modules
+_OPENMP_KEYS = ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT", "OMP_NUM_THREADS")
+_OPENMP_SHELL = {key: _os.environ.get(key) for key in _OPENMP_KEYS}
+if "OMP_WAIT_POLICY" not in _os.environ and "GOMP_SPINCOUNT" not in _os.environ:
+    _os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
+    _os.environ["GOMP_SPINCOUNT"] = "100000"
 # The reaching tasks render camera images off-screen on worker threads: on Linux that is EGL
 # (GLFW, mujoco's default, wants the main thread and a display; MuJoCo reads MUJOCO_GL when it is
 # first imported, so again only before mujoco). Elsewhere mujoco's own default stays.
@@ -55,7 +65,22 @@ _EXPORTS = {
     "transfer_critic": "gnnpolicy.runs",
 }
 
-__all__ = sorted(_EXPORTS)
+__all__ = sorted([*_EXPORTS, "openmp_settings"])
+
+
+def openmp_settings() -> str:
+    """The OpenMP settings torch's threads started with in this process, for benchmark headers:
+    the environment when torch was first imported (as far as gnnpolicy can tell: its own values
+    if torch came after it, the shell's if torch came first).
+
+    Example:
+        >>> import gnnpolicy
+        >>> "OMP_WAIT_POLICY=" in gnnpolicy.openmp_settings()
+        True
+    """
+    seen = _OPENMP_SHELL if _TORCH_BEFORE else {key: _os.environ.get(key) for key in _OPENMP_KEYS}
+    text = " ".join(f"{key}={seen[key] if seen[key] is not None else '(unset)'}" for key in _OPENMP_KEYS)
+    return text + (" (torch was imported before gnnpolicy: the shell's settings, not gnnpolicy's defaults)" if _TORCH_BEFORE else "")
 
 
 def __getattr__(name: str):

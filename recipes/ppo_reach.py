@@ -26,10 +26,7 @@ A resumed run goes on exactly where its checkpoint was taken.
 
 from __future__ import annotations
 
-import os
-
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch: see gnnpolicy/__init__.py
-os.environ.setdefault("MUJOCO_GL", "egl")  # off-screen rendering of the camera images, before mujoco
+import gnnpolicy  # noqa: F401  (first: it sets OpenMP's thread waiting and MUJOCO_GL before torch and mujoco load)
 
 import sys  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402

@@ -20,10 +20,7 @@ every run. `train=false` trains nothing: the table and figures of the runs that 
 
 from __future__ import annotations
 
-import os
-
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch: see gnnpolicy/__init__.py
-os.environ.setdefault("MUJOCO_GL", "egl")
+import gnnpolicy  # noqa: F401  (first: it sets OpenMP's thread waiting and MUJOCO_GL before torch and mujoco load)
 
 import json  # noqa: E402
 import sys  # noqa: E402

@@ -34,10 +34,7 @@ its checkpoint (the PPO recipe's exact resume); the zero-shot result is kept.
 
 from __future__ import annotations
 
-import os
-
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch: see gnnpolicy/__init__.py
-os.environ.setdefault("MUJOCO_GL", "egl")  # off-screen rendering (eval.video), before mujoco
+import gnnpolicy  # noqa: F401  (first: it sets OpenMP's thread waiting and MUJOCO_GL before torch and mujoco load)
 
 import json  # noqa: E402
 import shutil  # noqa: E402

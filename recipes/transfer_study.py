@@ -23,10 +23,7 @@ runs at the PPO recipe's (3e-4); `extra=[optim.lr=X]` sets both.
 
 from __future__ import annotations
 
-import os
-
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch: see gnnpolicy/__init__.py
-os.environ.setdefault("MUJOCO_GL", "egl")
+import gnnpolicy  # noqa: F401  (first: it sets OpenMP's thread waiting and MUJOCO_GL before torch and mujoco load)
 
 import json  # noqa: E402
 import sys  # noqa: E402

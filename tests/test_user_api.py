@@ -1,6 +1,9 @@
 """The library as a TorchRL user meets it: action bounds, mismatch errors, named access, transfer."""
 
+import os
 import pickle
+import subprocess
+import sys
 
 import gymnasium as gym
 import mujoco
@@ -136,6 +139,40 @@ def test_dir_lists_no_modules_of_the_standard_library():
     names = dir(gnnpolicy)
     assert "os" not in names and "importlib" not in names
     assert {"make_env", "make_ggnn_actor", "transfer_policy", "load_run"} <= set(names)
+
+
+def openmp_as_torch_saw_it(code: str, **env) -> tuple[str, str]:
+    """Runs ``code`` in a fresh interpreter with libgomp's OMP_DISPLAY_ENV, the OpenMP variables
+    replaced by ``env``: what libgomp read when torch loaded (stderr) and what ``code`` printed."""
+    clean = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         env=clean | {"OMP_DISPLAY_ENV": "VERBOSE"} | env)
+    assert out.returncode == 0, out.stderr[-2000:]
+    if "OPENMP DISPLAY ENVIRONMENT" not in out.stderr:
+        pytest.skip("torch's OpenMP here is not GNU libgomp (no OMP_DISPLAY_ENV report)")
+    read = [line.strip() for line in out.stderr.splitlines() if "WAIT_POLICY" in line or "SPINCOUNT" in line]
+    return " ".join(read), out.stdout.strip()
+
+
+def test_import_before_torch_sets_a_short_openmp_spin_that_torch_reads():
+    read, said = openmp_as_torch_saw_it("import gnnpolicy, torch; print(gnnpolicy.openmp_settings())")
+    assert "OMP_WAIT_POLICY = 'PASSIVE'" in read and "GOMP_SPINCOUNT = '100000'" in read
+    assert said.startswith("OMP_WAIT_POLICY=PASSIVE GOMP_SPINCOUNT=100000") and "before gnnpolicy" not in said
+
+
+def test_the_users_openmp_settings_stay():
+    read, _ = openmp_as_torch_saw_it("import gnnpolicy, torch", OMP_WAIT_POLICY="ACTIVE")
+    assert "OMP_WAIT_POLICY = 'ACTIVE'" in read and "GOMP_SPINCOUNT = '30000000000'" in read  # spins on
+    read, _ = openmp_as_torch_saw_it("import gnnpolicy, torch", OMP_WAIT_POLICY="PASSIVE")
+    assert "GOMP_SPINCOUNT = '0'" in read
+    read, _ = openmp_as_torch_saw_it("import gnnpolicy, torch", GOMP_SPINCOUNT="5000")
+    assert "GOMP_SPINCOUNT = '5000'" in read
+
+
+def test_openmp_settings_say_when_torch_came_first():
+    read, said = openmp_as_torch_saw_it("import torch, gnnpolicy; print(gnnpolicy.openmp_settings())")
+    assert "GOMP_SPINCOUNT = '100000'" not in read  # libgomp's own default: gnnpolicy came too late
+    assert "OMP_WAIT_POLICY=(unset)" in said and "torch was imported before gnnpolicy" in said
 
 
 # ------------------------------------------------------------------------------- transfer
