@@ -19,18 +19,18 @@ from __future__ import annotations
 
 import gnnpolicy  # first: it sets OpenMP's thread waiting before torch loads
 
-import argparse  # noqa: E402
-import os  # noqa: E402
-import statistics  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
+import argparse
+import os
+import statistics
+import time
+from pathlib import Path
 
-import torch  # noqa: E402
-from torch._dynamo.utils import compile_times  # noqa: E402
-from torchrl.collectors import Collector  # noqa: E402
-from update_rate import cpu_model  # noqa: E402
+import torch
+from torch._dynamo.utils import compile_times
+from torchrl.collectors import Collector
+from update_rate import cpu_model
 
-from gnnpolicy.utils import import_recipe, parse_overrides  # noqa: E402
+from gnnpolicy.utils import import_recipe, parse_overrides
 
 try:  # what the recipe's PPOBatch stores; an older gnnpolicy (before f70bdee) stored the whole batch
     from gnnpolicy.runs.ppo import minibatch_entries

@@ -13,18 +13,18 @@ from __future__ import annotations
 
 import gnnpolicy  # first: it sets OpenMP's thread waiting before torch loads
 
-import argparse  # noqa: E402
-import json  # noqa: E402
-import os  # noqa: E402
-import platform  # noqa: E402
-import statistics  # noqa: E402
-import time  # noqa: E402
+import argparse
+import json
+import os
+import platform
+import statistics
+import time
 
-import gymnasium as gym  # noqa: E402
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-from mujoco import rollout  # noqa: E402
+import gymnasium as gym
+import mujoco
+import numpy as np
+import torch
+from mujoco import rollout
 
 
 FRAME_SKIP = 5

@@ -20,17 +20,17 @@ from __future__ import annotations
 
 import gnnpolicy  # first: it sets OpenMP's thread waiting before torch loads
 
-import argparse  # noqa: E402
-import statistics  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
+import argparse
+import statistics
+import time
+from pathlib import Path
 
-import torch  # noqa: E402
-from torchrl.collectors import Collector  # noqa: E402
+import torch
+from torchrl.collectors import Collector
 
-from gnnpolicy.nn import DenseGatedGraphConv  # noqa: E402
-from gnnpolicy.runs.ppo import minibatch_entries  # noqa: E402
-from gnnpolicy.utils import import_recipe, parse_overrides  # noqa: E402
+from gnnpolicy.nn import DenseGatedGraphConv
+from gnnpolicy.runs.ppo import minibatch_entries
+from gnnpolicy.utils import import_recipe, parse_overrides
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "ppo_centipede.py"
 

@@ -6,12 +6,13 @@
 
 from __future__ import annotations
 
+import gnnpolicy  # first: it sets OpenMP's thread waiting before torch loads
+
 import argparse
 
 import torch
 from torchrl.envs.utils import RandomPolicy
 
-import gnnpolicy
 from gnnpolicy.runs import centipede
 from gnnpolicy.utils import evaluate
 

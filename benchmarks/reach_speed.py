@@ -25,7 +25,7 @@ import os
 import platform
 import time
 
-import gnnpolicy  # noqa: F401  (sets MUJOCO_GL=egl where there is no display, before mujoco)
+import gnnpolicy  # first: MUJOCO_GL=egl where there is no display, and OpenMP's thread waiting, before mujoco and torch
 import mujoco
 import numpy as np
 import torch
@@ -165,6 +165,7 @@ def main() -> None:
     print(f"\n# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
           f"mujoco {mujoco.__version__}, MUJOCO_GL={os.environ.get('MUJOCO_GL')}, LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS')}; "
           f"{args.size}x{args.size} images")
+    print(f"# {gnnpolicy.openmp_settings()}")
     print("| robot | raw renders/s (1 thread) | env steps/s, 1 env | env steps/s, 20 envs | 20 envs / raw renders "
           f"| envs, no images | physics steps/s | mujoco.rollout, {threads} threads | share | share: stepper alone "
           "| share: bare env | share at most, through TorchRL's step |")

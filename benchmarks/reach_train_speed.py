@@ -17,7 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
-import gnnpolicy  # noqa: F401  (MUJOCO_GL=egl before mujoco)
+import gnnpolicy  # first: MUJOCO_GL=egl before mujoco, and OpenMP's thread waiting before torch
 import torch
 
 from gnnpolicy.runs import reach as reach_parts
@@ -79,6 +79,7 @@ def main() -> None:
                platform.processor()) if os.path.exists("/proc/cpuinfo") else platform.processor()
     print(f"# {cpu}, {os.cpu_count()} cores, torch {torch.__version__}, {torch.get_num_threads()} torch threads, "
           f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")
+    print(f"# {gnnpolicy.openmp_settings()}")
     recipe = import_recipe(ROOT / "recipes" / "ppo_reach.py")
     print("| task | model | frames/s | PPO epochs (s) | encoder training (s) | the rest: collection, GAE, logs (s) |")
     print("|---|---|---|---|---|---|")

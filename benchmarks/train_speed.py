@@ -17,17 +17,17 @@ from __future__ import annotations
 
 import gnnpolicy  # first: it sets OpenMP's thread waiting before torch loads
 
-import argparse  # noqa: E402
-import os  # noqa: E402
-import platform  # noqa: E402
-import tempfile  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
+import argparse
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
 
-import gymnasium as gym  # noqa: E402
-import torch  # noqa: E402
+import gymnasium as gym
+import torch
 
-from gnnpolicy.utils import import_recipe  # noqa: E402
+from gnnpolicy.utils import import_recipe
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "ppo_centipede.py"
 

@@ -9,13 +9,13 @@ their means. The env, normaliser statistics and policy are the run's own (`gnnpo
 
 from __future__ import annotations
 
-import gnnpolicy  # noqa: F401  (first: it sets OpenMP's thread waiting before torch loads)
+import gnnpolicy  # first: it sets OpenMP's thread waiting before torch loads
 
-import argparse  # noqa: E402
+import argparse
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-from torchrl.envs import ExplorationType, set_exploration_type  # noqa: E402
+import numpy as np
+import torch
+from torchrl.envs import ExplorationType, set_exploration_type
 
 
 

@@ -5,13 +5,14 @@ import os as _os
 import sys as _sys
 
 # How torch's idle OpenMP threads wait (GNU libgomp in torch's Linux wheels): a worker with no work
-# spins GOMP_SPINCOUNT times, then sleeps. Spinning without end (OMP_WAIT_POLICY=ACTIVE) takes the
-# cores from the MuJoCo threads of BatchedMujocoEnv (40% of its speed); sleeping at once (PASSIVE
-# alone) makes each of the compiled update's hundreds of small kernels wait for a sleeping worker to
-# wake. A short spin keeps the worker awake between the update's kernels and lets it sleep while the
-# physics runs (docs/scaling.md, "Threads"). OpenMP reads these once, when torch is first imported:
-# they apply where gnnpolicy is imported before torch, or are set in the shell. Either one set by
-# the user leaves both as they are.
+# spins GOMP_SPINCOUNT times, then sleeps. Long spins took the cores from the MuJoCo threads of
+# BatchedMujocoEnv (40% of its speed, once); sleeping at once (PASSIVE alone) makes each of the
+# compiled update's many small kernels wait for a sleeping worker to wake. A short spin keeps the
+# worker awake between the update's kernels and lets it sleep soon after (docs/scaling.md,
+# "Threads"). Other OpenMP runtimes ignore GOMP_SPINCOUNT and take PASSIVE alone. OpenMP reads
+# these once, when torch is first imported: they apply where gnnpolicy is imported before torch,
+# or are set in the shell; child processes (collector workers) inherit them either way. Either
+# one set by the user leaves both as they are.
 _TORCH_BEFORE = "torch" in _sys.modules
 _OPENMP_KEYS = ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT", "OMP_NUM_THREADS")
 _OPENMP_SHELL = {key: _os.environ.get(key) for key in _OPENMP_KEYS}
@@ -69,9 +70,9 @@ __all__ = sorted([*_EXPORTS, "openmp_settings"])
 
 
 def openmp_settings() -> str:
-    """The OpenMP settings torch's threads started with in this process, for benchmark headers:
-    the environment when torch was first imported (as far as gnnpolicy can tell: its own values
-    if torch came after it, the shell's if torch came first).
+    """The OpenMP environment variables torch read when it loaded, as far as gnnpolicy can tell,
+    for benchmark headers: the environment now if torch came after gnnpolicy (or is not loaded
+    yet), the shell's at gnnpolicy's import if torch came first.
 
     Example:
         >>> import gnnpolicy

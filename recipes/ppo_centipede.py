@@ -36,22 +36,22 @@ from __future__ import annotations
 
 import gnnpolicy  # noqa: F401  (first: it sets OpenMP's thread waiting and MUJOCO_GL before torch and mujoco load)
 
-import sys  # noqa: E402
-from dataclasses import dataclass, field  # noqa: E402
-from typing import Any, Optional  # noqa: E402
-from types import SimpleNamespace  # noqa: E402
+import sys
+from dataclasses import dataclass, field
+from typing import Any, Optional
+from types import SimpleNamespace
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-from omegaconf import OmegaConf  # noqa: E402
-from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacement  # noqa: E402
-from torchrl.envs import StepCounter  # noqa: E402
-from torchrl.objectives import ClipPPOLoss  # noqa: E402
-from torchrl.objectives.value import GAE  # noqa: E402
+import numpy as np
+import torch
+from omegaconf import OmegaConf
+from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacement
+from torchrl.envs import StepCounter
+from torchrl.objectives import ClipPPOLoss
+from torchrl.objectives.value import GAE
 
-from gnnpolicy.collectors import make_collector  # noqa: E402
-from gnnpolicy.modules import ACTION_DISTRIBUTIONS, MODELS  # noqa: E402
-from gnnpolicy.runs import (  # noqa: E402
+from gnnpolicy.collectors import make_collector
+from gnnpolicy.modules import ACTION_DISTRIBUTIONS, MODELS
+from gnnpolicy.runs import (
     CRITIC_RULES,
     agent_spec,
     build_agent,
@@ -63,9 +63,9 @@ from gnnpolicy.runs import (  # noqa: E402
     transfer_critic,
     transfer_policy,
 )
-from gnnpolicy.mixed import MIXED_NORM_MODES  # noqa: E402
-from gnnpolicy.runs.finish import robot_evaluations, train_and_finish  # noqa: E402
-from gnnpolicy.runs.hooks import (  # noqa: E402
+from gnnpolicy.mixed import MIXED_NORM_MODES
+from gnnpolicy.runs.finish import robot_evaluations, train_and_finish
+from gnnpolicy.runs.hooks import (
     BestPolicy,
     Checkpointer,
     CollectorState,
@@ -74,10 +74,10 @@ from gnnpolicy.runs.hooks import (  # noqa: E402
     RNGState,
     TrainerCounters,
 )
-from gnnpolicy.runs.logger import check_video, make_logger  # noqa: E402
-from gnnpolicy.runs.ppo import LinearDecay, ppo_trainer  # noqa: E402
-from gnnpolicy.transforms import NORM_MODES  # noqa: E402
-from gnnpolicy.utils import (  # noqa: E402
+from gnnpolicy.runs.logger import check_video, make_logger
+from gnnpolicy.runs.ppo import LinearDecay, ppo_trainer
+from gnnpolicy.transforms import NORM_MODES
+from gnnpolicy.utils import (
     check_logger,
     GradientStep,
     load_checkpoint,

@@ -28,24 +28,24 @@ from __future__ import annotations
 
 import gnnpolicy  # noqa: F401  (first: it sets OpenMP's thread waiting and MUJOCO_GL before torch and mujoco load)
 
-import sys  # noqa: E402
-from dataclasses import dataclass, field  # noqa: E402
-from types import SimpleNamespace  # noqa: E402
+import sys
+from dataclasses import dataclass, field
+from types import SimpleNamespace
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-from omegaconf import OmegaConf  # noqa: E402
-from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacement  # noqa: E402
-from torchrl.envs import StepCounter  # noqa: E402
-from torchrl.objectives import ClipPPOLoss  # noqa: E402
-from torchrl.objectives.value import GAE  # noqa: E402
+import numpy as np
+import torch
+from omegaconf import OmegaConf
+from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacement
+from torchrl.envs import StepCounter
+from torchrl.objectives import ClipPPOLoss
+from torchrl.objectives.value import GAE
 
-from gnnpolicy.collectors import make_collector  # noqa: E402
-from gnnpolicy.modules import IMAGE_MODELS, OUTPUT_MODELS, REACH_MODELS, reach_encoder, without_encoder  # noqa: E402
-from gnnpolicy.nn import EncoderStep, TargetHead  # noqa: E402
-from gnnpolicy.runs import agent_spec, build_agent, build_env, check_resumable  # noqa: E402
-from gnnpolicy.runs.finish import train_and_finish  # noqa: E402
-from gnnpolicy.runs.hooks import (  # noqa: E402
+from gnnpolicy.collectors import make_collector
+from gnnpolicy.modules import IMAGE_MODELS, OUTPUT_MODELS, REACH_MODELS, reach_encoder, without_encoder
+from gnnpolicy.nn import EncoderStep, TargetHead
+from gnnpolicy.runs import agent_spec, build_agent, build_env, check_resumable
+from gnnpolicy.runs.finish import train_and_finish
+from gnnpolicy.runs.hooks import (
     BestPolicy,
     Checkpointer,
     CollectorState,
@@ -55,11 +55,11 @@ from gnnpolicy.runs.hooks import (  # noqa: E402
     RNGState,
     TrainerCounters,
 )
-from gnnpolicy.runs.logger import check_video, make_logger  # noqa: E402
-from gnnpolicy.runs.ppo import ppo_trainer  # noqa: E402
-from gnnpolicy.runs.reach import EncoderTraining, HeldLinearDecay, reach_evaluation, target_radius  # noqa: E402
-from gnnpolicy.transforms import ImageFeatures  # noqa: E402
-from gnnpolicy.utils import (  # noqa: E402
+from gnnpolicy.runs.logger import check_video, make_logger
+from gnnpolicy.runs.ppo import ppo_trainer
+from gnnpolicy.runs.reach import EncoderTraining, HeldLinearDecay, reach_evaluation, target_radius
+from gnnpolicy.transforms import ImageFeatures
+from gnnpolicy.utils import (
     GradientStep,
     check_logger,
     load_checkpoint,

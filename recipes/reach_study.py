@@ -22,15 +22,15 @@ from __future__ import annotations
 
 import gnnpolicy  # noqa: F401  (first: it sets OpenMP's thread waiting and MUJOCO_GL before torch and mujoco load)
 
-import json  # noqa: E402
-import sys  # noqa: E402
-from dataclasses import dataclass, field  # noqa: E402
-from pathlib import Path  # noqa: E402
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from gnnpolicy.runs.study import keep_or_resume, last_frames_mean, mean_curve  # noqa: E402
-from gnnpolicy.utils import import_recipe, parse_overrides, plot_reward_curves  # noqa: E402
+from gnnpolicy.runs.study import keep_or_resume, last_frames_mean, mean_curve
+from gnnpolicy.utils import import_recipe, parse_overrides, plot_reward_curves
 
 HERE = Path(__file__).resolve().parent
 reach = import_recipe(HERE / "ppo_reach.py")

@@ -37,27 +37,27 @@ from __future__ import annotations
 
 import gnnpolicy  # noqa: F401  (first: it sets OpenMP's thread waiting and MUJOCO_GL before torch and mujoco load)
 
-import sys  # noqa: E402
-from dataclasses import dataclass, field  # noqa: E402
-from types import SimpleNamespace  # noqa: E402
-from typing import Optional  # noqa: E402
+import sys
+from dataclasses import dataclass, field
+from types import SimpleNamespace
+from typing import Optional
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-from omegaconf import OmegaConf  # noqa: E402
-from torchrl.data import LazyTensorStorage, TensorDictPrioritizedReplayBuffer, TensorDictReplayBuffer  # noqa: E402
-from torchrl.envs import StepCounter  # noqa: E402
-from torchrl.objectives import SoftUpdate  # noqa: E402
-from torchrl.trainers import ReplayBufferTrainer, Trainer, UpdateWeights  # noqa: E402
+import numpy as np
+import torch
+from omegaconf import OmegaConf
+from torchrl.data import LazyTensorStorage, TensorDictPrioritizedReplayBuffer, TensorDictReplayBuffer
+from torchrl.envs import StepCounter
+from torchrl.objectives import SoftUpdate
+from torchrl.trainers import ReplayBufferTrainer, Trainer, UpdateWeights
 
-from gnnpolicy.collectors import make_collector  # noqa: E402
-from gnnpolicy.modules import MODELS  # noqa: E402
-from gnnpolicy.modules.td3 import OUTPUT_STAGES, make_td3_actor_critic, td3_exploration, td3_noise  # noqa: E402
-from gnnpolicy.nn.ggnn import ACTIVATIONS  # noqa: E402
-from gnnpolicy.objectives import FirstCriticTD3Loss  # noqa: E402
-from gnnpolicy.runs import agent_spec, build_env, centipede, check_resumable  # noqa: E402
-from gnnpolicy.runs.finish import train_and_finish  # noqa: E402
-from gnnpolicy.runs.hooks import (  # noqa: E402
+from gnnpolicy.collectors import make_collector
+from gnnpolicy.modules import MODELS
+from gnnpolicy.modules.td3 import OUTPUT_STAGES, make_td3_actor_critic, td3_exploration, td3_noise
+from gnnpolicy.nn.ggnn import ACTIVATIONS
+from gnnpolicy.objectives import FirstCriticTD3Loss
+from gnnpolicy.runs import agent_spec, build_env, centipede, check_resumable
+from gnnpolicy.runs.finish import train_and_finish
+from gnnpolicy.runs.hooks import (
     BestPolicy,
     Checkpointer,
     CollectorState,
@@ -71,9 +71,9 @@ from gnnpolicy.runs.hooks import (  # noqa: E402
     RNGState,
     TrainerCounters,
 )
-from gnnpolicy.runs.logger import check_video, make_logger  # noqa: E402
-from gnnpolicy.runs.td3 import TD3Stepper  # noqa: E402
-from gnnpolicy.utils import (  # noqa: E402
+from gnnpolicy.runs.logger import check_video, make_logger
+from gnnpolicy.runs.td3 import TD3Stepper
+from gnnpolicy.utils import (
     check_logger,
     load_checkpoint,
     new_run_dir,

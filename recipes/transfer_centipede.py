@@ -36,18 +36,18 @@ from __future__ import annotations
 
 import gnnpolicy  # noqa: F401  (first: it sets OpenMP's thread waiting and MUJOCO_GL before torch and mujoco load)
 
-import json  # noqa: E402
-import shutil  # noqa: E402
-import sys  # noqa: E402
-from dataclasses import dataclass, field  # noqa: E402
-from pathlib import Path  # noqa: E402
+import json
+import shutil
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
 
-from omegaconf import OmegaConf  # noqa: E402
+from omegaconf import OmegaConf
 
-from gnnpolicy.runs import CRITIC_RULES, centipede, load_run  # noqa: E402
-from gnnpolicy.runs.logger import check_video, close_logger, make_logger  # noqa: E402
-from gnnpolicy.runs.transfer import frames_to_reach, robot_spec, zero_shot, zero_shot_video  # noqa: E402
-from gnnpolicy.utils import (check_logger, import_recipe, new_run_dir, parse_overrides, plot_reward_curves,  # noqa: E402
+from gnnpolicy.runs import CRITIC_RULES, centipede, load_run
+from gnnpolicy.runs.logger import check_video, close_logger, make_logger
+from gnnpolicy.runs.transfer import frames_to_reach, robot_spec, zero_shot, zero_shot_video
+from gnnpolicy.utils import (check_logger, import_recipe, new_run_dir, parse_overrides, plot_reward_curves,
                              resumed_run_dir)
 
 ppo = import_recipe(Path(__file__).with_name("ppo_centipede.py"))

@@ -31,3 +31,16 @@ def test_nothing_cites_files_a_user_does_not_have():
     words = ("shared/" + "reference", "first " + "seed", "second " + "seed", "the " + "seed's")
     hits = [f"{p.relative_to(ROOT)}: {w}" for p in files if p.resolve() != this for w in words if w in p.read_text()]
     assert not hits, hits
+
+
+def test_scripts_import_gnnpolicy_before_torch_and_mujoco():
+    """OpenMP and MuJoCo read gnnpolicy's thread and GL settings when torch and mujoco first load:
+    every recipe, benchmark and the tests' conftest import gnnpolicy before them."""
+    loaders = ("torch", "torchrl", "tensordict", "mujoco", "stable_baselines3", "torch_geometric", "update_rate")
+    late = []
+    for path in [*ROOT.glob("recipes/*.py"), *ROOT.glob("benchmarks/*.py"), ROOT / "tests" / "conftest.py"]:
+        imports = re.findall(r"^(?:import|from) ([\w.]+)", path.read_text(), flags=re.M)
+        first = next((name.split(".")[0] for name in imports if name.split(".")[0] in ("gnnpolicy", *loaders)), None)
+        if first not in (None, "gnnpolicy"):
+            late.append(f"{path.relative_to(ROOT)}: {first} before gnnpolicy")
+    assert not late, late

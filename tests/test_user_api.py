@@ -156,17 +156,21 @@ def openmp_as_torch_saw_it(code: str, **env) -> tuple[str, str]:
 
 def test_import_before_torch_sets_a_short_openmp_spin_that_torch_reads():
     read, said = openmp_as_torch_saw_it("import gnnpolicy, torch; print(gnnpolicy.openmp_settings())")
-    assert "OMP_WAIT_POLICY = 'PASSIVE'" in read and "GOMP_SPINCOUNT = '100000'" in read
+    assert "GOMP_SPINCOUNT = '100000'" in read  # libgomp prints PASSIVE for an unset policy too: the count tells
     assert said.startswith("OMP_WAIT_POLICY=PASSIVE GOMP_SPINCOUNT=100000") and "before gnnpolicy" not in said
 
 
+SET_BY_GNNPOLICY = "import gnnpolicy, os, torch; print(os.environ.get('OMP_WAIT_POLICY'), os.environ.get('GOMP_SPINCOUNT'))"
+
+
 def test_the_users_openmp_settings_stay():
-    read, _ = openmp_as_torch_saw_it("import gnnpolicy, torch", OMP_WAIT_POLICY="ACTIVE")
+    read, said = openmp_as_torch_saw_it(SET_BY_GNNPOLICY, OMP_WAIT_POLICY="ACTIVE")
     assert "OMP_WAIT_POLICY = 'ACTIVE'" in read and "GOMP_SPINCOUNT = '30000000000'" in read  # spins on
-    read, _ = openmp_as_torch_saw_it("import gnnpolicy, torch", OMP_WAIT_POLICY="PASSIVE")
-    assert "GOMP_SPINCOUNT = '0'" in read
-    read, _ = openmp_as_torch_saw_it("import gnnpolicy, torch", GOMP_SPINCOUNT="5000")
-    assert "GOMP_SPINCOUNT = '5000'" in read
+    assert said == "ACTIVE None"
+    read, said = openmp_as_torch_saw_it(SET_BY_GNNPOLICY, OMP_WAIT_POLICY="PASSIVE")
+    assert "GOMP_SPINCOUNT = '0'" in read and said == "PASSIVE None"
+    read, said = openmp_as_torch_saw_it(SET_BY_GNNPOLICY, GOMP_SPINCOUNT="5000")
+    assert "GOMP_SPINCOUNT = '5000'" in read and said == "None 5000"
 
 
 def test_openmp_settings_say_when_torch_came_first():
