@@ -6,13 +6,13 @@ import sys as _sys
 
 # How torch's idle OpenMP threads wait (GNU libgomp in torch's Linux wheels): a worker with no work
 # spins GOMP_SPINCOUNT times, then sleeps. Long spins may take the cores from the MuJoCo threads
-# of BatchedMujocoEnv (40% of its speed once, not seen again); sleeping at once (PASSIVE alone) makes each of the
-# compiled update's many small kernels wait for a sleeping worker to wake. A short spin keeps the
-# worker awake between the update's kernels and lets it sleep soon after (docs/scaling.md,
-# "Threads"). Other OpenMP runtimes ignore GOMP_SPINCOUNT and take PASSIVE alone. OpenMP reads
-# these once, when torch is first imported: they apply where gnnpolicy is imported before torch,
-# or are set in the shell; spawned child processes (collector workers) inherit them either way. Either
-# one set by the user leaves both as they are.
+# of BatchedMujocoEnv (40% of its speed once, not seen again); sleeping at once (PASSIVE alone)
+# makes each of the compiled update's many small kernels wait for a sleeping worker to wake. A
+# short spin keeps the worker awake between the update's kernels and lets it sleep soon after
+# (docs/scaling.md, "Threads"). Other OpenMP runtimes ignore GOMP_SPINCOUNT and take PASSIVE
+# alone. OpenMP reads these once, when torch is first imported: they apply where gnnpolicy is
+# imported before torch, or are set in the shell; spawned child processes (collector workers)
+# inherit them either way. Either one set by the user leaves both as they are.
 _TORCH_BEFORE = "torch" in _sys.modules
 _OPENMP_KEYS = ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT", "OMP_NUM_THREADS")
 _OPENMP_SHELL = {key: _os.environ.get(key) for key in _OPENMP_KEYS}
