@@ -335,10 +335,13 @@ def build(cfg, device: torch.device) -> SimpleNamespace:
         critic.load_state_dict(transfer_critic(source.critic, env, mlp=cfg.init_critic).state_dict())
         source.env.close()
     actor, critic = actor.to(device), critic.to(device)
+    # functional=False: the loss calls the actor and critic as they are; TorchRL's default swaps
+    # their parameters in and out on each call, which Dynamo traced for about 5 of the compile's
+    # 9 s with a warm cache (docs/results.md, "Tracing the loss"). The same parameters, the same losses.
     loss_module = ClipPPOLoss(
         actor, critic, clip_epsilon=cfg.loss.clip_epsilon, entropy_bonus=cfg.loss.entropy_coeff > 0,
         entropy_coeff=cfg.loss.entropy_coeff, critic_coeff=cfg.loss.critic_coeff, loss_critic_type="l2",
-        normalize_advantage=True,
+        normalize_advantage=True, functional=False,
     )
     # fused: one kernel for all parameters instead of a loop over them.
     optimizer = torch.optim.Adam(loss_module.parameters(), lr=cfg.optim.lr, eps=1e-5, fused=True)
@@ -348,8 +351,7 @@ def build(cfg, device: torch.device) -> SimpleNamespace:
     # the critic's loss alone, for the warm-up; the actor's loss is only reported
     critic_update = GradientStep(loss_module, optimizer, ["loss_critic"], ["loss_objective", "kl_approx", "clip_fraction"],
                                  max_grad_norm=cfg.optim.max_grad_norm, compile=compile_update(cfg),
-                                 params=[p for name, p in loss_module.named_parameters()
-                                         if name.startswith("critic_network_params.")],
+                                 params=list(critic.parameters()),
                                  ) if cfg.optim.critic_warmup_frames else None
     return SimpleNamespace(
         env=env, eval_env=eval_env, actor=actor, critic=critic, robot=robot(cfg)[2], spec=spec, loss_module=loss_module,

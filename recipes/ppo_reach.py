@@ -230,10 +230,12 @@ def build(cfg, device: torch.device) -> SimpleNamespace:
     eval_env = build_env(spec, num_envs=cfg.env.eval_envs, seed=cfg.seed + 10_000, num_threads=cfg.env.threads or None)
     actor, critic = actor.to(device), critic.to(device)
     policy, value = without_encoder(actor), without_encoder(critic)
+    # functional=False: the loss calls the networks as they are, without TorchRL's parameter swap
+    # on each call (a shorter compile, a cheaper eager step: docs/results.md, "Tracing the loss").
     loss_module = ClipPPOLoss(
         policy, value, clip_epsilon=cfg.loss.clip_epsilon, entropy_bonus=cfg.loss.entropy_coeff > 0,
         entropy_coeff=cfg.loss.entropy_coeff, critic_coeff=cfg.loss.critic_coeff, loss_critic_type="l2",
-        normalize_advantage=True,
+        normalize_advantage=True, functional=False,
     )
     optimizer = torch.optim.Adam(loss_module.parameters(), lr=cfg.optim.lr, eps=1e-5)
     update = GradientStep(loss_module, optimizer, ["loss_objective", "loss_critic"], ["kl_approx", "clip_fraction"],

@@ -6,8 +6,9 @@ from pathlib import Path
 
 import pytest
 import torch
+from torchrl.objectives import ClipPPOLoss
 
-from gnnpolicy.modules import reach_encoder
+from gnnpolicy.modules import reach_encoder, without_encoder
 from gnnpolicy.runs import load_run
 from gnnpolicy.utils import import_recipe, load_checkpoint
 
@@ -146,6 +147,14 @@ def test_the_recipes_loss_never_holds_the_encoder_and_reads_no_images(gl, tmp_pa
     # The PPO loss runs on a batch without any image: it reads the features only.
     out = run.loss_module(batch.exclude("pixels", ("next", "pixels")).reshape(-1))
     assert torch.isfinite(out["loss_objective"]) and torch.isfinite(out["loss_critic"])
+    # It calls the networks as they are (functional=False); TorchRL's default form gives the same losses.
+    assert not run.loss_module.functional
+    functional = ClipPPOLoss(run.policy, without_encoder(run.critic), clip_epsilon=cfg.loss.clip_epsilon,
+                             entropy_bonus=cfg.loss.entropy_coeff > 0, entropy_coeff=cfg.loss.entropy_coeff,
+                             critic_coeff=cfg.loss.critic_coeff, loss_critic_type="l2", normalize_advantage=True)
+    theirs = functional(batch.exclude("pixels", ("next", "pixels")).reshape(-1))
+    for key in ("loss_objective", "loss_critic"):
+        assert torch.equal(out[key], theirs[key]), key
     run.env.close()
     run.eval_env.close()
 

@@ -110,6 +110,38 @@ def test_compiled_ppo_step_matches_the_eager_step():
     assert len(moved) == len(initial)  # every parameter moved
 
 
+def test_the_recipes_loss_gives_torchrls_functional_loss_its_losses_and_gradients():
+    """The recipe's ClipPPOLoss calls its networks as they are (``functional=False``, a shorter
+    compile); TorchRL's default swaps their parameters in on each call. The two agree exactly."""
+    from torchrl.objectives import ClipPPOLoss
+
+    run, data = a_run_and_a_batch()
+    assert not run.loss_module.functional
+    with torch.no_grad():
+        run.advantage(data)
+    batch = data.reshape(-1)[:64]
+    loss = parse_overrides(recipe().Config, []).loss
+    functional = ClipPPOLoss(run.actor, run.critic, clip_epsilon=loss.clip_epsilon, entropy_bonus=loss.entropy_coeff > 0,
+                             entropy_coeff=loss.entropy_coeff, critic_coeff=loss.critic_coeff, loss_critic_type="l2",
+                             normalize_advantage=True)
+    assert functional.functional
+    assert [p for p in functional.parameters()] == [p for p in run.loss_module.parameters()]
+
+    def losses_and_grads(loss_module):
+        loss_module.zero_grad(set_to_none=True)
+        out = loss_module(batch.clone())
+        terms = [key for key in out.keys() if key.startswith("loss_")]
+        torch.stack([out[key] for key in terms]).sum().backward()
+        return {key: out[key].detach() for key in terms}, [p.grad.clone() for p in loss_module.parameters()]
+
+    ours, ours_grads = losses_and_grads(run.loss_module)
+    theirs, theirs_grads = losses_and_grads(functional)
+    assert ours.keys() == theirs.keys() and {"loss_objective", "loss_critic"} <= ours.keys()
+    for key in ours:
+        assert torch.equal(ours[key], theirs[key]), key
+    assert all(torch.equal(a, b) for a, b in zip(ours_grads, theirs_grads))
+
+
 def test_a_fused_adam_stays_fused_when_it_loads_a_plain_adams_state():
     from gnnpolicy.utils.update import keep_implementation
 

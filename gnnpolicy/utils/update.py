@@ -16,9 +16,11 @@ class GradientStep:
     graph AOTAutograd derives from it (as in TorchRL's LeanRL scripts): the GGNN's many small
     element-wise kernels are fused, which made a CPU minibatch of the PPO recipe 1.3x to 1.5x
     faster (``docs/results.md``, "Update speed"). The first call compiles: on 2 cores the PPO
-    recipe's first step took about 40 s with torch's compile cache empty and 8 to 12 s with the
-    cache holding its kernels (a few runs, ``docs/results.md``, "The compile's time");
-    batches of one size do not recompile.
+    recipe's first step took about 30 s with torch's compile cache empty and about 3 s with the
+    cache holding its kernels (a few runs, ``docs/results.md``, "Tracing the loss");
+    batches of one size do not recompile. Dynamo traces the loss's Python on every compile, cache
+    or not: a TorchRL loss built with ``functional=False`` (where it allows it, as ``ClipPPOLoss``
+    does) spares it the parameter swaps.
 
     Args:
         loss_module: a TorchRL loss (``ClipPPOLoss``, ...), or any callable of the batch, whose
