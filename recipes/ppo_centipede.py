@@ -336,8 +336,8 @@ def build(cfg, device: torch.device) -> SimpleNamespace:
         source.env.close()
     actor, critic = actor.to(device), critic.to(device)
     # functional=False: the loss calls the actor and critic as they are; TorchRL's default swaps
-    # their parameters in and out on each call, which Dynamo traced for about 5 of the compile's
-    # 9 s with a warm cache (docs/results.md, "Tracing the loss"). The same parameters, the same losses.
+    # their parameters in and out on each call, and Dynamo's trace of that took about 7 s of the
+    # 10 to 11 s warm compile (docs/results.md, "Tracing the loss"). The same parameters, the same losses.
     loss_module = ClipPPOLoss(
         actor, critic, clip_epsilon=cfg.loss.clip_epsilon, entropy_bonus=cfg.loss.entropy_coeff > 0,
         entropy_coeff=cfg.loss.entropy_coeff, critic_coeff=cfg.loss.critic_coeff, loss_critic_type="l2",

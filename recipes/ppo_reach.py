@@ -231,7 +231,8 @@ def build(cfg, device: torch.device) -> SimpleNamespace:
     actor, critic = actor.to(device), critic.to(device)
     policy, value = without_encoder(actor), without_encoder(critic)
     # functional=False: the loss calls the networks as they are, without TorchRL's parameter swap
-    # on each call (a shorter compile, a cheaper eager step: docs/results.md, "Tracing the loss").
+    # on each call (a shorter compile; the Centipede MLP recipe's eager step was about 8% cheaper:
+    # docs/results.md, "Tracing the loss").
     loss_module = ClipPPOLoss(
         policy, value, clip_epsilon=cfg.loss.clip_epsilon, entropy_bonus=cfg.loss.entropy_coeff > 0,
         entropy_coeff=cfg.loss.entropy_coeff, critic_coeff=cfg.loss.critic_coeff, loss_critic_type="l2",

@@ -125,7 +125,8 @@ def test_the_recipes_loss_gives_torchrls_functional_loss_its_losses_and_gradient
                              entropy_coeff=loss.entropy_coeff, critic_coeff=loss.critic_coeff, loss_critic_type="l2",
                              normalize_advantage=True)
     assert functional.functional
-    assert [p for p in functional.parameters()] == [p for p in run.loss_module.parameters()]
+    their_params, our_params = list(functional.parameters()), list(run.loss_module.parameters())
+    assert len(their_params) == len(our_params) and all(a is b for a, b in zip(their_params, our_params))
 
     def losses_and_grads(loss_module):
         loss_module.zero_grad(set_to_none=True)

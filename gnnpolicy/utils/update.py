@@ -16,8 +16,8 @@ class GradientStep:
     graph AOTAutograd derives from it (as in TorchRL's LeanRL scripts): the GGNN's many small
     element-wise kernels are fused, which made a CPU minibatch of the PPO recipe 1.3x to 1.5x
     faster (``docs/results.md``, "Update speed"). The first call compiles: on 2 cores the PPO
-    recipe's first step took about 30 s with torch's compile cache empty and about 3 s with the
-    cache holding its kernels (a few runs, ``docs/results.md``, "Tracing the loss");
+    recipe's first step took about 30 s with torch's compile cache empty (one run) and about 3 s
+    with the cache holding its kernels (``docs/results.md``, "Tracing the loss");
     batches of one size do not recompile. Dynamo traces the loss's Python on every compile, cache
     or not: a TorchRL loss built with ``functional=False`` (where it allows it, as ``ClipPPOLoss``
     does) spares it the parameter swaps.
@@ -81,7 +81,7 @@ class GradientStep:
             raise ValueError("params: every parameter this step trains must be one of the optimizer's")
         self._held = [p for p in every if id(p) not in trained]
         # The backward is called outside the compiled function: ``Tensor.backward`` inside it is a
-        # graph break, on which Dynamo traced the whole loss a second time (about 7 s; docs/results.md,
+        # graph break, on which Dynamo traced the whole loss a second time (about 7 s then; docs/results.md,
         # "The compile's time"). AOTAutograd compiles the backward graph of the forward either way.
         self._objective: Callable = torch.compile(self._losses) if compile else self._losses
 
