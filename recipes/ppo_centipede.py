@@ -46,7 +46,6 @@ import torch
 from omegaconf import OmegaConf
 from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacement
 from torchrl.envs import StepCounter
-from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from gnnpolicy.collectors import make_collector
@@ -75,7 +74,7 @@ from gnnpolicy.runs.hooks import (
     TrainerCounters,
 )
 from gnnpolicy.runs.logger import check_video, make_logger
-from gnnpolicy.runs.ppo import LinearDecay, ppo_trainer
+from gnnpolicy.runs.ppo import LinearDecay, clip_ppo_loss, ppo_trainer
 from gnnpolicy.transforms import NORM_MODES
 from gnnpolicy.utils import (
     check_logger,
@@ -335,14 +334,8 @@ def build(cfg, device: torch.device) -> SimpleNamespace:
         critic.load_state_dict(transfer_critic(source.critic, env, mlp=cfg.init_critic).state_dict())
         source.env.close()
     actor, critic = actor.to(device), critic.to(device)
-    # functional=False: the loss calls the actor and critic as they are; TorchRL's default swaps
-    # their parameters in and out on each call, and Dynamo's trace of that took about 7 s of the
-    # 10 to 11 s warm compile (docs/results.md, "Tracing the loss"). The same parameters, the same losses.
-    loss_module = ClipPPOLoss(
-        actor, critic, clip_epsilon=cfg.loss.clip_epsilon, entropy_bonus=cfg.loss.entropy_coeff > 0,
-        entropy_coeff=cfg.loss.entropy_coeff, critic_coeff=cfg.loss.critic_coeff, loss_critic_type="l2",
-        normalize_advantage=True, functional=False,
-    )
+    loss_module = clip_ppo_loss(actor, critic, clip_epsilon=cfg.loss.clip_epsilon, entropy_coeff=cfg.loss.entropy_coeff,
+                                critic_coeff=cfg.loss.critic_coeff)
     # fused: one kernel for all parameters instead of a loop over them.
     optimizer = torch.optim.Adam(loss_module.parameters(), lr=cfg.optim.lr, eps=1e-5, fused=True)
     update = GradientStep(loss_module, optimizer, ["loss_objective", "loss_critic"], ["kl_approx", "clip_fraction"],

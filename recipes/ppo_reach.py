@@ -37,7 +37,6 @@ import torch
 from omegaconf import OmegaConf
 from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacement
 from torchrl.envs import StepCounter
-from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from gnnpolicy.collectors import make_collector
@@ -56,7 +55,7 @@ from gnnpolicy.runs.hooks import (
     TrainerCounters,
 )
 from gnnpolicy.runs.logger import check_video, make_logger
-from gnnpolicy.runs.ppo import ppo_trainer
+from gnnpolicy.runs.ppo import clip_ppo_loss, ppo_trainer
 from gnnpolicy.runs.reach import EncoderTraining, HeldLinearDecay, reach_evaluation, target_radius
 from gnnpolicy.transforms import ImageFeatures
 from gnnpolicy.utils import (
@@ -230,14 +229,8 @@ def build(cfg, device: torch.device) -> SimpleNamespace:
     eval_env = build_env(spec, num_envs=cfg.env.eval_envs, seed=cfg.seed + 10_000, num_threads=cfg.env.threads or None)
     actor, critic = actor.to(device), critic.to(device)
     policy, value = without_encoder(actor), without_encoder(critic)
-    # functional=False: the loss calls the networks as they are, without TorchRL's parameter swap
-    # on each call (a shorter compile; the Centipede MLP recipe's eager step was about 8% cheaper:
-    # docs/results.md, "Tracing the loss").
-    loss_module = ClipPPOLoss(
-        policy, value, clip_epsilon=cfg.loss.clip_epsilon, entropy_bonus=cfg.loss.entropy_coeff > 0,
-        entropy_coeff=cfg.loss.entropy_coeff, critic_coeff=cfg.loss.critic_coeff, loss_critic_type="l2",
-        normalize_advantage=True, functional=False,
-    )
+    loss_module = clip_ppo_loss(policy, value, clip_epsilon=cfg.loss.clip_epsilon, entropy_coeff=cfg.loss.entropy_coeff,
+                                critic_coeff=cfg.loss.critic_coeff)
     optimizer = torch.optim.Adam(loss_module.parameters(), lr=cfg.optim.lr, eps=1e-5)
     update = GradientStep(loss_module, optimizer, ["loss_objective", "loss_critic"], ["kl_approx", "clip_fraction"],
                           optional_keys=["loss_entropy"], max_grad_norm=cfg.optim.max_grad_norm)

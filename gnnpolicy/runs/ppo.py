@@ -16,12 +16,37 @@ from types import SimpleNamespace
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+from torchrl.objectives import ClipPPOLoss
 from torchrl.trainers import OptimizationStepper, Trainer, UpdateWeights
 
 from gnnpolicy.runs.hooks import EpisodeLog, FrameRate
 from gnnpolicy.utils.update import GradientStep
 
-__all__ = ["PPOBatch", "LinearDecay", "PPOStepper", "loss_mask_keys", "minibatch_entries", "ppo_minibatch_keys", "ppo_trainer"]
+__all__ = ["PPOBatch", "LinearDecay", "PPOStepper", "clip_ppo_loss", "loss_mask_keys", "minibatch_entries", "ppo_minibatch_keys", "ppo_trainer"]
+
+
+def clip_ppo_loss(actor, critic, *, clip_epsilon: float, entropy_coeff: float, critic_coeff: float) -> ClipPPOLoss:
+    """The recipes' PPO loss: TorchRL's ``ClipPPOLoss`` with an l2 value loss, advantages
+    normalised per minibatch, and an entropy bonus only when ``entropy_coeff > 0``.
+
+    ``functional=False``: the loss calls ``actor`` and ``critic`` as they are (PPO has no target
+    networks). TorchRL's default swaps their parameters in on each call, and Dynamo's trace of
+    that took about 7 s of a 10 to 11 s warm compile (``docs/results.md``, "Tracing the loss").
+    The same parameters in the same order, the same losses and gradients (``tests/test_update.py``).
+
+    Example:
+        >>> import gnnpolicy
+        >>> from gnnpolicy.modules import make_mlp_actor, make_mlp_critic
+        >>> env = gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", num_envs=2, seed=0)
+        >>> loss = clip_ppo_loss(make_mlp_actor(env), make_mlp_critic(env), clip_epsilon=0.2,
+        ...                      entropy_coeff=0.0, critic_coeff=0.5)
+        >>> loss.functional
+        False
+    """
+    return ClipPPOLoss(
+        actor, critic, clip_epsilon=clip_epsilon, entropy_bonus=entropy_coeff > 0, entropy_coeff=entropy_coeff,
+        critic_coeff=critic_coeff, loss_critic_type="l2", normalize_advantage=True, functional=False,
+    )
 
 
 class LinearDecay:
