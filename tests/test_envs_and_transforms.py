@@ -1,5 +1,7 @@
 """The batched TorchRL env, graph observations, normalisation and bad input."""
 
+import threading
+
 import numpy as np
 import pytest
 import torch
@@ -76,6 +78,27 @@ def test_threads_give_the_same_result_as_one_thread():
         td = env.reset()
         outs.append(env.step(td.set("action", action))["next", "observation"])
     torch.testing.assert_close(outs[0], outs[1])
+
+
+def test_threads_take_the_envs_as_they_come_free():
+    """A thread that cannot start (here: held until the others are done) leaves its envs to the
+    calling thread, and every env is stepped once, the results in the envs' order."""
+    env = gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", num_envs=6, normalize=None, num_threads=2)
+    caller, calls, others_done = threading.get_ident(), [], threading.Event()
+
+    def fn(start, stop):
+        if threading.get_ident() != caller:
+            assert others_done.wait(timeout=10), "the calling thread did not take the held thread's envs"
+        calls.append((threading.get_ident(), start, stop))
+        if sum(ident == caller for ident, _, _ in calls) >= 5:
+            others_done.set()
+        return list(range(start, stop))
+
+    results = env.run_chunks(fn)
+    env.close()
+    assert [i for chunk in results for i in chunk] == list(range(6))
+    assert sorted(start for _, start, _ in calls) == list(range(6))
+    assert sum(ident == caller for ident, _, _ in calls) >= 5
 
 
 def _norm_pair(mode):

@@ -84,10 +84,8 @@ class BatchedMujocoEnv(EnvBase):
         self.num_envs = num_envs
         self.max_episode_steps = max_episode_steps
         self.num_threads = max(1, min(num_threads or os.cpu_count() or 1, num_envs))
-        # The calling thread steps the first chunk itself; the pool takes the others.
+        # The calling thread works beside the pool's threads (run_chunks).
         self._pool = ThreadPoolExecutor(self.num_threads - 1) if self.num_threads > 1 else None
-        bounds = np.linspace(0, num_envs, self.num_threads + 1).round().astype(int)
-        self._chunks = list(zip(bounds[:-1].tolist(), bounds[1:].tolist()))
         self._batch_step = getattr(type(first), "batch_step", None)
         make_batch = getattr(type(first), "make_batch", None)
 
@@ -207,12 +205,36 @@ class BatchedMujocoEnv(EnvBase):
                      else state["obs"].numpy().copy())
 
     def run_chunks(self, fn: Callable[[int, int], object]) -> list:
-        """Call ``fn(start, stop)`` on each thread's contiguous slice of the envs."""
+        """Call ``fn(start, stop)`` on slices of the envs that cover them in order, on all the
+        threads, and return the results in the slices' order.
+
+        The slices are one env each, and each thread takes the next one when it is done with
+        its last, so a thread that starts late does less. A pool thread that was asleep can start
+        over a millisecond late, when torch's OpenMP threads are still spinning on the core after
+        the policy's forward; fixed halves then waited for it (docs/results.md, "The physics
+        threads").
+        """
         if self._pool is None:
-            return [fn(start, stop) for start, stop in self._chunks]
-        futures = [self._pool.submit(fn, start, stop) for start, stop in self._chunks[1:]]
-        first = fn(*self._chunks[0])
-        return [first] + [future.result() for future in futures]
+            return [fn(0, self.num_envs)]
+        results: list = [None] * self.num_envs
+        slices = iter(range(self.num_envs))
+        lock = threading.Lock()
+
+        def work() -> None:
+            while True:
+                with lock:
+                    i = next(slices, None)
+                if i is None:
+                    return
+                results[i] = fn(i, i + 1)
+
+        futures = [self._pool.submit(work) for _ in range(self.num_threads - 1)]
+        try:
+            work()
+        finally:
+            for future in futures:
+                future.result()
+        return results
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         actions = tensordict.get("action").detach().to("cpu", torch.float64).numpy()

@@ -186,7 +186,7 @@ class CentipedeEnv(MujocoEnv):
         """Step many Centipede envs of one model at once.
 
         The physics runs through ``run_chunks(fn)``, which calls ``fn(start, stop)`` on
-        contiguous slices of ``envs`` (on worker threads: MuJoCo releases the GIL); the
+        slices of ``envs`` that cover them (on worker threads: MuJoCo releases the GIL); the
         observation, reward and termination are then computed for the whole batch in numpy.
 
         Returns:
