@@ -240,3 +240,25 @@ def test_the_ppo_minibatches_hold_what_the_loss_reads():
     assert {"loc", "scale"} <= set(kl_keys) and "state_value" not in kl_keys
     assert "state_value" in ppo_minibatch_keys(ClipPPOLoss(run.actor, run.critic, clip_value=0.2))
     assert ppo_minibatch_keys(torch.nn.Linear(1, 1)) is None  # not a PPO loss: the whole batch
+
+
+def test_the_compiled_step_repeats_exactly_through_a_scatter():
+    """An embedding's backward sums many rows into a few: compiled without torch's deterministic
+    algorithms, Inductor writes it as atomic adds on parallel threads, and the sums came out in
+    another order from call to call (two runs of one seed parted within their first iteration)."""
+    torch.manual_seed(0)
+    table = torch.nn.Embedding(4, 256)
+    index = torch.randint(0, 4, (8192,))
+
+    def loss(batch):
+        return {"loss": (table(batch["index"]) * batch["x"]).tanh().sum()}
+
+    batch = TensorDict({"index": index, "x": torch.randn(8192, 256)})
+    start = copy.deepcopy(table.state_dict())
+    step = GradientStep(loss, torch.optim.SGD(table.parameters(), lr=1.0), ["loss"], compile=True)
+    weights = []
+    for _ in range(6):
+        table.load_state_dict(start)
+        step(batch)
+        weights.append(table.weight.detach().clone())
+    assert all(torch.equal(w, weights[0]) for w in weights[1:])

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 
 import torch
 from tensordict import TensorDictBase
@@ -21,6 +21,13 @@ class GradientStep:
     batches of one size do not recompile. Dynamo traces the loss's Python on every compile, cache
     or not: a TorchRL loss built with ``functional=False`` (where it allows it, as ``ClipPPOLoss``
     does) spares it the parameter swaps.
+
+    The compiled step is compiled and run with torch's deterministic algorithms
+    (:func:`deterministic_algorithms`): otherwise Inductor writes the backward of an index (the
+    actuators' gather, an embedding) as a parallel scatter of atomic adds, whose float sums come
+    out in another order from run to run, and two runs of one seed part within their first
+    iteration. It costs about 4% of the PPO recipe's step (docs/results.md, "Repeatable compiled
+    steps"). The eager step is repeatable as it is.
 
     Args:
         loss_module: a TorchRL loss (``ClipPPOLoss``, ...), or any callable of the batch, whose
@@ -105,14 +112,42 @@ class GradientStep:
 
     def __call__(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
         self.optimizer.zero_grad(set_to_none=True)
-        objective, out = self._objective(batch)
-        objective.backward()
+        with deterministic_algorithms() if self.compiled else nullcontext():
+            objective, out = self._objective(batch)
+            objective.backward()
         for p in self._held:
             p.grad = None
         if self.max_grad_norm is not None:
             out["grad_norm"] = torch.nn.utils.clip_grad_norm_(self._params, self.max_grad_norm).detach()
         self.optimizer.step()
         return out
+
+
+@contextmanager
+def deterministic_algorithms() -> Iterator[None]:
+    """Torch's deterministic algorithms inside the block (``warn_only``: an op without one warns),
+    without filling new tensors with NaN; the settings before are restored after it.
+
+    What ``torch.compile`` compiles inside the block uses them: Inductor calls ATen's serial
+    ``index_put_`` for a scatter instead of writing parallel atomic adds.
+
+    Example:
+        >>> import torch
+        >>> with deterministic_algorithms():
+        ...     torch.are_deterministic_algorithms_enabled()
+        True
+        >>> torch.are_deterministic_algorithms_enabled()
+        False
+    """
+    enabled, warn_only = torch.are_deterministic_algorithms_enabled(), torch.is_deterministic_algorithms_warn_only_enabled()
+    fill = torch.utils.deterministic.fill_uninitialized_memory
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    torch.utils.deterministic.fill_uninitialized_memory = False
+    try:
+        yield
+    finally:
+        torch.use_deterministic_algorithms(enabled, warn_only=warn_only)
+        torch.utils.deterministic.fill_uninitialized_memory = fill
 
 
 @contextmanager
