@@ -26,8 +26,8 @@ class GradientStep:
     (:func:`deterministic_algorithms`): otherwise Inductor writes the backward of an index (the
     actuators' gather, an embedding) as a parallel scatter of atomic adds, whose float sums come
     out in another order from run to run, and two runs of one seed part within their first
-    iteration. It costs about 4% of the PPO recipe's step (docs/results.md, "Repeatable compiled
-    steps"). The eager step is repeatable as it is.
+    iterations. It cost 1% and 4% of the PPO recipe's step in two measurements (docs/results.md,
+    "Repeatable compiled steps"). The eager step is repeatable as it is.
 
     Args:
         loss_module: a TorchRL loss (``ClipPPOLoss``, ...), or any callable of the batch, whose
