@@ -1,6 +1,7 @@
 """The batched TorchRL env, graph observations, normalisation and bad input."""
 
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -99,6 +100,26 @@ def test_threads_take_the_envs_as_they_come_free():
     assert [i for chunk in results for i in chunk] == list(range(6))
     assert sorted(start for _, start, _ in calls) == list(range(6))
     assert sum(ident == caller for ident, _, _ in calls) >= 5
+
+
+def test_an_error_on_a_thread_stops_the_others_and_reaches_the_caller_when_all_have_stopped():
+    env = gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", num_envs=8, normalize=None, num_threads=3)
+    finished = []
+
+    def fn(start, stop):
+        if start == 1:
+            raise ValueError("env 1 failed")
+        time.sleep(0.05)
+        finished.append(time.monotonic())
+        return [start]
+
+    with pytest.raises(ValueError, match="env 1 failed"):
+        env.run_chunks(fn)
+    raised_at = time.monotonic()
+    time.sleep(0.2)
+    env.close()
+    assert finished and max(finished) <= raised_at  # no thread was still stepping when it raised
+    assert len(finished) <= 4  # of the 7 others: the threads took no more envs after the error
 
 
 def _norm_pair(mode):

@@ -9,6 +9,7 @@ from tensordict import TensorDict
 from torchrl.collectors import Collector
 
 from gnnpolicy.utils import GradientStep, import_recipe, parse_overrides
+from gnnpolicy.utils.update import deterministic_algorithms
 LOSS_KEYS = ["loss_objective", "loss_critic"]
 
 
@@ -242,10 +243,11 @@ def test_the_ppo_minibatches_hold_what_the_loss_reads():
     assert ppo_minibatch_keys(torch.nn.Linear(1, 1)) is None  # not a PPO loss: the whole batch
 
 
+@pytest.mark.skipif(torch.get_num_threads() < 2, reason="the atomic adds race only on two or more threads")
 def test_the_compiled_step_repeats_exactly_through_a_scatter():
     """An embedding's backward sums many rows into a few: compiled without torch's deterministic
     algorithms, Inductor writes it as atomic adds on parallel threads, and the sums came out in
-    another order from call to call (two runs of one seed parted within their first iteration)."""
+    another order from call to call (two runs of one seed parted within their first iterations)."""
     torch.manual_seed(0)
     table = torch.nn.Embedding(4, 256)
     index = torch.randint(0, 4, (8192,))
@@ -262,3 +264,21 @@ def test_the_compiled_step_repeats_exactly_through_a_scatter():
         step(batch)
         weights.append(table.weight.detach().clone())
     assert all(torch.equal(w, weights[0]) for w in weights[1:])
+
+
+def test_deterministic_algorithms_restore_what_was_set():
+    import torch._inductor.config as inductor_config
+
+    torch.use_deterministic_algorithms(True)  # strict, and Inductor's mode on with it
+    try:
+        with deterministic_algorithms():
+            assert torch.are_deterministic_algorithms_enabled()
+            assert not torch.is_deterministic_algorithms_warn_only_enabled()  # strict stays strict
+        assert inductor_config.deterministic and not torch.is_deterministic_algorithms_warn_only_enabled()
+    finally:
+        torch.use_deterministic_algorithms(False)
+    with deterministic_algorithms():
+        assert torch.is_deterministic_algorithms_warn_only_enabled() and not inductor_config.deterministic
+        assert not torch.utils.deterministic.fill_uninitialized_memory
+    assert not torch.are_deterministic_algorithms_enabled() and not inductor_config.deterministic
+    assert torch.utils.deterministic.fill_uninitialized_memory

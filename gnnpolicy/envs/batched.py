@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import threading
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, wait
 
 import mujoco
 import numpy as np
@@ -208,11 +208,11 @@ class BatchedMujocoEnv(EnvBase):
         """Call ``fn(start, stop)`` on slices of the envs that cover them in order, on all the
         threads, and return the results in the slices' order.
 
-        The slices are one env each, and each thread takes the next one when it is done with
-        its last, so a thread that starts late does less. A pool thread that was asleep can start
-        over a millisecond late, when torch's OpenMP threads are still spinning on the core after
-        the policy's forward; fixed halves then waited for it (docs/results.md, "The physics
-        threads").
+        With more than one thread the slices are one env each, and each thread takes the next one
+        when it is done with its last, so a thread that starts late does less. A pool thread that
+        was asleep can start over a millisecond late, when torch's OpenMP threads are still spinning
+        on the core after the policy's forward; fixed halves then waited for it (docs/results.md,
+        "The physics threads").
         """
         if self._pool is None:
             return [fn(0, self.num_envs)]
@@ -221,18 +221,28 @@ class BatchedMujocoEnv(EnvBase):
         lock = threading.Lock()
 
         def work() -> None:
-            while True:
-                with lock:
-                    i = next(slices, None)
-                if i is None:
-                    return
-                results[i] = fn(i, i + 1)
+            try:
+                while True:
+                    with lock:
+                        i = next(slices, None)
+                    if i is None:
+                        return
+                    results[i] = fn(i, i + 1)
+            except BaseException:
+                with lock:  # after an error the other threads take no more envs
+                    for _ in slices:
+                        pass
+                raise
 
         futures = [self._pool.submit(work) for _ in range(self.num_threads - 1)]
         try:
             work()
         finally:
             for future in futures:
+                future.cancel()  # one still queued has nothing left to do: no wait for its thread to wake
+            wait(futures)  # no thread still steps an env once this returns or raises
+        for future in futures:
+            if not future.cancelled():
                 future.result()
         return results
 

@@ -26,8 +26,9 @@ class GradientStep:
     (:func:`deterministic_algorithms`): otherwise Inductor writes the backward of an index (the
     actuators' gather, an embedding) as a parallel scatter of atomic adds, whose float sums come
     out in another order from run to run, and two runs of one seed part within their first
-    iterations. It cost 1% and 4% of the PPO recipe's step in two measurements (docs/results.md,
-    "Repeatable compiled steps"). The eager step is repeatable as it is.
+    iterations. Its cost was within noise in one measurement and 4% of the PPO recipe's step in
+    another (docs/results.md, "Repeatable compiled steps"). On the CPU the eager step is
+    repeatable as it is (checked on the CPU only).
 
     Args:
         loss_module: a TorchRL loss (``ClipPPOLoss``, ...), or any callable of the batch, whose
@@ -125,11 +126,15 @@ class GradientStep:
 
 @contextmanager
 def deterministic_algorithms() -> Iterator[None]:
-    """Torch's deterministic algorithms inside the block (``warn_only``: an op without one warns),
-    without filling new tensors with NaN; the settings before are restored after it.
+    """Torch's deterministic algorithms inside the block (``warn_only``, unless they were on
+    without it: an op without one warns), without filling new tensors with NaN; the settings
+    before are restored after it.
 
-    What ``torch.compile`` compiles inside the block uses them: Inductor calls ATen's serial
-    ``index_put_`` for a scatter instead of writing parallel atomic adds.
+    What ``torch.compile`` compiles inside the block uses them: Inductor falls back to ATen's
+    deterministic kernels for a scatter instead of writing parallel atomic adds. Inductor's own
+    deterministic mode, which ``torch.use_deterministic_algorithms`` also switches, is left as it
+    was (it refuses the benchmarking of GPU autotuning). On CUDA, cuBLAS is repeatable only with
+    ``CUBLAS_WORKSPACE_CONFIG`` set before CUDA starts (torch's reproducibility notes).
 
     Example:
         >>> import torch
@@ -139,14 +144,18 @@ def deterministic_algorithms() -> Iterator[None]:
         >>> torch.are_deterministic_algorithms_enabled()
         False
     """
+    import torch._inductor.config as inductor_config
+
     enabled, warn_only = torch.are_deterministic_algorithms_enabled(), torch.is_deterministic_algorithms_warn_only_enabled()
-    fill = torch.utils.deterministic.fill_uninitialized_memory
-    torch.use_deterministic_algorithms(True, warn_only=True)
-    torch.utils.deterministic.fill_uninitialized_memory = False
+    inductor, fill = inductor_config.deterministic, torch.utils.deterministic.fill_uninitialized_memory
     try:
+        torch.use_deterministic_algorithms(True, warn_only=warn_only if enabled else True)
+        inductor_config.deterministic = inductor
+        torch.utils.deterministic.fill_uninitialized_memory = False
         yield
     finally:
         torch.use_deterministic_algorithms(enabled, warn_only=warn_only)
+        inductor_config.deterministic = inductor
         torch.utils.deterministic.fill_uninitialized_memory = fill
 
 
