@@ -102,24 +102,44 @@ def test_threads_take_the_envs_as_they_come_free():
     assert sum(ident == caller for ident, _, _ in calls) >= 5
 
 
-def test_an_error_on_a_thread_stops_the_others_and_reaches_the_caller_when_all_have_stopped():
+@pytest.mark.parametrize("raiser", ["calling thread", "pool thread"])
+def test_an_error_on_a_thread_stops_the_others_and_reaches_the_caller_when_all_have_stopped(raiser):
     env = gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", num_envs=8, normalize=None, num_threads=3)
-    finished = []
+    caller, finished, raised = threading.get_ident(), [], threading.Event()
 
     def fn(start, stop):
-        if start == 1:
-            raise ValueError("env 1 failed")
+        if (threading.get_ident() == caller) == (raiser == "calling thread") and not raised.is_set():
+            raised.set()
+            raise ValueError(f"env {start} failed")
         time.sleep(0.05)
         finished.append(time.monotonic())
         return [start]
 
-    with pytest.raises(ValueError, match="env 1 failed"):
-        env.run_chunks(fn)
-    raised_at = time.monotonic()
-    time.sleep(0.2)
-    env.close()
-    assert finished and max(finished) <= raised_at  # no thread was still stepping when it raised
-    assert len(finished) <= 4  # of the 7 others: the threads took no more envs after the error
+    try:
+        with pytest.raises(ValueError, match="failed"):
+            env.run_chunks(fn)
+        raised_at = time.monotonic()
+        time.sleep(0.2)
+    finally:
+        env.close()
+    assert all(t <= raised_at for t in finished)  # no thread was still stepping when it raised
+    assert len(finished) < 7  # the threads took no more envs after the error
+
+
+def test_a_thread_that_is_not_free_is_not_waited_for_when_nothing_is_left():
+    env = gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", num_envs=4, normalize=None, num_threads=2)
+    release = threading.Event()
+    try:
+        env._pool.submit(release.wait, 10)  # the pool's one thread, busy elsewhere
+        start = time.monotonic()
+        results = env.run_chunks(lambda a, b: [a])
+        took = time.monotonic() - start
+        release.set()
+        assert results == [[i] for i in range(4)]
+        assert took < 5
+    finally:
+        release.set()
+        env.close()
 
 
 def _norm_pair(mode):

@@ -235,15 +235,16 @@ class BatchedMujocoEnv(EnvBase):
                 raise
 
         futures = [self._pool.submit(work) for _ in range(self.num_threads - 1)]
+        started = futures
         try:
             work()
         finally:
-            for future in futures:
-                future.cancel()  # one still queued has nothing left to do: no wait for its thread to wake
-            wait(futures)  # no thread still steps an env once this returns or raises
-        for future in futures:
-            if not future.cancelled():
-                future.result()
+            # cancel() succeeds only on a call no thread has started: it took no env and never will,
+            # so the step does not wait for a late thread to wake when nothing is left
+            started = [future for future in futures if not future.cancel()]
+            wait(started)  # no thread still steps an env once this returns or raises
+        for future in started:
+            future.result()
         return results
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:

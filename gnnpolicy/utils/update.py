@@ -27,8 +27,8 @@ class GradientStep:
     actuators' gather, an embedding) as a parallel scatter of atomic adds, whose float sums come
     out in another order from run to run, and two runs of one seed part within their first
     iterations. Its cost was within noise in one measurement and 4% of the PPO recipe's step in
-    another (docs/results.md, "Repeatable compiled steps"). On the CPU the eager step is
-    repeatable as it is (checked on the CPU only).
+    another (docs/results.md, "Repeatable compiled steps"). The eager step is repeatable as it is.
+    Both were checked on the CPU only.
 
     Args:
         loss_module: a TorchRL loss (``ClipPPOLoss``, ...), or any callable of the batch, whose
@@ -133,8 +133,9 @@ def deterministic_algorithms() -> Iterator[None]:
     What ``torch.compile`` compiles inside the block uses them: Inductor falls back to ATen's
     deterministic kernels for a scatter instead of writing parallel atomic adds. Inductor's own
     deterministic mode, which ``torch.use_deterministic_algorithms`` also switches, is left as it
-    was (it refuses the benchmarking of GPU autotuning). On CUDA, cuBLAS is repeatable only with
-    ``CUBLAS_WORKSPACE_CONFIG`` set before CUDA starts (torch's reproducibility notes).
+    was (it refuses the benchmarking of GPU autotuning). Checked on the CPU only: on CUDA, with
+    Inductor's own mode off, some of its choices are still made by timing in each process (matrix
+    padding, some reduction splits), which can change the sums.
 
     Example:
         >>> import torch
