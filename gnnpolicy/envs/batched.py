@@ -235,7 +235,6 @@ class BatchedMujocoEnv(EnvBase):
                 raise
 
         futures = [self._pool.submit(work) for _ in range(self.num_threads - 1)]
-        started = futures
         try:
             work()
         finally:
