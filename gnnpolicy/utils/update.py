@@ -26,8 +26,8 @@ class GradientStep:
     (:func:`deterministic_algorithms`): otherwise Inductor writes the backward of an index (the
     actuators' gather, an embedding) as a parallel scatter of atomic adds, whose float sums come
     out in another order from run to run, and two runs of one seed part within their first
-    iterations. Its cost was within noise in one measurement and 4% of the PPO recipe's step in
-    another (docs/results.md, "Repeatable compiled steps"). The eager step is repeatable as it is.
+    iterations. Its cost was within noise in two measurements and 4% of the PPO recipe's step in
+    a third (docs/results.md, "Repeatable compiled steps"). The eager step is repeatable as it is.
     Both were checked on the CPU only.
 
     Args:
