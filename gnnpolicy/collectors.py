@@ -1,5 +1,8 @@
-"""Collectors over gnnpolicy envs: one process, or K worker processes with TorchRL's own
-``MultiSyncCollector``, all of them updating one set of observation statistics."""
+"""Collectors over gnnpolicy envs: one process; K worker processes on this machine with TorchRL's
+own ``MultiSyncCollector``, all of them updating one set of observation statistics; or K workers
+on any machines with TorchRL's distributed collectors (``DistributedCollector`` over
+torch.distributed, ``RayCollector`` over Ray), whose statistics the learner keeps and sends with
+the weights (``docs/scaling.md``)."""
 
 from __future__ import annotations
 
@@ -7,6 +10,7 @@ import atexit
 import multiprocessing
 import os
 import shutil
+import socket
 import tempfile
 import weakref
 from collections.abc import Callable, Sequence
@@ -14,12 +18,21 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector, MultiSyncCollector
-from torchrl.envs import Transform
+from torchrl.envs import InitTracker, Transform
 from torchrl.weight_update import SharedMemWeightSyncScheme
 
 from gnnpolicy.make import GraphEnv
 from gnnpolicy.runs import build_env
+from gnnpolicy.transforms import GraphObservationNorm
+
+__all__ = ["BACKENDS", "LAUNCHERS", "LearnerNormalization", "NormalizedPolicy", "WorkerEnv", "make_collector"]
+
+BACKENDS = ("local", "distributed", "ray")
+LAUNCHERS = ("mp", "submitit")
+EPISODE_START = "episode_start"  # the remote workers' InitTracker key: which root observations start an episode
 
 
 class WorkerEnv:
@@ -30,14 +43,33 @@ class WorkerEnv:
     are seeded with ``seed`` too (its action sampling)."""
 
     def __init__(self, spec: dict, num_envs: int, seed: int, *, statistics: dict | None = None, lock=None,
-                 append: Sequence[Callable[[], Transform]] = (), num_threads: int | None = None):
+                 append: Sequence[Callable[[], Transform]] = (), num_threads: int | None = None,
+                 torch_threads: int | None = None):
         self.spec, self.num_envs, self.seed = spec, num_envs, seed
         self.statistics, self.lock, self.append, self.num_threads = statistics, lock, tuple(append), num_threads
+        self.torch_threads = torch_threads
+
+    @classmethod
+    def remote(cls, spec: dict, num_envs: int, seed: int, *, append: Sequence[Callable[[], Transform]] = (),
+               num_threads: int | None = None) -> WorkerEnv:
+        """The factory for a worker of a distributed collector, on any machine: its env emits raw
+        node features (no normaliser; the policy normalises, :class:`NormalizedPolicy`) and marks
+        the observations that start an episode (TorchRL's ``InitTracker``, key ``"episode_start"``),
+        which :class:`LearnerNormalization` counts into the statistics. The worker's torch runs
+        on one thread, as TorchRL gives its ``MultiSyncCollector`` workers: a policy's small
+        products on several OpenMP threads, which gnnpolicy makes sleep between them, ran the
+        collection at about a quarter of its speed on a 2-core machine (``docs/results.md``)."""
+        return cls({**spec, "normalize": None}, num_envs, seed, num_threads=num_threads, torch_threads=1,
+                   append=(*append, _EpisodeStart))
 
     def __call__(self) -> GraphEnv:
+        if self.torch_threads is not None:
+            torch.set_num_threads(self.torch_threads)
         torch.manual_seed(self.seed)
         np.random.seed(self.seed % 2**32)
-        env = build_env(self.spec, num_envs=self.num_envs, seed=self.seed, num_threads=self.num_threads)
+        # default: the cores this process may run on (a SLURM job's share of its node), not the node's
+        num_threads = self.num_threads or len(os.sched_getaffinity(0))
+        env = build_env(self.spec, num_envs=self.num_envs, seed=self.seed, num_threads=num_threads)
         if self.statistics is not None:
             env.normalizer.use_statistics(self.statistics, self.lock)
         for make_transform in self.append:
@@ -45,9 +77,67 @@ class WorkerEnv:
         return env
 
 
+def _EpisodeStart() -> InitTracker:  # noqa: N802 (a picklable transform factory, like a class)
+    return InitTracker(init_key=EPISODE_START)
+
+
+class NormalizedPolicy(TensorDictModuleBase):
+    """``policy`` acting on node features z-scored by ``normalizer`` (a normaliser outside any
+    env, :meth:`GraphObservationNorm.clone`), leaving the raw features in the tensordict.
+
+    The collection policy of a distributed collector's workers: the statistics are the
+    normaliser's buffers, so TorchRL's ``update_policy_weights_()`` sends them with the weights
+    (``TensorDict.from_module`` holds buffers), and ``mark_weight_update`` clears the
+    normaliser's cache on the worker. Reads ``policy.in_keys``, writes what ``policy`` writes.
+    """
+
+    def __init__(self, policy: TensorDictModuleBase, normalizer: GraphObservationNorm):
+        super().__init__()
+        self.policy, self.normalizer = policy, normalizer
+        self.in_keys, self.out_keys = list(policy.in_keys), list(policy.out_keys)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        key = self.normalizer.in_keys[0]
+        normalized = self.normalizer(tensordict.copy())  # forward(): normalises, never updates
+        return tensordict.update(self.policy(normalized).exclude(key))
+
+
+class LearnerNormalization:
+    """The learner's side of :class:`NormalizedPolicy` (a distributed collector's ``postproc``):
+    the workers' stacked batches ``[K, n, T]`` as one ``[K * n, T]`` batch (worker-major, like
+    ``MultiSyncCollector(cat_results=0)``), its raw node features (root and ``next``) z-scored
+    by ``normalizer`` with the statistics the workers acted with, then merged into them: every
+    ``next`` observation and the root observations that start an episode, the observations a
+    normaliser in one process counts. The new statistics reach the workers with the next
+    ``update_policy_weights_()``, so each batch is normalised with the statistics of the
+    batches before it (one batch behind a normaliser in one process, whose statistics move at
+    every step). ``normalizer=None``: the flattening alone."""
+
+    def __init__(self, normalizer: GraphObservationNorm | None):
+        self.normalizer = normalizer
+
+    def __call__(self, batch: TensorDictBase) -> TensorDictBase:
+        batch = torch.cat(list(batch.unbind(0)), 0)
+        norm = self.normalizer
+        starts = batch.get(EPISODE_START, None)
+        batch = batch.exclude(EPISODE_START, ("next", EPISODE_START))
+        if norm is None:
+            return batch
+        key = norm.in_keys[0]
+        raw, raw_next = batch.get(key), batch.get(("next", key))
+        batch.set(key, norm.normalize(raw))
+        batch.set(("next", key), norm.normalize(raw_next))
+        if not norm.frozen:
+            if starts is None:
+                raise KeyError(f"the batch lacks {EPISODE_START!r}: build the workers with WorkerEnv.remote")
+            norm.update(torch.cat([raw[starts.reshape(raw.shape[:-2])], raw_next.reshape(-1, *raw_next.shape[-2:])]))
+        return batch
+
+
 def make_collector(env: GraphEnv, policy, *, frames_per_batch: int, total_frames: int, workers: int = 1,
                    seed: int = 0, spec: dict | None = None, append: Sequence[Callable[[], Transform]] = (),
-                   device: torch.device | str = "cpu", init_random_frames: int = 0):
+                   device: torch.device | str = "cpu", init_random_frames: int = 0, backend: str = "local",
+                   launcher: str = "mp", ray_address: str | None = None, slurm_kwargs: dict | None = None):
     """A TorchRL collector of ``policy`` on ``env``'s robots; batches are ``[num_envs, T]``.
 
     ``workers=1``: TorchRL's ``Collector`` steps ``env`` in this process. ``workers=K``:
@@ -60,15 +150,30 @@ def make_collector(env: GraphEnv, policy, *, frames_per_batch: int, total_frames
     as with one process. Weights reach the workers with TorchRL's own
     ``collector.update_policy_weights_()``. ``init_random_frames``: the first frames act with
     random actions from the action spec (TorchRL's, for off-policy runs).
+
+    ``backend="distributed"`` (TorchRL's ``DistributedCollector``, torch.distributed's gloo) or
+    ``"ray"`` (TorchRL's ``RayCollector``; ``pip install ray``): K workers (K=1 too), on this
+    machine or others, each a ``Collector`` over ``env.batch_size[0] / K`` robots of its own
+    (:meth:`WorkerEnv.remote`, seeded as above), gathered in step (``sync=True``: every batch
+    acted with the weights of the last ``update_policy_weights_()``). The workers act through
+    :class:`NormalizedPolicy` and this process keeps ``env.normalizer``'s statistics
+    (:class:`LearnerNormalization`), so batches come out as with ``"local"``, normalised.
+    ``launcher``: ``"mp"`` starts the distributed workers as processes here; ``"submitit"``
+    as SLURM jobs (``pip install submitit``; ``slurm_kwargs`` over TorchRL's
+    ``DEFAULT_SLURM_CONF``, whose ``timeout_min`` is 10). ``ray_address``: ``None`` starts Ray here,
+    ``"auto"`` (or an address) joins a cluster started with ``ray start``. Remote backends
+    need a CPU learner (``device="cpu"``).
     """
-    common = dict(frames_per_batch=frames_per_batch, total_frames=total_frames, policy_device=device,
-                  storing_device=device, env_device="cpu",
-                  init_random_frames=init_random_frames or None,
-                  auto_register_policy_transforms=False)  # the GGNN's GRU runs within a step: no recurrent state
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown collector backend {backend!r}; allowed: {BACKENDS}")
     if workers < 1:
         raise ValueError(f"workers must be at least 1, got {workers}")
-    if workers == 1:
-        return Collector(env, policy, **common)
+    common = dict(frames_per_batch=frames_per_batch, total_frames=total_frames, policy_device=device,
+                  storing_device=device, env_device="cpu")
+    # the GGNN's GRU runs within a step: no recurrent state for TorchRL to register
+    leaf = dict(auto_register_policy_transforms=False)
+    if backend == "local" and workers == 1:
+        return Collector(env, policy, init_random_frames=init_random_frames or None, **common, **leaf)
     num_envs = env.batch_size[0]
     if num_envs % workers or frames_per_batch % num_envs:
         raise ValueError(
@@ -76,7 +181,13 @@ def make_collector(env: GraphEnv, policy, *, frames_per_batch: int, total_frames
             f"batch ({frames_per_batch}) a multiple of env.num_envs"
         )
     if spec is None:
-        raise ValueError("workers > 1 need the env's spec (gnnpolicy.runs.env_spec) to build the workers' envs")
+        raise ValueError(f"backend={backend!r} with {workers} workers needs the env's spec (gnnpolicy.runs.env_spec) "
+                         "to build the workers' envs")
+    if backend != "local":
+        return _remote_collector(env, policy, backend=backend, launcher=launcher, ray_address=ray_address,
+                                 slurm_kwargs=slurm_kwargs, workers=workers, seed=seed, spec=spec, append=append, device=device,
+                                 init_random_frames=init_random_frames, common=common, leaf=leaf)
+    common |= dict(init_random_frames=init_random_frames or None, **leaf)
     statistics, lock, directory = None, None, None
     if env.normalizer is not None:
         shm = Path("/dev/shm")
@@ -100,6 +211,59 @@ def make_collector(env: GraphEnv, policy, *, frames_per_batch: int, total_frames
         # unlink them now, so that nothing is left in /dev/shm even if the run is killed.
         shutil.rmtree(directory, ignore_errors=True)
     return collector
+
+
+def _remote_collector(env: GraphEnv, policy, *, backend: str, launcher: str, ray_address: str | None,
+                      slurm_kwargs: dict | None, workers: int,
+                      seed: int, spec: dict, append, device, init_random_frames: int, common: dict, leaf: dict):
+    if torch.device(device).type != "cpu":
+        raise ValueError(f"backend={backend!r} sends the policy to its workers as it is: it needs device='cpu' "
+                         f"(got {device!r}); a GPU learner collects with backend='local'")
+    if backend == "distributed" and launcher not in LAUNCHERS:
+        raise ValueError(f"unknown launcher {launcher!r} for backend='distributed'; allowed: {LAUNCHERS}")
+    here = backend == "distributed" and launcher == "mp"
+    # Workers on this machine share its cores; elsewhere each takes its own machine's (None).
+    threads = max(1, len(os.sched_getaffinity(0)) // workers) if here else None
+    factories = [WorkerEnv.remote(spec, env.batch_size[0] // workers, seed + 100_003 * (k + 1), append=append,
+                                  num_threads=threads) for k in range(workers)]
+    normalizer = env.normalizer
+    collection_policy = policy if normalizer is None else NormalizedPolicy(policy, normalizer.clone())
+    options = dict(sync=True, postproc=LearnerNormalization(normalizer), collector_kwargs=leaf,
+                   init_random_frames=init_random_frames or -1,  # None breaks their per-worker share
+                   **common)
+    # DistributedCollector builds and steps one worker's env here to shape its buffers, and the
+    # factory sets torch's threads for a worker: this process keeps its own.
+    threads_here = torch.get_num_threads()
+    if backend == "distributed":
+        from torchrl.collectors.distributed import DistributedCollector
+
+        # A free port here for local workers; TorchRL's (10003, or $TCP_PORT) for SLURM jobs.
+        collector = DistributedCollector(factories, collection_policy, launcher=launcher, slurm_kwargs=slurm_kwargs,
+                                         tcp_port=_free_port() if here else None, **options)
+        collector.init_random_frames = init_random_frames  # TorchRL's Trainer reads it; this class does not set it
+    else:
+        try:
+            from torchrl.collectors.distributed import RayCollector
+            import ray  # noqa: F401
+        except ImportError as error:
+            raise ImportError("backend='ray' needs Ray: pip install ray") from error
+        collector = RayCollector(factories, collection_policy,
+                                 ray_init_config=None if ray_address is None else {"address": ray_address},
+                                 **options)
+        collector.update_policy_weights_()  # connects TorchRL's weight sync before the first batch, as it asks
+    torch.set_num_threads(threads_here)
+    atexit.register(_shutdown_quietly, weakref.ref(collector))
+    return collector
+
+
+def _free_port() -> int:
+    """A TCP port free now, with the next two (torch.distributed's store, TorchRL's weight store) below 65536."""
+    while True:
+        with socket.socket() as probe:
+            probe.bind(("localhost", 0))
+            port = probe.getsockname()[1]
+        if port + 2 < 65536:
+            return port
 
 
 def _shutdown_quietly(collector_ref) -> None:

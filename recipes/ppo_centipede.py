@@ -15,6 +15,8 @@ lists them with their defaults:
     python recipes/ppo_centipede.py logger.dir=runs/mine logger.backend=tensorboard
     python recipes/ppo_centipede.py resume=runs/mine                  # continue from its checkpoint
     python recipes/ppo_centipede.py collector.workers=2               # 2 collector processes (docs/scaling.md)
+    python recipes/ppo_centipede.py collector.backend=ray collector.ray_address=auto collector.workers=4
+                                                                      # 4 workers on a Ray cluster's machines
 
 Writes into the run folder (logger.dir; default runs/ppo_centipede/<model>-<critic>-critic-
 <robot>-s<seed>): TorchRL logger scalars (CSV by default), checkpoint.pt (atomic, every
@@ -27,7 +29,8 @@ summary.json (the final and the best policy's evaluations on those episodes).
 Resuming (resume=RUN) continues exactly where the checkpoint was taken: the envs' physics and
 generators, the episodes in progress and the learning rate schedule are restored, so a run killed
 and resumed with the same config logs the same losses as one never stopped (with
-collector.workers=1; with workers the robots start new episodes, docs/scaling.md). With a larger
+collector.workers=1 and collector.backend=local; with workers the robots start new episodes,
+docs/scaling.md). With a larger
 collector.total_frames the learning rate goes on from its value at the checkpoint and decays
 linearly to 0 at the new total (it never jumps back up); optim.lr=X sets the rate to go on from.
 """
@@ -48,7 +51,7 @@ from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacem
 from torchrl.envs import StepCounter
 from torchrl.objectives.value import GAE
 
-from gnnpolicy.collectors import make_collector
+from gnnpolicy.collectors import BACKENDS, LAUNCHERS, make_collector
 from gnnpolicy.modules import ACTION_DISTRIBUTIONS, MODELS
 from gnnpolicy.runs import (
     CRITIC_RULES,
@@ -120,6 +123,11 @@ class CollectorConfig:
     total_frames: int = 1_000_000  # environment frames to train on
     frames_per_batch: int = 2048  # frames per PPO iteration (NerveNet: 2050)
     workers: int = 1  # collector processes (TorchRL MultiSyncCollector), each stepping env.num_envs / workers robots
+    backend: str = "local"  # local (this machine) | distributed (TorchRL DistributedCollector, torch.distributed) | ray (TorchRL RayCollector; pip install ray): docs/scaling.md
+    launcher: str = "mp"  # backend=distributed: mp (worker processes on this machine) | submitit (SLURM jobs; pip install submitit)
+    slurm_partition: str = "train"  # launcher=submitit: the workers' SLURM partition
+    slurm_timeout_min: int = 240  # launcher=submitit: the workers' SLURM time limit, minutes (TorchRL's default, 10, ends a run early)
+    ray_address: str = ""  # backend=ray: "" starts Ray on this machine; auto (or host:port) joins a cluster started with `ray start`
 
 
 @dataclass
@@ -261,6 +269,10 @@ def load_config(argv):
          f"collector.frames_per_batch ({cfg.collector.frames_per_batch}): the warm-up is whole batches"),
         (cfg.collector.workers >= 1 and cfg.env.num_envs % cfg.collector.workers == 0,
          f"collector.workers={cfg.collector.workers}: must be at least 1 and divide env.num_envs ({cfg.env.num_envs})"),
+        (cfg.collector.backend in BACKENDS,
+         f"collector.backend={cfg.collector.backend!r}; allowed: {', '.join(BACKENDS)}"),
+        (cfg.collector.launcher in LAUNCHERS,
+         f"collector.launcher={cfg.collector.launcher!r}; allowed: {', '.join(LAUNCHERS)}"),
     ]
     for ok, message in checks:
         if not ok:
@@ -395,12 +407,14 @@ def main(argv=None) -> dict:
     frames = 0 if checkpoint is None else checkpoint["frames"]
     # With one process the run resumes exactly (physics, episodes in progress); with workers the
     # workers' envs start new episodes (seeded anew) and only the statistics, networks and schedules go on.
-    exact = cfg.collector.workers == 1
+    exact = cfg.collector.workers == 1 and cfg.collector.backend == "local"
     if checkpoint is not None and not exact and env.normalizer is not None:  # before the workers start
         env.normalizer.load_state_dict(checkpoint["normalizer"])
     collector = make_collector(
         env, actor, frames_per_batch=cfg.collector.frames_per_batch, total_frames=total_frames - frames,
         workers=cfg.collector.workers, seed=cfg.seed + frames, spec=run.spec, append=[StepCounter], device=device,
+        backend=cfg.collector.backend, launcher=cfg.collector.launcher, ray_address=cfg.collector.ray_address or None,
+        slurm_kwargs={"slurm_partition": cfg.collector.slurm_partition, "timeout_min": cfg.collector.slurm_timeout_min},
     )
     logger = make_logger(cfg.logger.backend, run_dir, resumed_at=None if checkpoint is None else frames,
                          video=cfg.eval.video)

@@ -81,6 +81,9 @@ class FinetuneConfig:
 class CollectorConfig:
     frames_per_batch: int = 2048  # frames per PPO iteration
     workers: int = 1  # collector processes (TorchRL MultiSyncCollector)
+    backend: str = "local"  # local | distributed | ray: recipes/ppo_centipede.py's collector.backend (docs/scaling.md)
+    launcher: str = "mp"  # backend=distributed: mp | submitit
+    ray_address: str = ""  # backend=ray: "" starts Ray here; auto joins a cluster
 
 
 @dataclass

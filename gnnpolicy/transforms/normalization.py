@@ -236,6 +236,19 @@ class GraphObservationNorm(Transform):
         self._cache = None
         return super()._load_from_state_dict(*args, **kwargs)
 
+    def mark_weight_update(self) -> None:
+        """Forget the cached ``(mean, 1 / std)``: TorchRL's weight synchronisation calls this on every
+        module of a collector's policy after writing new weights into it in place, so that a
+        normaliser inside a remote policy (:class:`~gnnpolicy.collectors.NormalizedPolicy`) acts
+        with the statistics that came with them."""
+        self._cache = None
+
+    def clone(self) -> GraphObservationNorm:
+        """A normaliser outside any env that reads these same statistics tensors (not copies)."""
+        out = super().clone()
+        out._cache = None
+        return out
+
     # -------------------------------------------------------------- transform
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         key = self.in_keys[0]
