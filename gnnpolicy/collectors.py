@@ -7,6 +7,7 @@ the weights (``docs/scaling.md``)."""
 from __future__ import annotations
 
 import atexit
+import functools
 import multiprocessing
 import os
 import shutil
@@ -39,8 +40,10 @@ class WorkerEnv:
     """A picklable env factory for a collector worker: :func:`~gnnpolicy.runs.build_env` of
     ``spec`` with ``num_envs`` copies, its normaliser reading and updating ``statistics`` (the
     memory-mapped tensors of the main process's normaliser, ``share_statistics``), then ``append`` transforms (classes or
-    other picklable callables returning a transform). The worker's torch and numpy generators
-    are seeded with ``seed`` too (its action sampling)."""
+    other picklable callables returning a transform), its physics on ``num_threads`` threads
+    (default: the cores the process may use) and torch on ``torch_threads`` (default: torch's
+    own). The worker's torch and numpy generators are seeded with ``seed`` too (its action
+    sampling)."""
 
     def __init__(self, spec: dict, num_envs: int, seed: int, *, statistics: dict | None = None, lock=None,
                  append: Sequence[Callable[[], Transform]] = (), num_threads: int | None = None,
@@ -56,11 +59,12 @@ class WorkerEnv:
         node features (no normaliser; the policy normalises, :class:`NormalizedPolicy`) and marks
         the observations that start an episode (TorchRL's ``InitTracker``, key ``"episode_start"``),
         which :class:`LearnerNormalization` counts into the statistics. The worker's torch runs
-        on one thread, as TorchRL gives its ``MultiSyncCollector`` workers: a policy's small
-        products on several OpenMP threads, which gnnpolicy makes sleep between them, ran the
-        collection at about a quarter of its speed on a 2-core machine (``docs/results.md``)."""
+        on one thread, as TorchRL gives its ``MultiSyncCollector`` workers: with torch's default
+        (a thread per core) in each, two local workers and the learner took turns for 2 cores
+        and the recipe ran at under half the speed (``docs/results.md``, "Collection on other
+        machines")."""
         return cls({**spec, "normalize": None}, num_envs, seed, num_threads=num_threads, torch_threads=1,
-                   append=(*append, _EpisodeStart))
+                   append=(*append, functools.partial(InitTracker, init_key=EPISODE_START)))
 
     def __call__(self) -> GraphEnv:
         if self.torch_threads is not None:
@@ -75,10 +79,6 @@ class WorkerEnv:
         for make_transform in self.append:
             env.append_transform(make_transform())
         return env
-
-
-def _EpisodeStart() -> InitTracker:  # noqa: N802 (a picklable transform factory, like a class)
-    return InitTracker(init_key=EPISODE_START)
 
 
 class NormalizedPolicy(TensorDictModuleBase):
@@ -117,6 +117,9 @@ class LearnerNormalization:
         self.normalizer = normalizer
 
     def __call__(self, batch: TensorDictBase) -> TensorDictBase:
+        if batch.ndim != 3:
+            raise ValueError(f"LearnerNormalization takes the workers' stacked batches [K, num_envs / K, T], got batch "
+                             f"size {tuple(batch.batch_size)}")
         batch = torch.cat(list(batch.unbind(0)), 0)
         norm = self.normalizer
         starts = batch.get(EPISODE_START, None)
@@ -129,7 +132,8 @@ class LearnerNormalization:
         batch.set(("next", key), norm.normalize(raw_next))
         if not norm.frozen:
             if starts is None:
-                raise KeyError(f"the batch lacks {EPISODE_START!r}: build the workers with WorkerEnv.remote")
+                raise ValueError(f"the batch lacks {EPISODE_START!r}, which marks the observations that start an "
+                                 "episode: build the workers' envs with WorkerEnv.remote")
             norm.update(torch.cat([raw[starts.reshape(raw.shape[:-2])], raw_next.reshape(-1, *raw_next.shape[-2:])]))
         return batch
 
@@ -171,9 +175,10 @@ def make_collector(env: GraphEnv, policy, *, frames_per_batch: int, total_frames
     common = dict(frames_per_batch=frames_per_batch, total_frames=total_frames, policy_device=device,
                   storing_device=device, env_device="cpu")
     # the GGNN's GRU runs within a step: no recurrent state for TorchRL to register
-    leaf = dict(auto_register_policy_transforms=False)
+    worker_collector_kwargs = dict(auto_register_policy_transforms=False)
     if backend == "local" and workers == 1:
-        return Collector(env, policy, init_random_frames=init_random_frames or None, **common, **leaf)
+        return Collector(env, policy, init_random_frames=init_random_frames or None, **common,
+                         **worker_collector_kwargs)
     num_envs = env.batch_size[0]
     if num_envs % workers or frames_per_batch % num_envs:
         raise ValueError(
@@ -186,18 +191,17 @@ def make_collector(env: GraphEnv, policy, *, frames_per_batch: int, total_frames
     if backend != "local":
         return _remote_collector(env, policy, backend=backend, launcher=launcher, ray_address=ray_address,
                                  slurm_kwargs=slurm_kwargs, workers=workers, seed=seed, spec=spec, append=append, device=device,
-                                 init_random_frames=init_random_frames, common=common, leaf=leaf)
-    common |= dict(init_random_frames=init_random_frames or None, **leaf)
+                                 init_random_frames=init_random_frames, common=common,
+                                 worker_collector_kwargs=worker_collector_kwargs)
+    common |= dict(init_random_frames=init_random_frames or None, **worker_collector_kwargs)
     statistics, lock, directory = None, None, None
     if env.normalizer is not None:
         shm = Path("/dev/shm")
         directory = tempfile.mkdtemp(prefix="gnnpolicy-stats-", dir=shm if shm.is_dir() else None)
         statistics = env.normalizer.share_statistics(directory)
         lock = multiprocessing.get_context("spawn").Lock()
-    cores = max(1, len(os.sched_getaffinity(0)) // workers)
-    # The stride keeps worker seeds clear of the recipe's evaluation seeds (seed + 10_000, + 20_000).
-    factories = [WorkerEnv(spec, num_envs // workers, seed + 100_003 * (k + 1), statistics=statistics, lock=lock,
-                           append=append, num_threads=cores) for k in range(workers)]
+    factories = [WorkerEnv(spec, num_envs // workers, worker_seed(seed, k), statistics=statistics, lock=lock,
+                           append=append, num_threads=_cores_per_worker(workers)) for k in range(workers)]
     collector = MultiSyncCollector(
         factories, policy, cat_results=0,
         # atomic: the workers act with the weights of the last update_policy_weights_(), never a mix.
@@ -213,33 +217,47 @@ def make_collector(env: GraphEnv, policy, *, frames_per_batch: int, total_frames
     return collector
 
 
+def worker_seed(seed: int, k: int) -> int:
+    """Worker ``k``'s seed; the stride keeps worker seeds clear of the recipe's evaluation seeds
+    (``seed + 10_000``, ``+ 20_000``)."""
+    return seed + 100_003 * (k + 1)
+
+
+def _cores_per_worker(workers: int) -> int:
+    return max(1, len(os.sched_getaffinity(0)) // workers)
+
+
 def _remote_collector(env: GraphEnv, policy, *, backend: str, launcher: str, ray_address: str | None,
-                      slurm_kwargs: dict | None, workers: int,
-                      seed: int, spec: dict, append, device, init_random_frames: int, common: dict, leaf: dict):
+                      slurm_kwargs: dict | None, workers: int, seed: int, spec: dict, append, device,
+                      init_random_frames: int, common: dict, worker_collector_kwargs: dict):
     if torch.device(device).type != "cpu":
         raise ValueError(f"backend={backend!r} sends the policy to its workers as it is: it needs device='cpu' "
                          f"(got {device!r}); a GPU learner collects with backend='local'")
     if backend == "distributed" and launcher not in LAUNCHERS:
         raise ValueError(f"unknown launcher {launcher!r} for backend='distributed'; allowed: {LAUNCHERS}")
-    here = backend == "distributed" and launcher == "mp"
-    # Workers on this machine share its cores; elsewhere each takes its own machine's (None).
-    threads = max(1, len(os.sched_getaffinity(0)) // workers) if here else None
-    factories = [WorkerEnv.remote(spec, env.batch_size[0] // workers, seed + 100_003 * (k + 1), append=append,
-                                  num_threads=threads) for k in range(workers)]
     normalizer = env.normalizer
+    if normalizer is not None and not isinstance(normalizer, GraphObservationNorm):
+        raise ValueError(f"backend={backend!r} normalises on the learner with one robot's normaliser; this env's is a "
+                         f"{type(normalizer).__name__} (robots of several sizes): use normalize=None (env.normalize=none) "
+                         "or backend='local'")
+    workers_on_this_machine = ray_address is None if backend == "ray" else launcher == "mp"
+    # Workers on this machine share its cores; elsewhere each takes the cores its process may use (None).
+    threads = _cores_per_worker(workers) if workers_on_this_machine else None
+    factories = [WorkerEnv.remote(spec, env.batch_size[0] // workers, worker_seed(seed, k), append=append,
+                                  num_threads=threads) for k in range(workers)]
     collection_policy = policy if normalizer is None else NormalizedPolicy(policy, normalizer.clone())
-    options = dict(sync=True, postproc=LearnerNormalization(normalizer), collector_kwargs=leaf,
+    options = dict(sync=True, postproc=LearnerNormalization(normalizer), collector_kwargs=worker_collector_kwargs,
                    init_random_frames=init_random_frames or -1,  # None breaks their per-worker share
                    **common)
     # DistributedCollector builds and steps one worker's env here to shape its buffers, and the
-    # factory sets torch's threads for a worker: this process keeps its own.
-    threads_here = torch.get_num_threads()
+    # factory sets torch's threads and seeds its generators for a worker: this process keeps its own.
+    threads_here, rng_here = torch.get_num_threads(), (torch.get_rng_state(), np.random.get_state())
     if backend == "distributed":
         from torchrl.collectors.distributed import DistributedCollector
 
         # A free port here for local workers; TorchRL's (10003, or $TCP_PORT) for SLURM jobs.
         collector = DistributedCollector(factories, collection_policy, launcher=launcher, slurm_kwargs=slurm_kwargs,
-                                         tcp_port=_free_port() if here else None, **options)
+                                         tcp_port=_free_port() if workers_on_this_machine else None, **options)
         collector.init_random_frames = init_random_frames  # TorchRL's Trainer reads it; this class does not set it
     else:
         try:
@@ -247,11 +265,16 @@ def _remote_collector(env: GraphEnv, policy, *, backend: str, launcher: str, ray
             import ray  # noqa: F401
         except ImportError as error:
             raise ImportError("backend='ray' needs Ray: pip install ray") from error
-        collector = RayCollector(factories, collection_policy,
+        # One Ray CPU per physics thread (one each on a cluster), no GPU: TorchRL's default asks a
+        # fifth of one where the learner has CUDA, and a worker that cannot be placed waits forever.
+        resources = {"num_cpus": threads or 1, "num_gpus": 0, "memory": 2 * 1024**3}
+        collector = RayCollector(factories, collection_policy, remote_configs=resources,
                                  ray_init_config=None if ray_address is None else {"address": ray_address},
                                  **options)
         collector.update_policy_weights_()  # connects TorchRL's weight sync before the first batch, as it asks
     torch.set_num_threads(threads_here)
+    torch.set_rng_state(rng_here[0])
+    np.random.set_state(rng_here[1])
     atexit.register(_shutdown_quietly, weakref.ref(collector))
     return collector
 

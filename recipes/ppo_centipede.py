@@ -16,7 +16,7 @@ lists them with their defaults:
     python recipes/ppo_centipede.py resume=runs/mine                  # continue from its checkpoint
     python recipes/ppo_centipede.py collector.workers=2               # 2 collector processes (docs/scaling.md)
     python recipes/ppo_centipede.py collector.backend=ray collector.ray_address=auto collector.workers=4
-                                                                      # 4 workers on a Ray cluster's machines
+                                            # 4 workers on a Ray cluster's machines (docs/scaling.md; not run here)
 
 Writes into the run folder (logger.dir; default runs/ppo_centipede/<model>-<critic>-critic-
 <robot>-s<seed>): TorchRL logger scalars (CSV by default), checkpoint.pt (atomic, every
@@ -127,7 +127,7 @@ class CollectorConfig:
     launcher: str = "mp"  # backend=distributed: mp (worker processes on this machine) | submitit (SLURM jobs; pip install submitit)
     slurm_partition: str = "train"  # launcher=submitit: the workers' SLURM partition
     slurm_timeout_min: int = 240  # launcher=submitit: the workers' SLURM time limit, minutes (TorchRL's default, 10, ends a run early)
-    ray_address: str = ""  # backend=ray: "" starts Ray on this machine; auto (or host:port) joins a cluster started with `ray start`
+    ray_address: Optional[str] = None  # backend=ray: null starts Ray on this machine; auto (or host:port) joins a cluster started with `ray start` (not run here)
 
 
 @dataclass
@@ -239,6 +239,9 @@ def load_config(argv):
             )
         if cfg.eval.video:
             raise ValueError("eval.video=true records one robot; with several (env.legs a list) it is not supported")
+        if cfg.collector.backend != "local" and cfg.env.normalize != "none":
+            raise ValueError(f"collector.backend={cfg.collector.backend} with several robots (env.legs={list(cfg.env.legs)}) "
+                             "needs env.normalize=none: the learner normalises remote batches with one robot's normaliser")
         robots = len(cfg.env.legs)
         for key, value in (("env.num_envs", cfg.env.num_envs // cfg.collector.workers), ("env.eval_envs", cfg.env.eval_envs),
                            ("eval.final_episodes", cfg.eval.final_episodes)):
@@ -413,7 +416,7 @@ def main(argv=None) -> dict:
     collector = make_collector(
         env, actor, frames_per_batch=cfg.collector.frames_per_batch, total_frames=total_frames - frames,
         workers=cfg.collector.workers, seed=cfg.seed + frames, spec=run.spec, append=[StepCounter], device=device,
-        backend=cfg.collector.backend, launcher=cfg.collector.launcher, ray_address=cfg.collector.ray_address or None,
+        backend=cfg.collector.backend, launcher=cfg.collector.launcher, ray_address=cfg.collector.ray_address,
         slurm_kwargs={"slurm_partition": cfg.collector.slurm_partition, "timeout_min": cfg.collector.slurm_timeout_min},
     )
     logger = make_logger(cfg.logger.backend, run_dir, resumed_at=None if checkpoint is None else frames,

@@ -41,6 +41,7 @@ import shutil
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Optional
 
 from omegaconf import OmegaConf
 
@@ -83,7 +84,9 @@ class CollectorConfig:
     workers: int = 1  # collector processes (TorchRL MultiSyncCollector)
     backend: str = "local"  # local | distributed | ray: recipes/ppo_centipede.py's collector.backend (docs/scaling.md)
     launcher: str = "mp"  # backend=distributed: mp | submitit
-    ray_address: str = ""  # backend=ray: "" starts Ray here; auto joins a cluster
+    ray_address: Optional[str] = None  # backend=ray: null starts Ray here; auto joins a cluster
+    slurm_partition: str = "train"  # launcher=submitit: the workers' SLURM partition
+    slurm_timeout_min: int = 240  # launcher=submitit: the workers' SLURM time limit, minutes
 
 
 @dataclass
@@ -170,7 +173,8 @@ def finetune_overrides(cfg, run_dir: Path) -> list[str]:
     passed = {section: OmegaConf.to_container(cfg[section]) for section in ("loss", "optim", "eval")}
     args = [f"{section}.{key}={'null' if value is None else value}" for section, values in passed.items()
             for key, value in values.items()]
-    args += [f"collector.{key}={value}" for key, value in OmegaConf.to_container(cfg.collector).items()]
+    args += [f"collector.{key}={'null' if value is None else value}"
+             for key, value in OmegaConf.to_container(cfg.collector).items()]
     args += [f"env.{key}={cfg.env[key]}" for key in ("legs", "disabled", "num_envs", "eval_envs")]
     args += [f"env.normalize={cfg.env.normalize}"] if cfg.env.normalize else []
     return args + [f"init={cfg.checkpoint}", f"init_critic={cfg.finetune.critic}", f"seed={cfg.seed}",

@@ -12,51 +12,85 @@ from torchrl.collectors import Collector
 
 from gnnpolicy.collectors import LearnerNormalization, NormalizedPolicy, WorkerEnv, make_collector
 from gnnpolicy.modules import make_mlp_actor
-from gnnpolicy.runs import env_spec
+from gnnpolicy.runs import build_env, env_spec
 
 from test_recipe import load_checkpoint, recipe, scalars, tiny
 
 
-def raw_rollout(env, policy, frames, seed=1):
-    """A batch of a remote worker's env (raw features, episode starts marked), stacked as a
-    distributed collector stacks one worker's batch: ``[1, n, T]``."""
-    worker_env = WorkerEnv.remote(env_spec(env), env.batch_size[0], seed, num_threads=1)()
-    collector = Collector(worker_env, policy, frames_per_batch=frames, total_frames=frames,
+def short_episodes(env, steps=7):
+    """The env's spec with episodes of ``steps`` steps: episodes start inside batches."""
+    return {**env_spec(env), "max_episode_steps": steps}
+
+
+def collect(env, policy=None, *, frames, batches, between=None):
+    """``batches`` batches of one TorchRL ``Collector`` (``policy=None``: random actions),
+    ``between()`` called after each."""
+    collector = Collector(env, policy, frames_per_batch=frames, total_frames=frames * batches,
                           auto_register_policy_transforms=False)
-    batch = next(iter(collector))
+    out = []
+    for batch in collector:
+        out.append(batch.clone())
+        if between is not None:
+            between()
     collector.shutdown()
-    return batch.unsqueeze(0)
+    return out
 
 
-def test_the_learner_normalises_with_the_statistics_the_workers_used_then_counts_what_one_process_would():
+def test_the_learner_counts_what_a_normaliser_in_one_process_counts():
+    spec = short_episodes(gnnpolicy.make_env("gnnpolicy/Centipede-6-v0"))
+    one_process = build_env(spec, num_envs=3, seed=5, num_threads=1)
+    worker = WorkerEnv.remote(spec, 3, seed=5, num_threads=1)()
+    learner = build_env(spec, num_envs=1, seed=0, num_threads=1).normalizer
+    torch.manual_seed(0)
+    local = collect(one_process, frames=60, batches=2)
+    torch.manual_seed(0)
+    remote = collect(worker, frames=60, batches=2)
+    assert torch.equal(local[1]["action"], remote[1]["action"])  # the same robots and actions
+    starts = remote[0]["episode_start"].squeeze(-1)
+    assert starts[:, 0].all() and starts[:, 1:].any() and remote[1]["episode_start"].any()
+    # an episode that starts after the last step is counted by the next batch (docs/scaling.md)
+    assert not remote[1]["next", "done"][:, -1].any()
+    post = LearnerNormalization(learner)
+    for batch in remote:
+        post(batch.unsqueeze(0))
+    mine, theirs = learner.statistics(), one_process.normalizer.statistics()
+    assert torch.equal(mine["count"], theirs["count"])
+    torch.testing.assert_close(mine["mean"], theirs["mean"])
+    torch.testing.assert_close(mine["m2"], theirs["m2"])
+
+
+def test_the_learner_normalises_with_the_statistics_the_workers_acted_with():
     env = gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", num_envs=3, seed=0)
     actor = make_mlp_actor(env)
     policy = NormalizedPolicy(actor, env.normalizer.clone())
-    norm, post = env.normalizer, LearnerNormalization(env.normalizer)
-    first = raw_rollout(env, policy, 60)
-    raw, raw_next = first["node_obs"][0].clone(), first["next", "node_obs"][0].clone()
-    starts = first["episode_start"][0].squeeze(-1)
-    assert starts[:, 0].all()
-    batch = post(first)
-    assert batch.shape == (3, 20) and "episode_start" not in batch.keys()
-    torch.testing.assert_close(batch["node_obs"], raw.clamp(-5, 5))  # empty statistics: the features as they came
-    # counted: every step's observation and the episodes' first ones, as a normaliser in one process counts them
-    counted = torch.cat([raw[starts], raw_next.reshape(-1, *raw.shape[-2:])]).double()
-    assert torch.equal(norm.count, torch.full((17, 1), float(len(counted)), dtype=torch.float64))
-    torch.testing.assert_close(norm.mean, counted.mean(0))
-    torch.testing.assert_close(norm.var, counted.var(0, correction=0))
+    post = LearnerNormalization(env.normalizer)
+    worker = WorkerEnv.remote(short_episodes(env), 3, seed=1, num_threads=1)()
+    seen = []
 
-    # The next batch: acted on with these statistics, normalised with them, then merged.
-    policy.normalizer.mark_weight_update()  # what TorchRL's weight update does on a worker
-    second = raw_rollout(env, policy, 60, seed=2)
-    raw = second["node_obs"][0].clone()
-    acted = policy.normalizer.normalize(raw)
-    batch = post(second)
-    torch.testing.assert_close(batch["node_obs"], acted, rtol=0, atol=0)
-    log_prob = actor.get_dist(batch.select(*actor.in_keys)).log_prob(batch["action"])
-    torch.testing.assert_close(log_prob, batch["action_log_prob"], rtol=0, atol=1e-4)
-    new_starts = second["episode_start"][0].sum().item()
-    assert torch.equal(norm.count, torch.full((17, 1), len(counted) + 60.0 + new_starts, dtype=torch.float64))
+    def learner_step():  # the learner's side of a batch, then TorchRL's hook on the worker
+        raw = batches[-1]["node_obs"]
+        acted_with = policy.normalizer.normalize(raw)
+        seen.append((post(batches[-1].unsqueeze(0)), acted_with))
+        policy.normalizer.mark_weight_update()
+
+    batches = []
+    collector = Collector(worker, policy, frames_per_batch=60, total_frames=180, auto_register_policy_transforms=False)
+    for batch in collector:
+        batches.append(batch.clone())
+        learner_step()
+    collector.shutdown()
+    first, acted_with = seen[0]
+    assert first.shape == (3, 20) and "episode_start" not in first.keys()
+    torch.testing.assert_close(first["node_obs"], batches[0]["node_obs"].clamp(-5, 5))  # empty statistics
+    for batch, acted_with in seen:
+        torch.testing.assert_close(batch["node_obs"], acted_with, rtol=0, atol=0)
+        with torch.no_grad():
+            log_prob = actor.get_dist(batch.select(*actor.in_keys)).log_prob(batch["action"])
+        torch.testing.assert_close(log_prob, batch["action_log_prob"], rtol=0, atol=1e-4)
+    # the statistics moved between the batches, so a stale normaliser would have acted otherwise
+    assert not torch.equal(seen[1][0]["node_obs"], env.normalizer.normalize(batches[1]["node_obs"]))
+    with pytest.raises(ValueError, match=r"stacked batches \[K, num_envs / K, T\], got batch size \(3, 20\)"):
+        post(batches[0])
 
 
 def test_the_normalised_policy_sends_its_statistics_as_buffers_and_leaves_raw_features():
@@ -77,11 +111,12 @@ def check_two_worker_batches(backend, **options):
     env = gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", num_envs=4, seed=0)
     actor = make_mlp_actor(env)
     threads = torch.get_num_threads()
-    collector = make_collector(env, actor, frames_per_batch=32, total_frames=96, workers=2, spec=env_spec(env),
-                               backend=backend, **options)
-    # The workers' torch runs on one thread; the learner (which builds one worker env) keeps its own.
+    collector = make_collector(env, actor, frames_per_batch=32, total_frames=96, workers=2,
+                               spec=short_episodes(env, 5), backend=backend, **options)
+    # The workers' torch runs on one thread; the learner (where DistributedCollector builds one
+    # worker env) keeps its own.
     assert torch.get_num_threads() == threads
-    counts, frames = [], 0
+    frames, counted, new_episode = 0, 0, torch.ones(4, dtype=torch.bool)
     try:
         for batch in collector:
             assert batch.shape == (4, 8)
@@ -91,16 +126,19 @@ def check_two_worker_batches(backend, **options):
             with torch.no_grad():
                 log_prob = actor.get_dist(batch.select(*actor.in_keys)).log_prob(batch["action"])
             torch.testing.assert_close(log_prob, batch["action_log_prob"], rtol=0, atol=1e-4)
-            counts.append(env.normalizer.count.min().item())
+            # every step's observation and each episode's first, from the dones (episodes of 5 steps)
+            done = batch["next", "done"].squeeze(-1)
+            starts = torch.cat([new_episode[:, None], done[:, :-1]], 1)
+            counted += batch.numel() + int(starts.sum())
+            new_episode = done[:, -1]
+            assert torch.equal(env.normalizer.count, torch.full_like(env.normalizer.count, counted))
             with torch.no_grad():  # a learning step's worth of change, for the workers to receive
                 for parameter in actor.parameters():
                     parameter.add_(0.01)
             collector.update_policy_weights_()
     finally:
         collector.shutdown()
-    assert frames == 96
-    # 4 first observations, then every step and any episode start; later batches saw new statistics
-    assert counts[0] >= 36 and counts[1] >= counts[0] + 32 and counts[2] >= counts[1] + 32
+    assert frames == 96 and counted > 96 + 4  # episodes started inside the batches
 
 
 @pytest.mark.timeout(240)
