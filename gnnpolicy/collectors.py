@@ -265,9 +265,11 @@ def _remote_collector(env: GraphEnv, policy, *, backend: str, launcher: str, ray
             import ray  # noqa: F401
         except ImportError as error:
             raise ImportError("backend='ray' needs Ray: pip install ray") from error
-        # One Ray CPU per physics thread (one each on a cluster), no GPU: TorchRL's default asks a
-        # fifth of one where the learner has CUDA, and a worker that cannot be placed waits forever.
-        resources = {"num_cpus": threads or 1, "num_gpus": 0, "memory": 2 * 1024**3}
+        # No GPU: TorchRL's default asks a fifth of one where the learner has CUDA, and a worker that
+        # cannot be placed waits forever; on a cluster one CPU each.
+        # Here, a share of the cores (a fraction where there are more workers than cores).
+        cpus = len(os.sched_getaffinity(0)) / workers if workers_on_this_machine else 1
+        resources = {"num_cpus": cpus, "num_gpus": 0, "memory": 2 * 1024**3}
         collector = RayCollector(factories, collection_policy, remote_configs=resources,
                                  ray_init_config=None if ray_address is None else {"address": ray_address},
                                  **options)

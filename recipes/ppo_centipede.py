@@ -15,7 +15,7 @@ lists them with their defaults:
     python recipes/ppo_centipede.py logger.dir=runs/mine logger.backend=tensorboard
     python recipes/ppo_centipede.py resume=runs/mine                  # continue from its checkpoint
     python recipes/ppo_centipede.py collector.workers=2               # 2 collector processes (docs/scaling.md)
-    python recipes/ppo_centipede.py collector.backend=ray collector.ray_address=auto collector.workers=4
+    python recipes/ppo_centipede.py device=cpu collector.backend=ray collector.ray_address=auto collector.workers=4
                                             # 4 workers on a Ray cluster's machines (docs/scaling.md; not run here)
 
 Writes into the run folder (logger.dir; default runs/ppo_centipede/<model>-<critic>-critic-
@@ -239,7 +239,7 @@ def load_config(argv):
             )
         if cfg.eval.video:
             raise ValueError("eval.video=true records one robot; with several (env.legs a list) it is not supported")
-        if cfg.collector.backend != "local" and cfg.env.normalize != "none":
+        if cfg.collector.backend in ("distributed", "ray") and cfg.env.normalize != "none":
             raise ValueError(f"collector.backend={cfg.collector.backend} with several robots (env.legs={list(cfg.env.legs)}) "
                              "needs env.normalize=none: the learner normalises remote batches with one robot's normaliser")
         robots = len(cfg.env.legs)
@@ -416,7 +416,7 @@ def main(argv=None) -> dict:
     collector = make_collector(
         env, actor, frames_per_batch=cfg.collector.frames_per_batch, total_frames=total_frames - frames,
         workers=cfg.collector.workers, seed=cfg.seed + frames, spec=run.spec, append=[StepCounter], device=device,
-        backend=cfg.collector.backend, launcher=cfg.collector.launcher, ray_address=cfg.collector.ray_address,
+        backend=cfg.collector.backend, launcher=cfg.collector.launcher, ray_address=cfg.collector.ray_address or None,
         slurm_kwargs={"slurm_partition": cfg.collector.slurm_partition, "timeout_min": cfg.collector.slurm_timeout_min},
     )
     logger = make_logger(cfg.logger.backend, run_dir, resumed_at=None if checkpoint is None else frames,

@@ -13,6 +13,15 @@ def _seed():
     torch.manual_seed(0)
 
 
+@pytest.fixture(autouse=True)
+def _torch_threads():
+    """A collector worker's env factory (built here in some tests) sets torch's threads: keep the
+    suite's own for the tests after it."""
+    threads = torch.get_num_threads()
+    yield
+    torch.set_num_threads(threads)
+
+
 @pytest.fixture
 def gl():
     """Skips a test that renders where no off-screen GL context starts, unless the CI asks that

@@ -6,6 +6,8 @@ import gnnpolicy
 
 import importlib.util
 
+import numpy as np
+
 import pytest
 import torch
 from torchrl.collectors import Collector
@@ -110,12 +112,15 @@ def test_the_normalised_policy_sends_its_statistics_as_buffers_and_leaves_raw_fe
 def check_two_worker_batches(backend, **options):
     env = gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", num_envs=4, seed=0)
     actor = make_mlp_actor(env)
-    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    assert torch.get_num_threads() == 2
+    generators = torch.get_rng_state(), np.random.get_state()[1].copy()
     collector = make_collector(env, actor, frames_per_batch=32, total_frames=96, workers=2,
                                spec=short_episodes(env, 5), backend=backend, **options)
-    # The workers' torch runs on one thread; the learner (where DistributedCollector builds one
-    # worker env) keeps its own.
-    assert torch.get_num_threads() == threads
+    # The workers' torch runs on one thread; the learner (where DistributedCollector builds and
+    # seeds one worker env) keeps its own threads and random generators.
+    assert torch.get_num_threads() == 2
+    assert torch.equal(torch.get_rng_state(), generators[0]) and (np.random.get_state()[1] == generators[1]).all()
     frames, counted, new_episode = 0, 0, torch.ones(4, dtype=torch.bool)
     try:
         for batch in collector:
@@ -182,3 +187,8 @@ def test_bad_backends_are_refused_where_they_meet(tmp_path):
                        spec=env_spec(env))
     with pytest.raises(ValueError, match="collector.backend='dask'; allowed: local, distributed, ray"):
         recipe().main(tiny(tmp_path, 128, "collector.backend=dask"))
+    with pytest.raises(ValueError, match=r"collector.backend=ray with several robots \(env.legs=\[4, 6\]\) needs env.normalize=none"):
+        recipe().main(tiny(tmp_path, 128, "collector.backend=ray", "env.legs=[4,6]", "env.normalize=node_type"))
+    mixed = gnnpolicy.make_mixed_env("gnnpolicy/Centipede-v0", [{"num_legs": 4}, {"num_legs": 6}], 2, normalize="node_type")
+    with pytest.raises(ValueError, match="normalises on the learner with one robot's normaliser; this env's is a SharedNormalizer"):
+        make_collector(mixed, actor, frames_per_batch=8, total_frames=8, backend="distributed", spec=env_spec(mixed))
