@@ -211,6 +211,25 @@ def test_a_run_that_fails_at_start_up_leaves_no_folder(tmp_path):
         assert not (tmp_path / "run").exists(), bad
 
 
+def test_eval_video_without_ffmpeg_is_refused_before_the_run_starts(tmp_path, monkeypatch):
+    """torchcodec imports without FFmpeg and fails at its first encode: the check must encode."""
+    import torchcodec.encoders
+
+    class NoFFmpeg:
+        def __init__(self, *args, **kwargs):
+            pass
+
+        def to_tensor(self, *args, **kwargs):
+            raise RuntimeError("Could not load libtorchcodec. Likely causes: FFmpeg is not installed")
+
+        to_file = to_tensor
+
+    monkeypatch.setattr(torchcodec.encoders, "VideoEncoder", NoFFmpeg)
+    with pytest.raises(ValueError, match=r"eval.video=true needs FFmpeg's shared libraries .*apt-get install ffmpeg"):
+        recipe().main(tiny(tmp_path / "run", 128, "eval.video=true"))
+    assert not (tmp_path / "run").exists()
+
+
 def test_any_leg_count_and_a_small_disabled_robot(tmp_path):
     r = recipe()
     summary = r.main(tiny(tmp_path / "16", 128, "env.legs=16"))

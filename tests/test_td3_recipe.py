@@ -10,6 +10,7 @@ import pytest
 import torch
 
 import gnnpolicy
+from gnnpolicy.runs.logger import check_video
 from gnnpolicy.utils import import_recipe, load_checkpoint, parse_overrides
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -296,9 +297,9 @@ def test_sigterm_stops_at_a_batch_boundary_with_a_checkpoint_and_the_run_resumes
 def _cannot_record() -> str | None:
     """Why this machine cannot write the video (no FFmpeg for torchcodec, no EGL), or None."""
     try:
-        from torchcodec.encoders import VideoEncoder  # noqa: F401
-    except Exception as err:  # noqa: BLE001 - ImportError, or OSError without FFmpeg's libraries
-        return f"torchcodec cannot write MP4 here: {str(err).splitlines()[0]}"
+        check_video("csv")  # the recipes' own check: it encodes two frames
+    except ValueError as err:
+        return str(err)
     code = ("import os; os.environ.setdefault('MUJOCO_GL', 'egl'); import mujoco; "
             "m = mujoco.MjModel.from_xml_string('<mujoco/>'); mujoco.Renderer(m, 8, 8).close()")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)

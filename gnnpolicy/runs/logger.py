@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import torch
 from torchrl.record.loggers import CSVLogger, Logger, get_logger
 from torchrl.record.loggers.tensorboard import TensorboardLogger
 
@@ -36,16 +37,22 @@ class PurgingTensorboardLogger(TensorboardLogger):
 
 def check_video(backend: str) -> None:
     """Raise unless ``backend`` can write the video of ``eval.video=true``: CSV writes MP4 files
-    through ``torchcodec`` (the ``video`` extra), which needs FFmpeg's shared libraries."""
+    through ``torchcodec`` (the ``video`` extra), which needs FFmpeg's shared libraries.
+
+    torchcodec imports without FFmpeg and loads its libraries at the first encode, so this encodes
+    two blank frames: a run learns at its start, not after its training, that it cannot write its video.
+    """
     if backend != "csv":
         raise ValueError(f"eval.video=true writes MP4 files with logger.backend=csv; logger.backend={backend} "
                          "does not record videos here")
     try:
-        from torchcodec.encoders import VideoEncoder  # noqa: F401
+        from torchcodec.encoders import VideoEncoder
     except ImportError as err:
         raise ValueError("eval.video=true needs torchcodec (`pip install -e \".[video]\"`) and FFmpeg's libraries "
                          f"(`apt-get install ffmpeg`): {str(err).splitlines()[0]}") from None
-    except Exception as err:  # torchcodec raises OSError/RuntimeError when FFmpeg is missing
+    try:
+        VideoEncoder(frames=torch.zeros(2, 3, 16, 16, dtype=torch.uint8), frame_rate=30).to_tensor("mp4")
+    except Exception as err:  # noqa: BLE001 - torchcodec raises RuntimeError (or OSError) when FFmpeg is missing
         raise ValueError("eval.video=true needs FFmpeg's shared libraries for torchcodec (`apt-get install ffmpeg`): "
                          f"{str(err).splitlines()[0]}") from None
 
