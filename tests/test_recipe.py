@@ -211,21 +211,25 @@ def test_a_run_that_fails_at_start_up_leaves_no_folder(tmp_path):
         assert not (tmp_path / "run").exists(), bad
 
 
-def test_eval_video_without_ffmpeg_is_refused_before_the_run_starts(tmp_path, monkeypatch):
-    """torchcodec imports without FFmpeg and fails at its first encode: the check must encode."""
-    import torchcodec.encoders
+@pytest.mark.parametrize("fails_in", ["__init__", "to_tensor"])
+def test_eval_video_without_ffmpeg_is_refused_before_the_run_starts(tmp_path, monkeypatch, fails_in):
+    """torchcodec imports without FFmpeg and fails when an encoder is made (torchcodec 1.0) or
+    used: the check must make one and encode."""
+    encoders = pytest.importorskip("torchcodec.encoders")
+
+    def no_ffmpeg(*args, **kwargs):
+        raise RuntimeError("Could not load libtorchcodec. Likely causes:\n  1. FFmpeg is not properly installed")
 
     class NoFFmpeg:
         def __init__(self, *args, **kwargs):
-            pass
+            if fails_in == "__init__":
+                no_ffmpeg()
 
-        def to_tensor(self, *args, **kwargs):
-            raise RuntimeError("Could not load libtorchcodec. Likely causes: FFmpeg is not installed")
+        to_tensor = to_file = staticmethod(no_ffmpeg)
 
-        to_file = to_tensor
-
-    monkeypatch.setattr(torchcodec.encoders, "VideoEncoder", NoFFmpeg)
-    with pytest.raises(ValueError, match=r"eval.video=true needs FFmpeg's shared libraries .*apt-get install ffmpeg"):
+    monkeypatch.setattr(encoders, "VideoEncoder", NoFFmpeg)
+    with pytest.raises(ValueError, match=r"eval.video=true needs FFmpeg's shared libraries .*apt-get install ffmpeg"
+                                         r".*FFmpeg is not properly installed"):
         recipe().main(tiny(tmp_path / "run", 128, "eval.video=true"))
     assert not (tmp_path / "run").exists()
 

@@ -39,8 +39,9 @@ def check_video(backend: str) -> None:
     """Raise unless ``backend`` can write the video of ``eval.video=true``: CSV writes MP4 files
     through ``torchcodec`` (the ``video`` extra), which needs FFmpeg's shared libraries.
 
-    torchcodec imports without FFmpeg and loads its libraries at the first encode, so this encodes
-    two blank frames: a run learns at its start, not after its training, that it cannot write its video.
+    torchcodec imports without FFmpeg and loads its libraries when a ``VideoEncoder`` is made, so
+    this encodes two blank frames: a run learns at its start, not after its training, that it
+    cannot write its video.
     """
     if backend != "csv":
         raise ValueError(f"eval.video=true writes MP4 files with logger.backend=csv; logger.backend={backend} "
@@ -49,12 +50,19 @@ def check_video(backend: str) -> None:
         from torchcodec.encoders import VideoEncoder
     except ImportError as err:
         raise ValueError("eval.video=true needs torchcodec (`pip install -e \".[video]\"`) and FFmpeg's libraries "
-                         f"(`apt-get install ffmpeg`): {str(err).splitlines()[0]}") from None
+                         f"(`apt-get install ffmpeg`): {_first_lines(err)}") from None
+    except Exception as err:  # noqa: BLE001 - OSError: a torchcodec built for another torch
+        raise ValueError(f"eval.video=true: torchcodec is installed but does not load with this torch: {_first_lines(err)}"
+                         ) from None
     try:
         VideoEncoder(frames=torch.zeros(2, 3, 16, 16, dtype=torch.uint8), frame_rate=30).to_tensor("mp4")
     except Exception as err:  # noqa: BLE001 - torchcodec raises RuntimeError (or OSError) when FFmpeg is missing
         raise ValueError("eval.video=true needs FFmpeg's shared libraries for torchcodec (`apt-get install ffmpeg`): "
-                         f"{str(err).splitlines()[0]}") from None
+                         f"{_first_lines(err)}") from None
+
+
+def _first_lines(err: BaseException, lines: int = 4) -> str:
+    return " ".join(line.strip() for line in str(err).splitlines()[:lines] if line.strip())
 
 
 def make_logger(backend: str, run_dir: str | os.PathLike, *, resumed_at: int | None = None,
