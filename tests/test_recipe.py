@@ -211,11 +211,12 @@ def test_a_run_that_fails_at_start_up_leaves_no_folder(tmp_path):
         assert not (tmp_path / "run").exists(), bad
 
 
-@pytest.mark.parametrize("fails_in", ["__init__", "to_tensor"])
+@pytest.mark.parametrize("fails_in", ["import", "__init__", "to_tensor"])
 def test_eval_video_without_ffmpeg_is_refused_before_the_run_starts(tmp_path, monkeypatch, fails_in):
-    """torchcodec imports without FFmpeg and fails when an encoder is made (torchcodec 1.0) or
-    used: the check must make one and encode."""
-    encoders = pytest.importorskip("torchcodec.encoders")
+    """Without FFmpeg torchcodec fails at import (before 1.0), when an encoder is made (1.0) or
+    when it encodes: the check must import, make one and encode. A stand-in torchcodec, so that
+    the test needs neither torchcodec nor FFmpeg."""
+    import types
 
     def no_ffmpeg(*args, **kwargs):
         raise RuntimeError("Could not load libtorchcodec. Likely causes:\n  1. FFmpeg is not properly installed")
@@ -227,8 +228,14 @@ def test_eval_video_without_ffmpeg_is_refused_before_the_run_starts(tmp_path, mo
 
         to_tensor = to_file = staticmethod(no_ffmpeg)
 
-    monkeypatch.setattr(encoders, "VideoEncoder", NoFFmpeg)
-    with pytest.raises(ValueError, match=r"eval.video=true needs FFmpeg's shared libraries .*apt-get install ffmpeg"
+    encoders = types.ModuleType("torchcodec.encoders")
+    if fails_in == "import":
+        encoders.__getattr__ = lambda name: no_ffmpeg()
+    else:
+        encoders.VideoEncoder = NoFFmpeg
+    monkeypatch.setitem(sys.modules, "torchcodec", types.ModuleType("torchcodec"))
+    monkeypatch.setitem(sys.modules, "torchcodec.encoders", encoders)
+    with pytest.raises(ValueError, match=r"eval.video=true.*FFmpeg's shared libraries .*apt-get install ffmpeg"
                                          r".*FFmpeg is not properly installed"):
         recipe().main(tiny(tmp_path / "run", 128, "eval.video=true"))
     assert not (tmp_path / "run").exists()

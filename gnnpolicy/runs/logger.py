@@ -39,9 +39,9 @@ def check_video(backend: str) -> None:
     """Raise unless ``backend`` can write the video of ``eval.video=true``: CSV writes MP4 files
     through ``torchcodec`` (the ``video`` extra), which needs FFmpeg's shared libraries.
 
-    torchcodec imports without FFmpeg and loads its libraries when a ``VideoEncoder`` is made, so
-    this encodes two blank frames: a run learns at its start, not after its training, that it
-    cannot write its video.
+    torchcodec 1.0 imports without FFmpeg and loads its libraries when a ``VideoEncoder`` is made
+    (earlier versions fail at import), so this imports it and encodes two blank frames: a run learns
+    at its start, not after its training, that it cannot write its video.
     """
     if backend != "csv":
         raise ValueError(f"eval.video=true writes MP4 files with logger.backend=csv; logger.backend={backend} "
@@ -51,9 +51,10 @@ def check_video(backend: str) -> None:
     except ImportError as err:
         raise ValueError("eval.video=true needs torchcodec (`pip install -e \".[video]\"`) and FFmpeg's libraries "
                          f"(`apt-get install ffmpeg`): {_first_lines(err)}") from None
-    except Exception as err:  # noqa: BLE001 - OSError: a torchcodec built for another torch
-        raise ValueError(f"eval.video=true: torchcodec is installed but does not load with this torch: {_first_lines(err)}"
-                         ) from None
+    except Exception as err:  # noqa: BLE001 - RuntimeError/OSError: no FFmpeg (torchcodec < 1.0), or another torch's build
+        raise ValueError("eval.video=true: torchcodec does not load: FFmpeg's shared libraries are missing "
+                         "(`apt-get install ffmpeg`) or this torchcodec was built for another torch "
+                         f"(`pip install -e \".[video]\"`): {_first_lines(err)}") from None
     try:
         VideoEncoder(frames=torch.zeros(2, 3, 16, 16, dtype=torch.uint8), frame_rate=30).to_tensor("mp4")
     except Exception as err:  # noqa: BLE001 - torchcodec raises RuntimeError (or OSError) when FFmpeg is missing
