@@ -17,7 +17,9 @@ temporary directory) makes the next process's compile shorter.
 
 from __future__ import annotations
 
-import gnnpolicy  # first: it sets OpenMP's thread waiting before torch loads
+from gnnpolicy.process import process_settings, set_process_defaults
+
+set_process_defaults()  # before torch and MuJoCo load: OpenMP's thread waiting, off-screen rendering
 
 import argparse
 import os
@@ -30,10 +32,10 @@ from torch._dynamo.utils import compile_times
 from torchrl.collectors import Collector
 from update_rate import cpu_model
 
-from gnnpolicy.utils import import_recipe, parse_overrides
+from gnnpolicy.training import import_recipe, parse_overrides
 
 try:  # what the recipe's PPOBatch stores; an older gnnpolicy (before f70bdee) stored the whole batch
-    from gnnpolicy.runs.ppo import minibatch_entries
+    from gnnpolicy.training.ppo import minibatch_entries
 except ImportError:
     def minibatch_entries(batch, loss_module):
         return batch
@@ -80,7 +82,7 @@ def main() -> None:
     print(f"# {cpu_model()}, {torch.get_num_threads()} torch threads, torch "
           f"{torch.__version__}; TORCHINDUCTOR_CACHE_DIR={os.environ.get('TORCHINDUCTOR_CACHE_DIR', '(default)')}; "
           f"actor {cfg.model}, critic {cfg.critic}, minibatch {cfg.optim.minibatch_size}")
-    print(f"# {gnnpolicy.openmp_settings()}")
+    print(f"# {process_settings()}")
     print("| what | seconds |")
     print("|---|---|")
     print(f"| first gradient step (compile and run) | {first:.1f} |")

@@ -7,7 +7,9 @@ minibatch of 160 (forward, backward, Adam), 100 x 100 grayscale.
 
 from __future__ import annotations
 
-import gnnpolicy  # first: it sets OpenMP's thread waiting before torch loads
+from gnnpolicy.process import process_settings, set_process_defaults
+
+set_process_defaults()  # before torch and MuJoCo load: OpenMP's thread waiting, off-screen rendering
 
 import os
 import time
@@ -36,7 +38,7 @@ def main() -> None:
     cpu = next((line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")), "?")
     print(f"# {cpu}, {os.cpu_count()} cores, {torch.get_num_threads()} torch threads, torch {torch.__version__}, "
           f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")
-    print(f"# {gnnpolicy.openmp_settings()}")
+    print(f"# {process_settings()}")
     images = torch.rand(1280, 1, 100, 100)
     print("| layout | forward, 64 batches of 20 (s) | training, 8 minibatches of 160 (s) |")
     print("|---|---|---|")

@@ -11,7 +11,11 @@ does); the raw limit steps the physics only, from a healthy start, with no reset
 
 from __future__ import annotations
 
-import gnnpolicy  # first: it sets OpenMP's thread waiting before torch loads
+from gnnpolicy.process import process_settings, set_process_defaults
+
+set_process_defaults()  # before torch and MuJoCo load: OpenMP's thread waiting, off-screen rendering
+
+import gnnpolicy
 
 import argparse
 import json
@@ -102,7 +106,7 @@ def main() -> None:
 
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"torch {torch.__version__}, mujoco {mujoco.__version__}, gymnasium {gym.__version__}")
-    print(f"# {gnnpolicy.openmp_settings()}")
+    print(f"# {process_settings()}")
     header = ("| robot | num_envs | raw limit (mujoco.rollout) | Gymnasium sync vector | "
               "Gymnasium async vector | gnnpolicy env | gnnpolicy / raw |")
     print(header)

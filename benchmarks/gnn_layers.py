@@ -15,7 +15,11 @@ would build it.
 
 from __future__ import annotations
 
-import gnnpolicy  # first: it sets OpenMP's thread waiting before torch loads
+from gnnpolicy.process import process_settings, set_process_defaults
+
+set_process_defaults()  # before torch and MuJoCo load: OpenMP's thread waiting, off-screen rendering
+
+import gnnpolicy
 
 import argparse
 import os
@@ -101,7 +105,7 @@ def main() -> None:
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
           f"{torch.get_num_threads()} threads; {b} graphs of Centipede-6 ({n} nodes), hidden {h}, "
           f"GGNN steps {args.steps}; forward+backward, median of {args.repeats}")
-    print(f"# {gnnpolicy.openmp_settings()}")
+    print(f"# {process_settings()}")
     print("| layer | gnnpolicy (dense) ms | PyG ms | PyG / gnnpolicy |")
     print("|---|---|---|---|")
     for name, mine, theirs in rows:

@@ -10,11 +10,15 @@ figure is the text version of it.
 
 from __future__ import annotations
 
+from gnnpolicy.process import set_process_defaults
+
+set_process_defaults()  # before torch and MuJoCo load: OpenMP's thread waiting, off-screen rendering
+
 import argparse
 import json
 from pathlib import Path
 
-from gnnpolicy.utils import plot_reward_curves
+from gnnpolicy.training import plot_reward_curves
 
 
 def main() -> None:

@@ -18,7 +18,9 @@ first run on a fresh machine.
 
 from __future__ import annotations
 
-import gnnpolicy  # first: it sets OpenMP's thread waiting before torch loads
+from gnnpolicy.process import process_settings, set_process_defaults
+
+set_process_defaults()  # before torch and MuJoCo load: OpenMP's thread waiting, off-screen rendering
 
 import argparse
 import statistics
@@ -29,8 +31,8 @@ import torch
 from torchrl.collectors import Collector
 
 from gnnpolicy.nn import DenseGatedGraphConv
-from gnnpolicy.runs.ppo import minibatch_entries
-from gnnpolicy.utils import import_recipe, parse_overrides
+from gnnpolicy.training.ppo import minibatch_entries
+from gnnpolicy.training import import_recipe, parse_overrides
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "ppo_centipede.py"
 
@@ -102,7 +104,7 @@ def main() -> None:
     print(f"# {run.robot}, actor {cfg.model}, critic {cfg.critic}, {cfg.env.num_envs} envs, "
           f"{frames_per_batch} frames per batch, minibatch {cfg.optim.minibatch_size}"
           f"{', compiled propagation' if args.compile else ''}{', compiled collector policy' if args.compile_policy else ''}; medians of {args.iterations} iterations")
-    print(f"# {gnnpolicy.openmp_settings()}")
+    print(f"# {process_settings()}")
     print(f"| phase | seconds per {frames_per_batch} frames |")
     print("|---|---|")
     for key in ("collect", "gae"):

@@ -19,7 +19,11 @@ timed (median of about 2 s after warm-up):
 
 from __future__ import annotations
 
-import gnnpolicy  # first: it sets OpenMP's thread waiting before torch loads
+from gnnpolicy.process import process_settings, set_process_defaults
+
+set_process_defaults()  # before torch and MuJoCo load: OpenMP's thread waiting, off-screen rendering
+
+import gnnpolicy
 
 import argparse
 
@@ -105,7 +109,7 @@ def main() -> None:
     x0 = torch.randn(args.batch, graph.num_nodes, net.propagation.channels)
     reference = fns["dense"](x0)
     print(f"# torch {torch.__version__}, {torch.get_num_threads()} threads, "
-          f"{gnnpolicy.openmp_settings()}; batch {args.batch} x {graph.num_nodes} nodes")
+          f"{process_settings()}; batch {args.batch} x {graph.num_nodes} nodes")
     print("| layout | max abs difference from the layer | eager ms | compiled ms |")
     print("|---|---|---|---|")
     for name, fn in fns.items():

@@ -6,15 +6,19 @@
 
 from __future__ import annotations
 
-import gnnpolicy  # first: it sets OpenMP's thread waiting before torch loads
+from gnnpolicy.process import set_process_defaults
+
+set_process_defaults()  # before torch and MuJoCo load: OpenMP's thread waiting, off-screen rendering
+
+import gnnpolicy
 
 import argparse
 
 import torch
 from torchrl.envs.utils import RandomPolicy
 
-from gnnpolicy.runs import centipede
-from gnnpolicy.utils import evaluate
+from gnnpolicy.training import centipede
+from gnnpolicy.training import evaluate
 
 
 def main() -> None:

@@ -25,7 +25,11 @@ import os
 import platform
 import time
 
-import gnnpolicy  # first: MUJOCO_GL=egl where there is no display, and OpenMP's thread waiting, before mujoco and torch
+from gnnpolicy.process import process_settings, set_process_defaults
+
+set_process_defaults()  # before torch and MuJoCo load: OpenMP's thread waiting, off-screen rendering
+
+import gnnpolicy
 import mujoco
 import numpy as np
 import torch
@@ -165,7 +169,7 @@ def main() -> None:
     print(f"\n# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
           f"mujoco {mujoco.__version__}, MUJOCO_GL={os.environ.get('MUJOCO_GL')}, LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS')}; "
           f"{args.size}x{args.size} images")
-    print(f"# {gnnpolicy.openmp_settings()}")
+    print(f"# {process_settings()}")
     print("| robot | raw renders/s (1 thread) | env steps/s, 1 env | env steps/s, 20 envs | 20 envs / raw renders "
           f"| envs, no images | physics steps/s | mujoco.rollout, {threads} threads | share | share: stepper alone "
           "| share: bare env | share at most, through TorchRL's step |")

@@ -17,12 +17,14 @@ import tempfile
 import time
 from pathlib import Path
 
-import gnnpolicy  # first: MUJOCO_GL=egl before mujoco, and OpenMP's thread waiting before torch
+from gnnpolicy.process import process_settings, set_process_defaults
+
+set_process_defaults()  # before torch and MuJoCo load: OpenMP's thread waiting, off-screen rendering
 import torch
 
-from gnnpolicy.runs import reach as reach_parts
-from gnnpolicy.runs import ppo as ppo_parts
-from gnnpolicy.utils import import_recipe
+from gnnpolicy.training import reach as reach_parts
+from gnnpolicy.training import ppo as ppo_parts
+from gnnpolicy.training import import_recipe
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -79,7 +81,7 @@ def main() -> None:
                platform.processor()) if os.path.exists("/proc/cpuinfo") else platform.processor()
     print(f"# {cpu}, {os.cpu_count()} cores, torch {torch.__version__}, {torch.get_num_threads()} torch threads, "
           f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")
-    print(f"# {gnnpolicy.openmp_settings()}")
+    print(f"# {process_settings()}")
     recipe = import_recipe(ROOT / "recipes" / "ppo_reach.py")
     print("| task | model | frames/s | PPO epochs (s) | encoder training (s) | the rest: collection, GAE, logs (s) |")
     print("|---|---|---|---|---|---|")

@@ -16,7 +16,9 @@ the actor's at the first actor step) and without them.
 
 from __future__ import annotations
 
-import gnnpolicy  # first: it sets OpenMP's thread waiting before torch loads
+from gnnpolicy.process import process_settings, set_process_defaults
+
+set_process_defaults()  # before torch and MuJoCo load: OpenMP's thread waiting, off-screen rendering
 
 import argparse
 import os
@@ -28,7 +30,7 @@ from pathlib import Path
 import gymnasium as gym
 import torch
 
-from gnnpolicy.utils import import_recipe
+from gnnpolicy.training import import_recipe
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "td3_centipede.py"
 RANDOM_FRAMES = 1024
@@ -83,7 +85,7 @@ def main() -> None:
     print(f"\n# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
           f"{torch.get_num_threads()} threads; Centipede-6, {args.frames} frames each ({RANDOM_FRAMES} random), "
           "1 update per frame, batch 256")
-    print(f"# {gnnpolicy.openmp_settings()}")
+    print(f"# {process_settings()}")
     print("| trainer | frames/s (whole run) | updates/s (in the updates alone) | the same, after the first critic and actor steps | updates |")
     print("|---|---|---|---|---|")
     for name, fps, ups, later, updates in rows:

@@ -15,7 +15,9 @@ understates the recipe's average speed over a whole run (see summary.json's fps 
 
 from __future__ import annotations
 
-import gnnpolicy  # first: it sets OpenMP's thread waiting before torch loads
+from gnnpolicy.process import process_settings, set_process_defaults
+
+set_process_defaults()  # before torch and MuJoCo load: OpenMP's thread waiting, off-screen rendering
 
 import argparse
 import os
@@ -27,7 +29,7 @@ from pathlib import Path
 import gymnasium as gym
 import torch
 
-from gnnpolicy.utils import import_recipe
+from gnnpolicy.training import import_recipe
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "ppo_centipede.py"
 
@@ -83,7 +85,7 @@ def main() -> None:
     rows = [(name, run()) for name, run in trainers if not args.only or any(text in name for text in args.only)]
     print(f"\n# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}; "
           f"Centipede-6, {args.frames} frames each")
-    print(f"# {gnnpolicy.openmp_settings()}")
+    print(f"# {process_settings()}")
     print("| trainer | frames/s |")
     print("|---|---|")
     for name, fps in rows:

@@ -24,7 +24,11 @@ Measures, on this machine and in this process:
 
 from __future__ import annotations
 
-import gnnpolicy  # first: it sets OpenMP's thread waiting before torch loads
+from gnnpolicy.process import process_settings, set_process_defaults
+
+set_process_defaults()  # before torch and MuJoCo load: OpenMP's thread waiting, off-screen rendering
+
+import gnnpolicy
 
 import argparse
 import copy
@@ -40,7 +44,7 @@ from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils.flop_counter import flop_registry
 
 from gnnpolicy.nn import GGNN
-from gnnpolicy.utils import import_recipe
+from gnnpolicy.training import import_recipe
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "ppo_centipede.py"
 
@@ -234,7 +238,7 @@ def main() -> None:
     device = torch.device(args.device)
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else cpu_model()
     print(f"# {name}, {os.cpu_count()} cores, torch {torch.__version__}, {torch.get_num_threads()} threads, "
-          f"{gnnpolicy.openmp_settings()}")
+          f"{process_settings()}")
     first_peak = matmul_rate(2048, 2048, 2048, torch.float32, device)
     rows = [("fp32 matrix product 2048 x 2048 x 2048, at the start", None, first_peak, None)]
     rows.append(("fp32 matrix product [1088, 64] @ [64, 192] (the GRU at minibatch 64)", None,

@@ -9,7 +9,11 @@ their means. The env, normaliser statistics and policy are the run's own (`gnnpo
 
 from __future__ import annotations
 
-import gnnpolicy  # first: it sets OpenMP's thread waiting before torch loads
+from gnnpolicy.process import set_process_defaults
+
+set_process_defaults()  # before torch and MuJoCo load: OpenMP's thread waiting, off-screen rendering
+
+import gnnpolicy
 
 import argparse
 

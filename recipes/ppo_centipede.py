@@ -37,7 +37,9 @@ linearly to 0 at the new total (it never jumps back up); optim.lr=X sets the rat
 
 from __future__ import annotations
 
-import gnnpolicy  # noqa: F401  (first: it sets OpenMP's thread waiting and MUJOCO_GL before torch and mujoco load)
+from gnnpolicy.process import set_process_defaults
+
+set_process_defaults()  # before torch and MuJoCo load: OpenMP's thread waiting, off-screen rendering
 
 import sys
 from dataclasses import dataclass, field
@@ -51,9 +53,9 @@ from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacem
 from torchrl.envs import StepCounter
 from torchrl.objectives.value import GAE
 
-from gnnpolicy.collectors import BACKENDS, LAUNCHERS, make_collector
+from gnnpolicy.training.collectors import BACKENDS, LAUNCHERS, make_collector
 from gnnpolicy.modules import ACTION_DISTRIBUTIONS, MODELS
-from gnnpolicy.runs import (
+from gnnpolicy.training import (
     CRITIC_RULES,
     agent_spec,
     build_agent,
@@ -65,9 +67,9 @@ from gnnpolicy.runs import (
     transfer_critic,
     transfer_policy,
 )
-from gnnpolicy.mixed import MIXED_NORM_MODES
-from gnnpolicy.runs.finish import robot_evaluations, train_and_finish
-from gnnpolicy.runs.hooks import (
+from gnnpolicy.factories.mixed_env import MIXED_NORM_MODES
+from gnnpolicy.training.finish import robot_evaluations, train_and_finish
+from gnnpolicy.training.hooks import (
     BestPolicy,
     Checkpointer,
     CollectorState,
@@ -76,10 +78,11 @@ from gnnpolicy.runs.hooks import (
     RNGState,
     TrainerCounters,
 )
-from gnnpolicy.runs.logger import check_video, make_logger
-from gnnpolicy.runs.ppo import LinearDecay, clip_ppo_loss, ppo_trainer
+from gnnpolicy.training.logger import check_video, make_logger
+from gnnpolicy.losses import clip_ppo_loss
+from gnnpolicy.training.ppo import LinearDecay, ppo_trainer
 from gnnpolicy.transforms import NORM_MODES
-from gnnpolicy.utils import (
+from gnnpolicy.training import (
     check_logger,
     GradientStep,
     load_checkpoint,
@@ -145,7 +148,7 @@ class OptimConfig:
     lr: float = 3e-4  # Adam learning rate (decayed linearly to 0 when anneal_lr)
     anneal_lr: bool = True  # linear decay of the learning rate over collector.total_frames
     max_grad_norm: float = 5.0  # gradient norm clip
-    epochs: int = 4  # epochs per iteration (NerveNet: 10; 4 trained 2.2x faster here: docs/results.md)
+    epochs: int = 4  # epochs per iteration (NerveNet: 10; 4 learns as well in less time: docs/results.md)
     minibatch_size: int = 64  # samples per gradient step
     target_kl: float = 0.01  # stop an iteration's epochs when the approx. KL passes it; 0: off
     critic_warmup_frames: int = 0  # frames at the start whose updates train the critic alone (the actor held), whole batches (a multiple of collector.frames_per_batch): fine-tuning a transferred policy with a fresh critic (init=)
@@ -295,7 +298,7 @@ def load_config(argv):
 
 
 def agent(cfg) -> dict:
-    """The robot and networks of ``cfg``, as the agent spec that checkpoints keep (gnnpolicy.runs)."""
+    """The robot and networks of ``cfg``, as the agent spec that checkpoints keep (gnnpolicy.training)."""
     env_id, env_kwargs, _ = robot(cfg)
     bodies = {"bodies": centipede_mix(list(cfg.env.legs), cfg.env.disabled)[1]} if several_robots(cfg) else {}
     policy = {"distribution": cfg.policy.distribution, "init_log_std": cfg.policy.init_log_std}

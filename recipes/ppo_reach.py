@@ -26,7 +26,9 @@ A resumed run goes on exactly where its checkpoint was taken.
 
 from __future__ import annotations
 
-import gnnpolicy  # noqa: F401  (first: it sets OpenMP's thread waiting and MUJOCO_GL before torch and mujoco load)
+from gnnpolicy.process import set_process_defaults
+
+set_process_defaults()  # before torch and MuJoCo load: OpenMP's thread waiting, off-screen rendering
 
 import sys
 from dataclasses import dataclass, field
@@ -39,12 +41,13 @@ from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacem
 from torchrl.envs import StepCounter
 from torchrl.objectives.value import GAE
 
-from gnnpolicy.collectors import make_collector
+from gnnpolicy.training.collectors import make_collector
 from gnnpolicy.modules import IMAGE_MODELS, OUTPUT_MODELS, REACH_MODELS, reach_encoder, without_encoder
-from gnnpolicy.nn import EncoderStep, TargetHead
-from gnnpolicy.runs import agent_spec, build_agent, build_env, check_resumable
-from gnnpolicy.runs.finish import train_and_finish
-from gnnpolicy.runs.hooks import (
+from gnnpolicy.nn import TargetHead
+from gnnpolicy.training.reach_encoder import EncoderStep
+from gnnpolicy.training import agent_spec, build_agent, build_env, check_resumable
+from gnnpolicy.training.finish import train_and_finish
+from gnnpolicy.training.hooks import (
     BestPolicy,
     Checkpointer,
     CollectorState,
@@ -54,11 +57,12 @@ from gnnpolicy.runs.hooks import (
     RNGState,
     TrainerCounters,
 )
-from gnnpolicy.runs.logger import check_video, make_logger
-from gnnpolicy.runs.ppo import clip_ppo_loss, ppo_trainer
-from gnnpolicy.runs.reach import EncoderTraining, HeldLinearDecay, reach_evaluation, target_radius
+from gnnpolicy.training.logger import check_video, make_logger
+from gnnpolicy.losses import clip_ppo_loss
+from gnnpolicy.training.ppo import ppo_trainer
+from gnnpolicy.training.reach_encoder import EncoderTraining, HeldLinearDecay, reach_evaluation, target_radius
 from gnnpolicy.transforms import ImageFeatures
-from gnnpolicy.utils import (
+from gnnpolicy.training import (
     GradientStep,
     check_logger,
     load_checkpoint,
@@ -207,7 +211,7 @@ def load_config(argv):
 
 
 def agent(cfg) -> dict:
-    """The task and networks of ``cfg``, as the agent spec that checkpoints keep (gnnpolicy.runs)."""
+    """The task and networks of ``cfg``, as the agent spec that checkpoints keep (gnnpolicy.training)."""
     kwargs = {"input_models": cfg.policy.input_models, "output": cfg.policy.output, "hidden": cfg.policy.hidden,
               "image_size": None, "image_features": cfg.policy.image_features, "init_log_std": cfg.policy.init_log_std,
               "end_effector_edges": cfg.policy.end_effector_edges}

@@ -4,7 +4,7 @@ Trains every (task, model, seed) with `recipes/ppo_reach.py`, then writes one fi
 (the mean evaluation curve over seeds per model with the spread between seeds, like the paper's
 Figures 4 and 5) and the table (table.md, table.json) beside the paper's numbers: per model the
 mean over seeds of each run's mean evaluation return over its last 100k frames and of the
-episodes' standard deviation there (the paper's measure; `gnnpolicy.runs.study.last_frames_mean`),
+episodes' standard deviation there (the paper's measure; `gnnpolicy.training.study.last_frames_mean`),
 the spread between the seeds' means, the final return, the success rate and the training
 frames per second.
 
@@ -20,7 +20,9 @@ every run. `train=false` trains nothing: the table and figures of the runs that 
 
 from __future__ import annotations
 
-import gnnpolicy  # noqa: F401  (first: it sets OpenMP's thread waiting and MUJOCO_GL before torch and mujoco load)
+from gnnpolicy.process import set_process_defaults
+
+set_process_defaults()  # before torch and MuJoCo load: OpenMP's thread waiting, off-screen rendering
 
 import json
 import sys
@@ -29,8 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-from gnnpolicy.runs.study import keep_or_resume, last_frames_mean, mean_curve
-from gnnpolicy.utils import import_recipe, parse_overrides, plot_reward_curves
+from gnnpolicy.training.study import keep_or_resume, last_frames_mean, mean_curve
+from gnnpolicy.training import import_recipe, parse_overrides, plot_reward_curves
 
 HERE = Path(__file__).resolve().parent
 reach = import_recipe(HERE / "ppo_reach.py")

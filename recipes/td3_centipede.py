@@ -19,7 +19,7 @@ first `collector.init_random_frames` frames, `ReplayBufferTrainer` on a `TensorD
 units of the motors' half range, as Fujimoto's code; gnnpolicy's `FirstCriticTD3Loss`, whose
 actor loss runs only the first Q network), gnnpolicy's `TD3Stepper` (delayed actor and
 `SoftUpdate` target steps, each loss's forward and backward compiled for the GGNN), `AdditiveGaussianModule` exploration, and gnnpolicy's run hooks
-(`gnnpolicy.runs`: episode logs, evaluation and `best.pt`, checkpoints). Observations are not
+(`gnnpolicy.training`: episode logs, evaluation and `best.pt`, checkpoints). Observations are not
 normalised (as in Fujimoto's and the report's TD3 code): a running normaliser would change the
 meaning of the observations already in the replay buffer.
 
@@ -35,7 +35,9 @@ resumed inside its random phase finishes that phase with random actions).
 
 from __future__ import annotations
 
-import gnnpolicy  # noqa: F401  (first: it sets OpenMP's thread waiting and MUJOCO_GL before torch and mujoco load)
+from gnnpolicy.process import set_process_defaults
+
+set_process_defaults()  # before torch and MuJoCo load: OpenMP's thread waiting, off-screen rendering
 
 import sys
 from dataclasses import dataclass, field
@@ -50,14 +52,14 @@ from torchrl.envs import StepCounter
 from torchrl.objectives import SoftUpdate
 from torchrl.trainers import ReplayBufferTrainer, Trainer, UpdateWeights
 
-from gnnpolicy.collectors import make_collector
+from gnnpolicy.training.collectors import make_collector
 from gnnpolicy.modules import MODELS
-from gnnpolicy.modules.td3 import OUTPUT_STAGES, make_td3_actor_critic, td3_exploration, td3_noise
+from gnnpolicy.modules.deterministic import OUTPUT_STAGES, make_td3_actor_critic, td3_exploration, td3_noise
 from gnnpolicy.nn.ggnn import ACTIVATIONS
-from gnnpolicy.objectives import FirstCriticTD3Loss
-from gnnpolicy.runs import agent_spec, build_env, centipede, check_resumable
-from gnnpolicy.runs.finish import train_and_finish
-from gnnpolicy.runs.hooks import (
+from gnnpolicy.losses.td3_loss import FirstCriticTD3Loss
+from gnnpolicy.training import agent_spec, build_env, centipede, check_resumable
+from gnnpolicy.training.finish import train_and_finish
+from gnnpolicy.training.hooks import (
     BestPolicy,
     Checkpointer,
     CollectorState,
@@ -71,9 +73,9 @@ from gnnpolicy.runs.hooks import (
     RNGState,
     TrainerCounters,
 )
-from gnnpolicy.runs.logger import check_video, make_logger
-from gnnpolicy.runs.td3 import TD3Stepper
-from gnnpolicy.utils import (
+from gnnpolicy.training.logger import check_video, make_logger
+from gnnpolicy.training.td3 import TD3Stepper
+from gnnpolicy.training import (
     check_logger,
     load_checkpoint,
     new_run_dir,
@@ -96,7 +98,7 @@ class EnvConfig:
 class GGNNConfig:
     hidden_size: int = 64  # GGNN node state size, of the actor and of the Q networks
     num_steps: int = 4  # the actor's propagation steps (NerveNet: 4)
-    critic_steps: int = 2  # the Q networks' propagation steps (4: about 1.6x slower updates, docs/results.md)
+    critic_steps: int = 2  # the Q networks' propagation steps
 
 
 @dataclass
@@ -225,7 +227,7 @@ def load_config(argv):
 
 
 def agent(cfg) -> dict:
-    """The robot and networks of ``cfg``, as the agent spec that checkpoints keep (gnnpolicy.runs)."""
+    """The robot and networks of ``cfg``, as the agent spec that checkpoints keep (gnnpolicy.training)."""
     env_id, env_kwargs, _ = robot(cfg)
     stages = {"output_stage": cfg.td3.output_stage, "activation": cfg.td3.activation}
     if cfg.model == "ggnn":
@@ -327,7 +329,7 @@ def main(argv=None) -> dict:
         trainer, run_dir=run_dir, spec=run.spec, evaluation=evaluation, episodes=episodes, best=best,
         checkpointer=checkpointer, logger=logger, rate=rate, seed=cfg.seed, final_episodes=cfg.eval.final_episodes,
         video=cfg.eval.video, title=f"TD3 {cfg.model} on {run.robot}", build_env=build_env,
-        summary=lambda: {"eval_episodes_during_training": cfg.env.eval_envs, "updates": stepper._update_counter,
+        summary=lambda: {"eval_episodes_during_training": cfg.env.eval_envs, "updates": stepper.critic_updates,
                          "actor_updates": stepper.actor_updates,
                          # this process's updates (a resumed run's from the resume); the first ones hold the compiles
                          "updates_per_second": stepper.updates / max(stepper.seconds, 1e-9),

@@ -34,7 +34,9 @@ its checkpoint (the PPO recipe's exact resume); the zero-shot result is kept.
 
 from __future__ import annotations
 
-import gnnpolicy  # noqa: F401  (first: it sets OpenMP's thread waiting and MUJOCO_GL before torch and mujoco load)
+from gnnpolicy.process import set_process_defaults
+
+set_process_defaults()  # before torch and MuJoCo load: OpenMP's thread waiting, off-screen rendering
 
 import json
 import shutil
@@ -45,10 +47,10 @@ from typing import Optional
 
 from omegaconf import OmegaConf
 
-from gnnpolicy.runs import CRITIC_RULES, centipede, load_run
-from gnnpolicy.runs.logger import check_video, close_logger, make_logger
-from gnnpolicy.runs.transfer import frames_to_reach, robot_spec, zero_shot, zero_shot_video
-from gnnpolicy.utils import (check_logger, import_recipe, new_run_dir, parse_overrides, plot_reward_curves,
+from gnnpolicy.training import CRITIC_RULES, centipede, load_run
+from gnnpolicy.training.logger import check_video, close_logger, make_logger
+from gnnpolicy.training.zero_shot import frames_to_reach, robot_spec, zero_shot, zero_shot_video
+from gnnpolicy.training import (check_logger, import_recipe, new_run_dir, parse_overrides, plot_reward_curves,
                              resumed_run_dir)
 
 ppo = import_recipe(Path(__file__).with_name("ppo_centipede.py"))

@@ -23,7 +23,9 @@ runs at the PPO recipe's (3e-4); `extra=[optim.lr=X]` sets both.
 
 from __future__ import annotations
 
-import gnnpolicy  # noqa: F401  (first: it sets OpenMP's thread waiting and MUJOCO_GL before torch and mujoco load)
+from gnnpolicy.process import set_process_defaults
+
+set_process_defaults()  # before torch and MuJoCo load: OpenMP's thread waiting, off-screen rendering
 
 import json
 import sys
@@ -32,9 +34,9 @@ from pathlib import Path
 
 import numpy as np
 
-from gnnpolicy.runs.study import keep_or_resume, mean_curve
-from gnnpolicy.runs.transfer import frames_to_reach
-from gnnpolicy.utils import import_recipe, parse_overrides, plot_reward_curves
+from gnnpolicy.training.study import keep_or_resume, mean_curve
+from gnnpolicy.training.zero_shot import frames_to_reach
+from gnnpolicy.training import import_recipe, parse_overrides, plot_reward_curves
 
 HERE = Path(__file__).resolve().parent
 ppo = import_recipe(HERE / "ppo_centipede.py")

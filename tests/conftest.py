@@ -1,4 +1,6 @@
-import gnnpolicy  # noqa: F401  (first: it sets OpenMP's thread waiting and MUJOCO_GL before torch and mujoco load)
+from gnnpolicy.process import set_process_defaults
+
+set_process_defaults()  # before torch and MuJoCo load: OpenMP's thread waiting, off-screen rendering
 
 import os
 from contextlib import contextmanager
@@ -29,7 +31,7 @@ def gl():
     import mujoco
 
     from gnnpolicy.envs import reach
-    from gnnpolicy.envs.reach_xml import arm_reach_xml
+    from gnnpolicy.robots.reach_xml import arm_reach_xml
 
     try:
         reach.gl_renderer(mujoco.MjModel.from_xml_string(arm_reach_xml(8)), 8).close()
@@ -43,7 +45,7 @@ def gl():
 def killed_after_checkpoint():
     """``with killed_after_checkpoint(frames): run()``: the run dies right after it writes the
     checkpoint at ``frames`` (as a SIGKILL there would leave it), and the block expects that."""
-    from gnnpolicy.runs import hooks
+    from gnnpolicy.training import hooks
 
     class Killed(Exception):
         pass

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 import gnnpolicy  # noqa: F401  (registers the envs)
-from gnnpolicy.envs import CENTIPEDE_LEGS, CentipedeEnv, centipede_xml
+from gnnpolicy.envs import CENTIPEDE_LEGS, CentipedeEnv
+from gnnpolicy.robots import centipede_xml
 
 SIZES = {4: (17, 16, 10, 97), 6: (23, 22, 16, 139), 8: (29, 28, 22, 181), 10: (35, 34, 28, 223)}
 

@@ -12,9 +12,9 @@ import pytest
 import torch
 from torchrl.collectors import Collector
 
-from gnnpolicy.collectors import LearnerNormalization, NormalizedPolicy, WorkerEnv, make_collector
+from gnnpolicy.training.collectors import LearnerNormalization, NormalizedPolicy, WorkerEnv, make_collector
 from gnnpolicy.modules import make_mlp_actor
-from gnnpolicy.runs import build_env, env_spec
+from gnnpolicy.training import build_env, env_spec
 
 from test_recipe import load_checkpoint, recipe, scalars, tiny
 

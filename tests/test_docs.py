@@ -33,14 +33,22 @@ def test_nothing_cites_files_a_user_does_not_have():
     assert not hits, hits
 
 
-def test_scripts_import_gnnpolicy_before_torch_and_mujoco():
-    """OpenMP and MuJoCo read gnnpolicy's thread and GL settings when torch and mujoco first load:
-    every recipe, benchmark and the tests' conftest import gnnpolicy before them."""
-    loaders = ("torch", "torchrl", "tensordict", "mujoco", "stable_baselines3", "torch_geometric", "update_rate")
+def test_scripts_set_the_process_defaults_before_torch_and_mujoco():
+    """OpenMP and MuJoCo read the thread and GL settings when torch and mujoco first load, and
+    ``import gnnpolicy`` sets none: every recipe, benchmark and the tests' conftest calls
+    ``set_process_defaults()`` before any import that loads them."""
+    loaders = ("torch", "torchrl", "tensordict", "mujoco", "stable_baselines3", "torch_geometric", "update_rate",
+               "gymnasium", "numpy")
     late = []
     for path in [*ROOT.glob("recipes/*.py"), *ROOT.glob("benchmarks/*.py"), ROOT / "tests" / "conftest.py"]:
-        imports = re.findall(r"^(?:import|from) ([\w.]+)", path.read_text(), flags=re.M)
-        first = next((name.split(".")[0] for name in imports if name.split(".")[0] in ("gnnpolicy", *loaders)), None)
-        if first not in (None, "gnnpolicy"):
-            late.append(f"{path.relative_to(ROOT)}: {first} before gnnpolicy")
+        text = path.read_text()
+        if not re.search(r"^set_process_defaults\(\)", text, flags=re.M):
+            late.append(f"{path.relative_to(ROOT)}: no set_process_defaults() call")
+            continue
+        before = text[:re.search(r"^set_process_defaults\(\)", text, flags=re.M).start()]
+        imports = re.findall(r"^(?:import|from) ([\w.]+)", before, flags=re.M)
+        early = [name for name in imports if name.split(".")[0] in loaders or (name.startswith("gnnpolicy")
+                                                                               and name != "gnnpolicy.process")]
+        if early:
+            late.append(f"{path.relative_to(ROOT)}: {early} before set_process_defaults()")
     assert not late, late

@@ -6,7 +6,8 @@ import pytest
 import torch
 
 import gnnpolicy
-from gnnpolicy.envs import CentipedeEnv, robot_facts
+from gnnpolicy.envs import CentipedeEnv
+from gnnpolicy.robots import robot_facts
 from gnnpolicy.graph import EDGE_TYPES, ObservationMap, RobotGraph
 
 CENTIPEDE_LAYOUT = CentipedeEnv.OBSERVATION_LAYOUT

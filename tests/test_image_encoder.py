@@ -5,7 +5,8 @@ import pytest
 import torch
 
 from gnnpolicy.envs.reach import PlanarReachEnv
-from gnnpolicy.nn import EncoderStep, ImageEncoder, TargetHead
+from gnnpolicy.nn import ImageEncoder, TargetHead
+from gnnpolicy.training.reach_encoder import EncoderStep
 
 
 def test_shapes_and_the_papers_flattened_size():

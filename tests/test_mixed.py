@@ -1,4 +1,4 @@
-"""One policy for many bodies: robots of several sizes in one batch, padded (gnnpolicy.mixed)."""
+"""One policy for many bodies: robots of several sizes in one batch, padded (gnnpolicy.factories.mixed_env)."""
 
 from pathlib import Path
 
@@ -9,9 +9,9 @@ from torchrl.envs.utils import check_env_specs
 
 import gnnpolicy
 from gnnpolicy.envs import CP_DISABLED_LEGS
-from gnnpolicy.modules.mixed import make_mixed_actor_critic
-from gnnpolicy.runs.transfer import robot_spec, zero_shot
-from gnnpolicy.utils import import_recipe, load_checkpoint
+from gnnpolicy.modules.mixed_ggnn import make_mixed_actor_critic
+from gnnpolicy.training.zero_shot import robot_spec, zero_shot
+from gnnpolicy.training import import_recipe, load_checkpoint
 
 from test_recipe import scalars, tiny
 
@@ -200,7 +200,7 @@ def test_the_recipe_trains_one_policy_on_several_sizes_resumes_and_transfers(tmp
 
     # the policy of the mix moves to a robot it never saw
     run = gnnpolicy.load_run(tmp_path / "whole")
-    result = zero_shot(run, robot_spec(run.checkpoint["agent"], *gnnpolicy.runs.centipede(10)[:2]), episodes=2,
+    result = zero_shot(run, robot_spec(run.checkpoint["agent"], *gnnpolicy.training.centipede(10)[:2]), episodes=2,
                        max_steps=10)
     assert result["episodes"] == 2
     # and fine-tunes on one robot from it (init=), its GGNN critic and statistics carried over

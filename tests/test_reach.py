@@ -12,7 +12,7 @@ from torchrl.envs.utils import check_env_specs
 
 import gnnpolicy
 from gnnpolicy.envs.reach import ArmReachEnv, PlanarReachEnv
-from gnnpolicy.envs.reach_xml import IIWA_FLANGE, IIWA_JOINTS
+from gnnpolicy.robots.reach_xml import IIWA_FLANGE, IIWA_JOINTS
 
 IDS = ["gnnpolicy/PlanarReach-v0", "gnnpolicy/ArmReach-v0"]
 
@@ -282,7 +282,7 @@ def test_a_video_of_the_batched_env_without_images_shows_the_arm_move(gl, tmp_pa
     """The copies' MjData lag the batch between reads; the video reads them through ``envs``."""
     from torchrl.record.loggers import CSVLogger
 
-    from gnnpolicy.runs.video import record_episode
+    from gnnpolicy.training.video import record_episode
 
     env = gnnpolicy.make_env(IDS[0], num_envs=1, normalize=None, seed=0, pixels=False)
     frames = record_episode(env, lambda td: td.set("action", torch.ones(1, 2)), CSVLogger("v", log_dir=str(tmp_path)),

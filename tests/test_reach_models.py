@@ -10,12 +10,13 @@ from torchrl.objectives.value import GAE
 
 import gnnpolicy
 from gnnpolicy.modules import REACH_MODELS, make_reach_actor_critic, reach_encoder, without_encoder
-from gnnpolicy.modules.reach import PixelFeatures, joint_adjacency
-from gnnpolicy.nn import EncoderStep, TargetHead
-from gnnpolicy.runs import agent_spec, load_run
-from gnnpolicy.runs.reach import EncoderTraining, HeldLinearDecay, reach_evaluation
+from gnnpolicy.modules.cnn_gn import PixelFeatures, joint_adjacency
+from gnnpolicy.nn import TargetHead
+from gnnpolicy.training.reach_encoder import EncoderStep
+from gnnpolicy.training import agent_spec, load_run
+from gnnpolicy.training.reach_encoder import EncoderTraining, HeldLinearDecay, reach_evaluation
 from gnnpolicy.transforms import ImageFeatures, pixels_to_image
-from gnnpolicy.utils import save_checkpoint
+from gnnpolicy.training import save_checkpoint
 
 TASKS = {"planar": "gnnpolicy/PlanarReach-v0", "arm": "gnnpolicy/ArmReach-v0"}
 VARIANTS = [(model, {}) for model in REACH_MODELS] + [
@@ -229,7 +230,7 @@ def test_reach_evaluation_and_load_run_rebuild_a_whole_policy(gl, tmp_path):
 
 
 def test_the_study_measures():
-    from gnnpolicy.runs.study import last_frames_mean, mean_curve
+    from gnnpolicy.training.study import last_frames_mean, mean_curve
 
     curve = [(100, 0.0, 1.0), (200, 10.0, 2.0), (300, 20.0, 2.0), (320, 30.0, 4.0)]
     mean, std = last_frames_mean(curve, 150)  # the points after 170: 200, 300 and 320

@@ -9,8 +9,8 @@ import torch
 from torchrl.objectives import ClipPPOLoss
 
 from gnnpolicy.modules import reach_encoder, without_encoder
-from gnnpolicy.runs import load_run
-from gnnpolicy.utils import import_recipe, load_checkpoint
+from gnnpolicy.training import load_run
+from gnnpolicy.training import import_recipe, load_checkpoint
 
 from test_recipe import scalars
 from test_td3_recipe import CANNOT_RECORD

@@ -15,8 +15,8 @@ import pytest
 import torch
 
 import gnnpolicy  # noqa: F401 (load_run, load_policy)
-from gnnpolicy.runs import hooks
-from gnnpolicy.utils import import_recipe, load_checkpoint
+from gnnpolicy.training import hooks
+from gnnpolicy.training import import_recipe, load_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "ppo_centipede.py"
@@ -174,7 +174,7 @@ def test_help_lists_every_key_with_its_default_and_a_doc_line(capsys):
         r.main(["--help"])
     assert exit_info.value.code == 0
     text = capsys.readouterr().out
-    from gnnpolicy.utils import flat_keys, parse_overrides
+    from gnnpolicy.training import flat_keys, parse_overrides
 
     for key in flat_keys(parse_overrides(r.Config, [])):
         line = next((line for line in text.splitlines() if line.strip().startswith(f"{key}=")), None)
@@ -265,7 +265,7 @@ def test_an_mlp_policy_with_a_ggnn_critic_uses_the_ggnn_sizes(tmp_path):
 
 
 def test_load_run_rebuilds_the_run(tmp_path):
-    from gnnpolicy.utils import evaluate
+    from gnnpolicy.training import evaluate
 
     recipe().main(tiny(tmp_path, 128, "env.normalize=node_type"))
     run = gnnpolicy.load_run(tmp_path, num_envs=2, seed=3)
@@ -312,7 +312,7 @@ def test_sigkill_loses_at_most_one_checkpoint_interval(tmp_path):
 
 
 def test_drop_scalars_after(tmp_path):
-    from gnnpolicy.utils import drop_scalars_after
+    from gnnpolicy.training import drop_scalars_after
 
     (tmp_path / "scalars" / "train").mkdir(parents=True)
     (tmp_path / "scalars" / "train" / "fps.csv").write_text("128,1.0\n256,2.0\n384,3.0\n")

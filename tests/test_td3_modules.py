@@ -7,7 +7,7 @@ from torchrl.objectives.utils import ValueEstimators
 
 import gnnpolicy
 from gnnpolicy.modules import BoundedOutput, make_td3_actor_critic, td3_noise
-from gnnpolicy.objectives import FirstCriticTD3Loss
+from gnnpolicy.losses.td3_loss import FirstCriticTD3Loss
 
 
 def env_of(env_id, num_envs=4):

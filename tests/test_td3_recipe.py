@@ -10,8 +10,8 @@ import pytest
 import torch
 
 import gnnpolicy
-from gnnpolicy.runs.logger import check_video
-from gnnpolicy.utils import import_recipe, load_checkpoint, parse_overrides
+from gnnpolicy.training.logger import check_video
+from gnnpolicy.training import import_recipe, load_checkpoint, parse_overrides
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "td3_centipede.py"
@@ -134,7 +134,7 @@ def test_the_stepper_does_what_torchrls_stepper_and_loss_did_with_prioritised_re
     from torchrl.objectives import SoftUpdate, TD3Loss
     from torchrl.trainers.algorithms.td3 import TD3OptimizationStepper
 
-    from gnnpolicy.runs.td3 import TD3Stepper
+    from gnnpolicy.training.td3 import TD3Stepper
 
     ours, other = ggnn_run(tmp_path, False), ggnn_run(tmp_path, False)
     reference = TD3Loss(other.actor, other.qvalue, action_spec=other.env.action_spec_unbatched, num_qvalue_nets=2,
@@ -174,7 +174,7 @@ def test_the_stepper_does_what_torchrls_stepper_and_loss_did_with_prioritised_re
         outs[name] = []
         for batch in batches:
             outs[name].append(stepper.step(trainer, batch.clone()))
-            if stepper is reference_stepper and stepper._update_counter % 2 == 0:
+            if stepper is reference_stepper and stepper.critic_updates % 2 == 0:
                 reference_updater.step()
     for step, (mine, theirs) in enumerate(zip(outs["ours"], outs["reference"], strict=True), start=1):
         torch.testing.assert_close(mine["loss_qvalue"], theirs["loss_qvalue"], rtol=1e-4, atol=1e-6)
@@ -217,7 +217,7 @@ def test_time_limit_targets_bootstrap_and_falls_do_not(tmp_path):
 
     # The replay buffer keeps the flags as they came (TorchRL's ReplayBufferTrainer.extend would
     # mark every step truncated).
-    from gnnpolicy.runs.hooks import ReplayFill
+    from gnnpolicy.training.hooks import ReplayFill
 
     batch = run.env.rollout(6, run.actor, break_when_any_done=False)  # [2 robots, 6 steps]
     batch["next", "truncated"][0, 2] = True

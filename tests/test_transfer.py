@@ -7,10 +7,10 @@ import pytest
 import torch
 
 import gnnpolicy
-from gnnpolicy.modules.transfer import graph_net, load_transferred, mlpaa_transfer
-from gnnpolicy.runs import centipede, load_run, transfer_critic, transfer_policy
-from gnnpolicy.runs.transfer import frames_to_reach
-from gnnpolicy.utils import import_recipe
+from gnnpolicy.modules.weight_transfer import graph_net, load_transferred, mlpaa_transfer
+from gnnpolicy.training import centipede, load_run, transfer_critic, transfer_policy
+from gnnpolicy.training.zero_shot import frames_to_reach
+from gnnpolicy.training import import_recipe
 from test_td3_recipe import CANNOT_RECORD
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -8,8 +8,8 @@ import torch
 from tensordict import TensorDict
 from torchrl.collectors import Collector
 
-from gnnpolicy.utils import GradientStep, import_recipe, parse_overrides
-from gnnpolicy.utils.update import deterministic_algorithms
+from gnnpolicy.training import GradientStep, import_recipe, parse_overrides
+from gnnpolicy.training.gradient_step import deterministic_algorithms
 LOSS_KEYS = ["loss_objective", "loss_critic"]
 
 
@@ -145,7 +145,7 @@ def test_the_recipes_loss_gives_torchrls_functional_loss_its_losses_and_gradient
 
 
 def test_a_fused_adam_stays_fused_when_it_loads_a_plain_adams_state():
-    from gnnpolicy.utils.update import keep_implementation
+    from gnnpolicy.training.gradient_step import keep_implementation
 
     plain_net, fused_net = torch.nn.Linear(3, 2), torch.nn.Linear(3, 2)
     plain = torch.optim.Adam(plain_net.parameters(), lr=0.1)
@@ -208,7 +208,7 @@ def test_the_ppo_minibatches_hold_what_the_loss_reads():
     from torchrl.data import LazyTensorStorage, ReplayBuffer
     from torchrl.objectives import ClipPPOLoss, KLPENPPOLoss
 
-    from gnnpolicy.runs.ppo import PPOBatch, loss_mask_keys, minibatch_entries, ppo_minibatch_keys
+    from gnnpolicy.training.ppo import PPOBatch, loss_mask_keys, minibatch_entries, ppo_minibatch_keys
 
     run, data = a_run_and_a_batch()
     keys = ppo_minibatch_keys(run.loss_module)

@@ -15,10 +15,11 @@ from torchrl.envs import EnvBase, ExplorationType, RewardSum, TransformedEnv, se
 from torchrl.envs.utils import RandomPolicy
 
 import gnnpolicy
-from gnnpolicy.envs import CentipedeEnv, centipede_xml
+from gnnpolicy.envs import CentipedeEnv
+from gnnpolicy.robots import centipede_xml
 from gnnpolicy.graph import ObservationMap, RobotGraph
 from gnnpolicy.modules import make_actor_critic, make_ggnn_actor, make_mlp_actor
-from gnnpolicy.utils import evaluate, evaluate_episodes, load_checkpoint, save_checkpoint
+from gnnpolicy.training import evaluate, evaluate_episodes, load_checkpoint, save_checkpoint
 
 
 def centipede(n=6, num_envs=2, **kwargs):
@@ -154,29 +155,79 @@ def openmp_as_torch_saw_it(code: str, **env) -> tuple[str, str]:
     return " ".join(read), out.stdout.strip()
 
 
-def test_import_before_torch_sets_a_short_openmp_spin_that_torch_reads():
-    read, said = openmp_as_torch_saw_it("import gnnpolicy, torch; print(gnnpolicy.openmp_settings())")
+SET_FIRST = ("from gnnpolicy.process import process_settings, set_process_defaults; set_process_defaults(); "
+             "import torch; print(process_settings())")
+
+
+def test_the_process_defaults_set_before_torch_give_a_short_openmp_spin_that_torch_reads():
+    read, said = openmp_as_torch_saw_it(SET_FIRST)
     assert "GOMP_SPINCOUNT = '100000'" in read  # libgomp prints PASSIVE for an unset policy too: the count tells
-    assert said.startswith("OMP_WAIT_POLICY=PASSIVE GOMP_SPINCOUNT=100000") and "before gnnpolicy" not in said
+    assert said.startswith("OMP_WAIT_POLICY=PASSIVE GOMP_SPINCOUNT=100000") and "loaded before" not in said
 
 
-SET_BY_GNNPOLICY = "import gnnpolicy, os, torch; print(os.environ.get('OMP_WAIT_POLICY'), os.environ.get('GOMP_SPINCOUNT'))"
+SET_BY_DEFAULTS = ("from gnnpolicy.process import set_process_defaults; import os; set_process_defaults(); import torch; "
+                   "print(os.environ.get('OMP_WAIT_POLICY'), os.environ.get('GOMP_SPINCOUNT'))")
 
 
 def test_the_users_openmp_settings_stay():
-    read, said = openmp_as_torch_saw_it(SET_BY_GNNPOLICY, OMP_WAIT_POLICY="ACTIVE")
+    read, said = openmp_as_torch_saw_it(SET_BY_DEFAULTS, OMP_WAIT_POLICY="ACTIVE")
     assert "OMP_WAIT_POLICY = 'ACTIVE'" in read and "GOMP_SPINCOUNT = '30000000000'" in read  # spins on
     assert said == "ACTIVE None"
-    read, said = openmp_as_torch_saw_it(SET_BY_GNNPOLICY, OMP_WAIT_POLICY="PASSIVE")
+    read, said = openmp_as_torch_saw_it(SET_BY_DEFAULTS, OMP_WAIT_POLICY="PASSIVE")
     assert "GOMP_SPINCOUNT = '0'" in read and said == "PASSIVE None"
-    read, said = openmp_as_torch_saw_it(SET_BY_GNNPOLICY, GOMP_SPINCOUNT="5000")
+    read, said = openmp_as_torch_saw_it(SET_BY_DEFAULTS, GOMP_SPINCOUNT="5000")
     assert "GOMP_SPINCOUNT = '5000'" in read and said == "None 5000"
 
 
-def test_openmp_settings_say_when_torch_came_first():
-    read, said = openmp_as_torch_saw_it("import torch, gnnpolicy; print(gnnpolicy.openmp_settings())")
-    assert "GOMP_SPINCOUNT = '100000'" not in read  # libgomp's own default: gnnpolicy came too late
-    assert "OMP_WAIT_POLICY=(unset)" in said and "torch was imported before gnnpolicy" in said
+def test_the_process_defaults_after_torch_warn_and_say_so():
+    code = ("import warnings, torch; from gnnpolicy.process import process_settings, set_process_defaults\n"
+            "with warnings.catch_warnings(record=True) as caught:\n    warnings.simplefilter('always'); set_process_defaults()\n"
+            "print(process_settings(), '|', caught[0].message)")
+    read, said = openmp_as_torch_saw_it(code)
+    assert "GOMP_SPINCOUNT = '100000'" not in read  # libgomp's own default: too late
+    assert "OMP_WAIT_POLICY=(unset)" in said and "torch was loaded before set_process_defaults" in said
+    assert "ran after torch loaded" in said
+
+
+PURE_IMPORT = """
+import os, sys, importlib, pkgutil
+import torch, tensordict, torchrl, gymnasium, gymnasium.envs.mujoco, matplotlib, mujoco
+backend = matplotlib.get_backend()  # resolving the default backend may load pyplot itself
+pyplot_before = "matplotlib.pyplot" in sys.modules
+environ = dict(os.environ)
+torch_settings = (torch.get_num_threads(), torch.get_default_dtype(), torch.are_deterministic_algorithms_enabled(),
+                  torch.get_float32_matmul_precision(), torch.is_grad_enabled())
+import gnnpolicy
+for module in pkgutil.walk_packages(gnnpolicy.__path__, "gnnpolicy."):
+    importlib.import_module(module.name)
+from gnnpolicy.training import plot_reward_curves
+plot_reward_curves({"a": [(0, 1.0, 0.1), (1, 2.0, 0.2)]}, sys.argv[1])
+changed = sorted(k for k in set(os.environ) | set(environ) if os.environ.get(k) != environ.get(k))
+now = (torch.get_num_threads(), torch.get_default_dtype(), torch.are_deterministic_algorithms_enabled(),
+       torch.get_float32_matmul_precision(), torch.is_grad_enabled())
+print(changed, matplotlib.get_backend() == backend, "matplotlib.pyplot" in sys.modules and not pyplot_before, now == torch_settings)
+"""
+
+
+@pytest.mark.parametrize("mpl_backend", ["", "svg"])
+def test_importing_every_module_and_plotting_leaves_the_process_as_it_was(tmp_path, mpl_backend):
+    """Every gnnpolicy module imported (after the packages that set variables of their own) and a
+    figure drawn: no environment variable, matplotlib backend, pyplot state or torch setting changed."""
+    env = {k: v for k, v in os.environ.items() if k not in ("MPLBACKEND", "MUJOCO_GL", "OMP_WAIT_POLICY", "GOMP_SPINCOUNT",
+                                                            "LP_NUM_THREADS")}
+    out = subprocess.run([sys.executable, "-c", PURE_IMPORT, str(tmp_path / "curve.png")], capture_output=True, text=True,
+                         timeout=300, env=env | ({"MPLBACKEND": mpl_backend} if mpl_backend else {}))
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.strip().splitlines()[-1] == "[] True False True"
+    assert (tmp_path / "curve.png").stat().st_size > 1000
+
+
+def test_importing_gnnpolicy_loads_neither_torch_nor_mujoco():
+    """So a script may still choose MUJOCO_GL and the OpenMP settings after ``import gnnpolicy``."""
+    code = "import sys, gnnpolicy, gnnpolicy.envs, gnnpolicy.robots, gnnpolicy.process; print('torch' in sys.modules, 'mujoco' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == ["False", "False"]
 
 
 # ------------------------------------------------------------------------------- transfer
@@ -328,12 +379,12 @@ def test_a_checkpoint_that_would_run_code_is_refused(tmp_path):
         pickle.dump({"actor": _Payload()}, f)
     with pytest.raises(ValueError, match="not loaded .*must not run code"):
         load_checkpoint(path)
-    save_checkpoint({"frames": 3, "rng": gnnpolicy.utils.rng_state()}, tmp_path / "ok.pt")
+    save_checkpoint({"frames": 3, "rng": gnnpolicy.training.rng_state()}, tmp_path / "ok.pt")
     assert load_checkpoint(tmp_path / "ok.pt")["frames"] == 3
 
 
 def test_env_state_round_trip_continues_exactly():
-    from gnnpolicy.runs import env_state, load_env_state
+    from gnnpolicy.training import env_state, load_env_state
 
     a, b = centipede(num_envs=3), centipede(num_envs=3)
     action = torch.linspace(-1, 1, 16).expand(3, 16)
@@ -353,7 +404,7 @@ def test_a_resumed_runs_tensorboard_logs_drop_the_steps_after_its_checkpoint(tmp
     pytest.importorskip("tensorboard")
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    from gnnpolicy.runs.logger import make_logger
+    from gnnpolicy.training.logger import make_logger
 
     first = make_logger("tensorboard", tmp_path)
     for step in (100, 200, 300, 400):
@@ -372,7 +423,7 @@ def test_a_resumed_runs_tensorboard_logs_drop_the_steps_after_its_checkpoint(tmp
 def test_close_logger_finishes_a_wandb_run_or_closes_a_writer(tmp_path):
     from types import SimpleNamespace
 
-    from gnnpolicy.runs.logger import close_logger, make_logger
+    from gnnpolicy.training.logger import close_logger, make_logger
 
     calls = []
     close_logger(SimpleNamespace(experiment=SimpleNamespace(finish=lambda: calls.append("finish"))))  # a W&B run

@@ -1,21 +1,17 @@
-"""Robots and tasks: NerveNet's Centipede-N, the reaching arms of CNN-GN, and the batched TorchRL environment."""
+"""Robots and tasks as environments: NerveNet's Centipede-N and the reaching arms of CNN-GN as
+Gymnasium MuJoCo envs, and :class:`~gnnpolicy.envs.batched.BatchedMujocoEnv`, the batched TorchRL env.
+
+Importing this package registers the Gymnasium ids and loads neither MuJoCo nor torch: the env
+classes load on first use, so a script can still choose ``MUJOCO_GL`` after ``import gnnpolicy``.
+"""
+
+import importlib as _importlib
 
 from gymnasium.envs.registration import register, registry
 
-from gnnpolicy.envs.centipede import CP_DISABLED_LEGS, CentipedeEnv
-from gnnpolicy.envs.centipede_xml import centipede_xml
-from gnnpolicy.envs.robots import Segment, robot_facts, robot_name
+from gnnpolicy.robots.centipede_xml import CP_DISABLED_LEGS
 
-__all__ = [
-    "CentipedeEnv",
-    "CP_DISABLED_LEGS",
-    "centipede_xml",
-    "CENTIPEDE_LEGS",
-    "register_envs",
-    "robot_facts",
-    "robot_name",
-    "Segment",
-]
+__all__ = ["CentipedeEnv", "CP_DISABLED_LEGS", "CENTIPEDE_LEGS", "register_envs"]
 
 #: Leg counts registered as ``gnnpolicy/Centipede-N-v0`` and ``gnnpolicy/CpCentipede-N-v0``
 #: (the two back legs disabled); ``gnnpolicy/Centipede-v0`` takes any other ``num_legs >= 4``.
@@ -52,6 +48,12 @@ def register_envs() -> None:
             kwargs={"num_legs": n, "disabled_legs": CP_DISABLED_LEGS},
             **_COMMON,
         )
+
+
+def __getattr__(name: str):
+    if name == "CentipedeEnv":
+        return _importlib.import_module("gnnpolicy.envs.centipede").CentipedeEnv
+    raise AttributeError(f"module 'gnnpolicy.envs' has no attribute {name!r}")
 
 
 register_envs()

@@ -210,9 +210,8 @@ class BatchedMujocoEnv(EnvBase):
 
         With more than one thread the slices are one env each, and each thread takes the next one
         when it is done with its last, so a thread that starts late does less. A pool thread that
-        was asleep can start over a millisecond late, when torch's OpenMP threads are still spinning
-        on the core after the policy's forward; fixed halves then waited for it (docs/results.md,
-        "The physics threads").
+        was asleep can start late, when torch's OpenMP threads are still spinning on the core after
+        the policy's forward; fixed shares would wait for it.
         """
         if self._pool is None:
             return [fn(0, self.num_envs)]

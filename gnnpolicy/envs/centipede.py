@@ -11,17 +11,15 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 
-from gnnpolicy.envs.centipede_xml import (
+from gnnpolicy.robots.centipede_xml import (
+    centipede_name,
     centipede_xml,
     check_disabled_legs,
     check_num_legs,
 )
-from gnnpolicy.envs.robots import Segment
+from gnnpolicy.robots.facts import Segment
 
-__all__ = ["CentipedeEnv", "CP_DISABLED_LEGS"]
-
-#: The legs NerveNet's ``CpCentipede-N`` disables: the two back legs, on ``torso_0``.
-CP_DISABLED_LEGS = (0, 1)
+__all__ = ["CentipedeEnv"]
 
 FRAME_SKIP = 5
 HEALTHY_Z_RANGE = (0.35, 1.15)
@@ -113,11 +111,7 @@ class CentipedeEnv(MujocoEnv):
     def robot_name(self) -> str:
         """``Centipede-6``, ``CpCentipede-8`` (NerveNet's disabled robot), or ``Centipede-6 (legs
         [2] disabled)``."""
-        if not self.disabled_legs:
-            return f"Centipede-{self.num_legs}"
-        if self.disabled_legs == CP_DISABLED_LEGS:
-            return f"CpCentipede-{self.num_legs}"
-        return f"Centipede-{self.num_legs} (legs {list(self.disabled_legs)} disabled)"
+        return centipede_name(self.num_legs, self.disabled_legs)
 
     @property
     def xml(self) -> str:

@@ -30,8 +30,8 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 
-from gnnpolicy.envs.reach_xml import IIWA_JOINTS, PLANAR_LINKS, arm_reach_xml, planar_reach_xml
-from gnnpolicy.envs.robots import Segment
+from gnnpolicy.robots.reach_xml import IIWA_JOINTS, PLANAR_LINKS, arm_reach_xml, planar_reach_xml
+from gnnpolicy.robots.facts import Segment
 
 __all__ = ["ReachEnv", "PlanarReachEnv", "ArmReachEnv", "ReachBatch", "ThreadRenderer", "gl_renderer"]
 
@@ -76,7 +76,7 @@ def gl_renderer(model: mujoco.MjModel, size: int) -> mujoco.Renderer:
             f"no off-screen GL context could be made for the camera images: mujoco loaded its {backend!r} GL "
             f"backend (MUJOCO_GL is {os.environ.get('MUJOCO_GL', 'unset')!r} now; mujoco reads it when first "
             f"imported): {err}. Set MUJOCO_GL=egl (with the EGL libraries, e.g. apt-get install libegl1) or "
-            "MUJOCO_GL=osmesa before mujoco is imported (importing gnnpolicy first sets egl where there is no display)"
+            "MUJOCO_GL=osmesa before mujoco is imported (gnnpolicy.process.set_process_defaults() sets egl on Linux)"
         ) from err
 
 
@@ -89,7 +89,7 @@ class ReachEnv(MujocoEnv):
     #: the task's bonus and threshold, set by each subclass
     BONUS: float = 0.0
     THRESHOLD: float = 0.2
-    #: The camera of the run videos (gnnpolicy.runs.video): the one above the scene.
+    #: The camera of the run videos (gnnpolicy.training.video): the one above the scene.
     VIDEO_CAMERA = "top"
     #: The largest distance of a target from the base: ``target / TARGET_RADIUS`` is in the unit
     #: disc, the image encoder's normalised label.

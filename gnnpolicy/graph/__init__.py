@@ -1,6 +1,6 @@
 """Morphology graphs of MuJoCo robots and the map from flat observations to nodes."""
 
-from gnnpolicy.envs.robots import GYMNASIUM_LAYOUTS, GYMNASIUM_NODE_TYPES, Segment
+from gnnpolicy.robots.facts import GYMNASIUM_LAYOUTS, GYMNASIUM_NODE_TYPES, Segment
 from gnnpolicy.graph.observation_map import ObservationMap
 from gnnpolicy.graph.robot_graph import EDGE_TYPES, ROOT, RobotGraph, gather_actuators, name_stem
 

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import mujoco
 import torch
 
-from gnnpolicy.envs.robots import Segment, check_layout
+from gnnpolicy.robots.facts import Segment, check_layout
 from gnnpolicy.graph.robot_graph import RobotGraph
 
 __all__ = ["ObservationMap", "Segment"]
@@ -34,7 +34,8 @@ class ObservationMap:
 
     Example:
         >>> import mujoco
-        >>> from gnnpolicy.envs import CentipedeEnv, centipede_xml
+        >>> from gnnpolicy.envs import CentipedeEnv
+        >>> from gnnpolicy.robots import centipede_xml
         >>> model = mujoco.MjModel.from_xml_string(centipede_xml(6))
         >>> graph = RobotGraph.from_mujoco(model)
         >>> obs_map = ObservationMap.from_layout(model, graph, CentipedeEnv.OBSERVATION_LAYOUT)

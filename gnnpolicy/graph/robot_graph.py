@@ -57,7 +57,7 @@ class RobotGraph:
 
     Example:
         >>> import mujoco
-        >>> from gnnpolicy.envs import centipede_xml
+        >>> from gnnpolicy.robots import centipede_xml
         >>> graph = RobotGraph.from_mujoco(mujoco.MjModel.from_xml_string(centipede_xml(6)))
         >>> graph.num_nodes, graph.num_tree_edges, graph.edge_index.shape
         (17, 16, torch.Size([2, 32]))

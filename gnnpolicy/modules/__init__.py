@@ -19,14 +19,14 @@ from gnnpolicy.modules.actor_critic import (
     make_mlp_actor,
     make_mlp_critic,
 )
-from gnnpolicy.modules.mixed import (
+from gnnpolicy.modules.mixed_ggnn import (
     MixedGGNNPolicyNet,
     MixedGGNNValueNet,
     make_mixed_actor_critic,
     make_mixed_ggnn_actor,
     make_mixed_ggnn_critic,
 )
-from gnnpolicy.modules.reach import (
+from gnnpolicy.modules.cnn_gn import (
     IMAGE_MODELS,
     OUTPUT_MODELS,
     REACH_MODELS,
@@ -37,7 +37,7 @@ from gnnpolicy.modules.reach import (
     reach_encoder,
     without_encoder,
 )
-from gnnpolicy.modules.td3 import (
+from gnnpolicy.modules.deterministic import (
     OUTPUT_STAGES,
     BoundedOutput,
     GGNNDeterministicNet,

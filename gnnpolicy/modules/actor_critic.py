@@ -21,6 +21,7 @@ from torch import nn
 from torchrl.data import Bounded, TensorSpec
 from torchrl.modules import IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
 
+from gnnpolicy.compat import is_vmapped
 from gnnpolicy.graph.observation_map import ObservationMap
 from gnnpolicy.graph.robot_graph import gather_actuators
 from gnnpolicy.nn.ggnn import GGNN, mlp
@@ -138,7 +139,7 @@ class GraphInputCheck(nn.Module):
                 f"{self.keys[0]!r} has shape {tuple(node_obs.shape)}, but this network reads the node "
                 f"features of {self.graph.describe()}: [..., {n} nodes, {f} features].{hint}"
             )
-        if node_type is None or torch.compiler.is_compiling() or _is_functorch_wrapped(node_type):
+        if node_type is None or torch.compiler.is_compiling() or is_vmapped(node_type):
             return  # under vmap (GAE, TD3's critics) or compile: the eager calls checked the robot
         types = node_type.reshape(-1, node_type.shape[-1])[0]
         motors = None if node_actuated is None else node_actuated.reshape(-1, node_actuated.shape[-1])[0]
@@ -156,10 +157,6 @@ class GraphInputCheck(nn.Module):
                 f"{' and '.join(problems)}, read from {self.keys[1]!r} and {self.keys[-1]!r}. "
                 "Build the network from this env (gnnpolicy.transfer_policy moves trained weights to another robot)."
             )
-
-
-def _is_functorch_wrapped(t: torch.Tensor) -> bool:
-    return torch._C._functorch.is_functorch_wrapped_tensor(t)
 
 
 class GGNNPolicyNet(nn.Module):
@@ -300,7 +297,7 @@ def _graph_env(env, builder: str):
     if hasattr(env, "robots"):
         raise TypeError(
             f"{builder} builds a network for one robot; this env steps several ({env.robot_name}): use "
-            "gnnpolicy.make_mixed_actor_critic (or gnnpolicy.modules.mixed's builders)"
+            "gnnpolicy.make_mixed_actor_critic (or gnnpolicy.modules.mixed_ggnn's builders)"
         )
     return env.obs_map
 

@@ -3,6 +3,6 @@
 from gnnpolicy.nn.gated_graph_conv import DenseGatedGraphConv
 from gnnpolicy.nn.gcn_conv import DenseGCNConv
 from gnnpolicy.nn.ggnn import GGNN, PaddedGraphs, mlp
-from gnnpolicy.nn.image_encoder import EncoderStep, ImageEncoder, TargetHead
+from gnnpolicy.nn.image_encoder import ImageEncoder, TargetHead
 
-__all__ = ["DenseGatedGraphConv", "DenseGCNConv", "GGNN", "PaddedGraphs", "mlp", "ImageEncoder", "TargetHead", "EncoderStep"]
+__all__ = ["DenseGatedGraphConv", "DenseGCNConv", "GGNN", "PaddedGraphs", "mlp", "ImageEncoder", "TargetHead"]

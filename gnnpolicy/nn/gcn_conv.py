@@ -50,14 +50,14 @@ class DenseGCNConv(nn.Module):
         if self.in_channels <= self.out_channels:
             # Propagate the narrower features first, then one GEMM (bias fused) over all nodes.
             # A batched [N, N] @ [N, F] product reads the batch in place; `einsum` would copy it
-            # to [N, B*F] and back (1.2x to 1.5x slower on 5120 graphs here).
+            # to [N, B*F] and back.
             propagated = torch.bmm(adjacency.expand(flat.shape[0], n, n), flat)
             weight, bias = self.lin.weight, self.bias
             out = (torch.addmm(bias, propagated.reshape(-1, f), weight.T) if bias is not None
                    else propagated.reshape(-1, f) @ weight.T)
             return out.reshape(*batch, n, self.out_channels)
         # Fewer output features: transform first, then contract the graph dimension with einsum
-        # (one GEMM over the batch; `bmm` after the transform measured 3x slower here).
+        # (one GEMM over the batch, where `bmm` after the transform is one small product per graph).
         out = torch.einsum("ij,bjf->bif", adjacency, self.lin(flat)).reshape(*batch, n, self.out_channels)
         return out if self.bias is None else out + self.bias
 

@@ -7,7 +7,7 @@ import torch
 from torch import nn
 from torchrl.modules import ConvNet
 
-__all__ = ["ImageEncoder", "TargetHead", "EncoderStep"]
+__all__ = ["ImageEncoder", "TargetHead"]
 
 
 class ImageEncoder(nn.Module):
@@ -30,8 +30,7 @@ class ImageEncoder(nn.Module):
         self.conv = ConvNet(in_features=in_channels, num_cells=[6, 16], kernel_sizes=5, strides=1,
                             activation_class=nn.ReLU, norm_class=nn.MaxPool2d,
                             norm_kwargs={"kernel_size": 2, "stride": 2})
-        # channels-last convolutions ran 1.6x faster on the CPU here (oneDNN), at these few
-        # channels: docs/results.md, "CNN-GN", "Speed".
+        # channels-last: oneDNN's CPU convolutions are faster in that layout at these few channels.
         self.conv.to(memory_format=torch.channels_last)
         side = ((image_size - 4) // 2 - 4) // 2
         self.flat_size = 16 * side * side
@@ -62,30 +61,3 @@ class TargetHead(nn.Module):
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
         return self.net(features)
-
-
-class EncoderStep:
-    """One auxiliary step: Adam on the mean squared error between ``head(encoder(images))`` and
-    the normalised target coordinates. The policy reads the encoder's features detached, so PPO's
-    gradients never reach it; this step is the only one that trains it.
-
-    Example:
-        >>> step = EncoderStep(ImageEncoder(image_size=32), TargetHead())
-        >>> loss = step(torch.rand(8, 1, 32, 32), torch.rand(8, 2) * 2 - 1)
-    """
-
-    def __init__(self, encoder: ImageEncoder, head: TargetHead, lr: float = 1e-3):
-        self.encoder, self.head = encoder, head
-        self.optimizer = torch.optim.Adam([*encoder.parameters(), *head.parameters()], lr=lr)
-
-    def __call__(self, images: torch.Tensor, targets: torch.Tensor) -> float:
-        loss = nn.functional.mse_loss(self.head(self.encoder(images)), targets)
-        self.optimizer.zero_grad()
-        loss.backward()
-        self.optimizer.step()
-        return loss.item()
-
-    @torch.no_grad()
-    def error(self, images: torch.Tensor, targets: torch.Tensor) -> float:
-        """The mean squared error on ``images`` (held out), without training."""
-        return nn.functional.mse_loss(self.head(self.encoder(images)), targets).item()

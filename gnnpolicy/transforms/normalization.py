@@ -239,7 +239,7 @@ class GraphObservationNorm(Transform):
     def mark_weight_update(self) -> None:
         """Forget the cached ``(mean, 1 / std)``: TorchRL's weight synchronisation calls this on every
         module of a collector's policy after writing new weights into it in place, so that a
-        normaliser inside a remote policy (:class:`~gnnpolicy.collectors.NormalizedPolicy`) acts
+        normaliser inside a remote policy (:class:`~gnnpolicy.training.collectors.NormalizedPolicy`) acts
         with the statistics that came with them."""
         self._cache = None
 

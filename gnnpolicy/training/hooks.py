@@ -29,9 +29,10 @@ from typing import Any
 from torch import nn
 from torchrl.trainers import Trainer, TrainerHookBase
 
-from gnnpolicy.runs.agent import collector_state, env_state, load_collector_state, load_env_state
-from gnnpolicy.utils.checkpoint import rng_state, save_checkpoint, set_rng_state
-from gnnpolicy.utils.evaluation import evaluate
+from gnnpolicy.compat import set_trainer_counters, trainer_counters, trainer_stop_reason
+from gnnpolicy.training.agent import collector_state, env_state, load_collector_state, load_env_state
+from gnnpolicy.training.checkpoint import rng_state, save_checkpoint, set_rng_state
+from gnnpolicy.training.evaluation import evaluate
 
 __all__ = [
     "EpisodeLog",
@@ -64,11 +65,15 @@ class EpisodeLog(TrainerHookBase):
         self._trainer: Trainer | None = None
 
     def __call__(self, batch) -> dict | None:
+        return self.log(batch, self._trainer.collected_frames)
+
+    def log(self, batch, frames: int) -> dict | None:
+        """The scalars of the episodes that ended in ``batch`` (``None`` if none did), at ``frames``."""
         done = batch["next", "done"].squeeze(-1)
         if not done.any():
             return None
         returns = batch["next", "episode_reward"][done]
-        self.curve.append((self._trainer.collected_frames, returns.mean().item(), returns.std(correction=0).item()))
+        self.curve.append((frames, returns.mean().item(), returns.std(correction=0).item()))
         out = {"train/episode_reward": self.curve[-1][1],
                f"train/{self.terminated_name}": batch["next", "terminated"].squeeze(-1)[done].float().mean().item()}
         if ("next", "step_count") in batch.keys(True):
@@ -173,7 +178,11 @@ class Evaluation(TrainerHookBase):
         return {"eval/return_mean": mean, "eval/return_std": std}
 
     def __call__(self, batch) -> dict | None:
-        frames = self._trainer.collected_frames
+        return self.maybe(self._trainer.collected_frames)
+
+    def maybe(self, frames: int) -> dict | None:
+        """Evaluate if an interval has passed at ``frames`` (not at the run's end, ``stop_at``);
+        the scalars to log, or ``None``."""
         if frames < self.next_at or (self.stop_at is not None and frames >= self.stop_at):
             return None
         self.next_at = (frames // self.interval + 1) * self.interval
@@ -204,13 +213,13 @@ class Checkpointer(TrainerHookBase):
     """Write ``{name: component.state_dict()}`` and ``constants()`` to ``path`` every ``interval``
     frames (after a batch's updates), after the run's last batch and when the Trainer was asked
     to stop (``trainer.stop_on_signal()``), atomically and loadable with ``weights_only=True``
-    (:func:`gnnpolicy.utils.save_checkpoint`); a run killed at any moment loses at most
+    (:func:`gnnpolicy.training.save_checkpoint`); a run killed at any moment loses at most
     ``interval`` frames. :meth:`restore` loads a checkpoint into the same components, ``"rng"``
     last, so generators drawn from while the run was built do not change the restored state.
 
     Example:
         >>> import tempfile, torch
-        >>> from gnnpolicy.utils import load_checkpoint
+        >>> from gnnpolicy.training import load_checkpoint
         >>> net = torch.nn.Linear(2, 1)
         >>> with tempfile.TemporaryDirectory() as tmp:
         ...     saver = Checkpointer(f"{tmp}/checkpoint.pt", 100, {"net": net}, constants=lambda: {"frames": 7})
@@ -255,15 +264,24 @@ class Checkpointer(TrainerHookBase):
 
     def maybe_save(self) -> None:
         """Save if the interval has passed, at the run's last batch, or when asked to stop."""
-        frames = self.frames()
-        if self.next_at is None:
-            self.start()
         # The run's last batch and a stop request are saved too: the Trainer shuts the collector
         # and its envs down when its loop ends, so this is the last moment their state exists.
-        last = self._trainer is not None and (frames >= self._trainer.total_frames or self._trainer._stop_training)
+        last = self._trainer is not None and (self.frames() >= self._trainer.total_frames
+                                              or trainer_stop_reason(self._trainer) is not None)
+        self.save_if_due(self.frames(), last=last)
+
+    def save_if_due(self, frames: int, last: bool = False) -> bool:
+        """Save if an interval has passed at ``frames``, or if ``last`` (the run's last batch, or a
+        stop request); whether it saved."""
+        if self.next_at is None:
+            if self.frames is None:
+                raise RuntimeError("Checkpointer.start(frames) first: the first save is one interval after the run's start")
+            self.start()
         if frames >= self.next_at or last:
             self.save()
             self.next_at = (frames // self.interval + 1) * self.interval
+            return True
+        return False
 
     def state_dict(self) -> dict:
         return {}
@@ -271,9 +289,10 @@ class Checkpointer(TrainerHookBase):
     def load_state_dict(self, state_dict: Mapping) -> None:
         pass
 
-    def start(self) -> None:
+    def start(self, frames: int | None = None) -> None:
         """The first save is one interval after the frames the run starts (or resumes) from."""
-        self.next_at = (self.frames() // self.interval + 1) * self.interval
+        frames = self.frames() if frames is None else frames
+        self.next_at = (frames // self.interval + 1) * self.interval
 
     def __call__(self, batch=None) -> None:
         self.maybe_save()
@@ -340,20 +359,27 @@ class ReplayWarmup(TrainerHookBase):
 
 
 class FrameRate(TrainerHookBase):
-    """Frames collected per second since ``trainer.train()`` started (a resumed run counts from
-    its resumption): ``rate()``; registered at ``setup`` to start its clock."""
+    """Frames collected per second since the training loop started (a resumed run counts from
+    its resumption): ``begin(frames)`` starts the clock, ``rate(frames)`` reads it; on a Trainer,
+    registered at ``setup``, both read the Trainer's frames."""
 
     def __init__(self) -> None:
         self._trainer: Trainer | None = None
         self.start = self.start_frames = None
+        self.frames = 0
 
-    def begin(self) -> None:
-        self.start, self.start_frames = time.perf_counter(), self._trainer.collected_frames
+    def begin(self, frames: int | None = None) -> None:
+        self.frames = self._trainer.collected_frames if frames is None else frames
+        self.start, self.start_frames = time.perf_counter(), self.frames
 
-    def rate(self) -> float:
+    def rate(self, frames: int | None = None) -> float:
         if self.start is None:
             return float("nan")
-        return (self._trainer.collected_frames - self.start_frames) / max(time.perf_counter() - self.start, 1e-9)
+        if frames is not None:
+            self.frames = frames
+        elif self._trainer is not None:
+            self.frames = self._trainer.collected_frames
+        return (self.frames - self.start_frames) / max(time.perf_counter() - self.start, 1e-9)
 
     def state_dict(self) -> dict:
         return {}
@@ -374,14 +400,10 @@ class TrainerCounters:
         self.trainer = trainer
 
     def state_dict(self) -> dict:
-        t = self.trainer
-        return {"collected_frames": int(t.collected_frames), "optim_count": int(t._optim_count),
-                "last_log": {k: int(v) for k, v in t._last_log.items()}, "last_save": int(t._last_save)}
+        return trainer_counters(self.trainer)
 
     def load_state_dict(self, state: Mapping) -> None:
-        t = self.trainer
-        t.collected_frames, t._optim_count = state["collected_frames"], state["optim_count"]
-        t._last_log, t._last_save = dict(state["last_log"]), state["last_save"]
+        set_trainer_counters(self.trainer, state)
 
 
 class _LiveState:
@@ -403,7 +425,7 @@ class _LiveState:
 
 class EnvState(_LiveState):
     """Every copy's physics, step counter and generator and the transforms' state
-    (:func:`gnnpolicy.runs.env_state`)."""
+    (:func:`gnnpolicy.training.env_state`)."""
 
     def __init__(self, env) -> None:
         super().__init__(env, env_state, load_env_state)
@@ -445,5 +467,5 @@ class RNGState:
 
 def stop_reason(trainer: Trainer) -> str | None:
     """Why ``trainer.train()`` returned early (a signal under ``trainer.stop_on_signal()``), or ``None``."""
-    return trainer._stop_reason if trainer._stop_training else None
+    return trainer_stop_reason(trainer)
 

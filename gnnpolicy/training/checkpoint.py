@@ -50,8 +50,7 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
     except pickle.UnpicklingError as err:
         raise ValueError(
             f"{path} holds objects other than tensors and plain values, so it is not loaded (a checkpoint "
-            "must not run code). gnnpolicy's checkpoints hold only those, except the ones written before "
-            f"its weights-only format (2026-12-14), which held a numpy generator state. Refused: {err}"
+            "must not run code). gnnpolicy's checkpoints hold only those, . Refused: {err}"
         ) from None
 
 

@@ -6,6 +6,8 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.objectives import TD3Loss
 
+from gnnpolicy.compat import clear_loss_weakrefs, detached_qvalue_params
+
 __all__ = ["FirstCriticTD3Loss"]
 
 
@@ -38,11 +40,11 @@ class FirstCriticTD3Loss(TD3Loss):
         actor_td = tensordict.select(*self.actor_network.in_keys, strict=False)
         with self.actor_network_params.to_module(self.actor_network, preserve_module_state=False):
             actor_td = self.actor_network(actor_td)
-        first_critic = self._cached_detach_qvalue_network_params[0]
+        first_critic = detached_qvalue_params(self)[0]
         with first_critic.to_module(self.qvalue_network, preserve_module_state=False):
             value = self.qvalue_network(actor_td.select(*self.qvalue_network.in_keys, strict=False)).get(
                 self.tensor_keys.state_action_value).squeeze(-1)
         loss = self._reduce_loss(-value, tensordict=tensordict, weights=weights)
-        self._clear_weakrefs(tensordict, "actor_network_params", "qvalue_network_params",
-                             "target_actor_network_params", "target_qvalue_network_params")
+        clear_loss_weakrefs(self, tensordict, "actor_network_params", "qvalue_network_params",
+                            "target_actor_network_params", "target_qvalue_network_params")
         return loss, {"state_action_value_actor": value.detach().unsqueeze(0)}

@@ -202,7 +202,7 @@ def make_td3_actor_critic(
     actor = TensorDictModule(actor_net, in_keys=list(keys), out_keys=["action"])
     qvalue = ValueOperator(q_net, in_keys=[*keys, "action"], out_keys=["state_action_value"])
     kwargs |= dict(output_stage=output_stage, in_keys=keys)
-    actor.algorithm = qvalue.algorithm = "td3"  # gnnpolicy.runs.agent_spec tells the two kinds of runs apart
+    actor.algorithm = qvalue.algorithm = "td3"  # gnnpolicy.training.agent_spec tells the two kinds of runs apart
     return _record(actor, model, kwargs), _record(qvalue, model, kwargs)
 
 

@@ -14,11 +14,9 @@ class GradientStep:
 
     With ``compile=True`` the loss forward is one ``torch.compile``d graph and its backward the
     graph AOTAutograd derives from it (as in TorchRL's LeanRL scripts): the GGNN's many small
-    element-wise kernels are fused, which made a CPU minibatch of the PPO recipe 1.3x to 1.5x
-    faster (``docs/results.md``, "Update speed"). The first call compiles: on 2 cores the PPO
-    recipe's first step took about 30 s with torch's compile cache empty (one run) and about 3 s
-    with the cache holding its kernels (``docs/results.md``, "Tracing the loss");
-    batches of one size do not recompile. Dynamo traces the loss's Python on every compile, cache
+    element-wise kernels are fused (the speed-up is on the results page). The first call
+    compiles, much faster when torch's compile cache already holds the kernels; batches of one
+    size do not recompile. Dynamo traces the loss's Python on every compile, cache
     or not: a TorchRL loss built with ``functional=False`` (where it allows it, as ``ClipPPOLoss``
     does) spares it the parameter swaps.
 
@@ -26,9 +24,7 @@ class GradientStep:
     (:func:`deterministic_algorithms`): otherwise Inductor writes the backward of an index (the
     actuators' gather, an embedding) as a parallel scatter of atomic adds, whose float sums come
     out in another order from run to run, and two runs of one seed part within their first
-    iterations. Its cost was within noise in two measurements and 4% of the PPO recipe's step in
-    a third (docs/results.md, "Repeatable compiled steps"). The eager step is repeatable as it is.
-    Both were checked on the CPU only.
+    iterations. The eager step is repeatable as it is. Both were checked on the CPU only.
 
     Args:
         loss_module: a TorchRL loss (``ClipPPOLoss``, ...), or any callable of the batch, whose
@@ -89,8 +85,8 @@ class GradientStep:
             raise ValueError("params: every parameter this step trains must be one of the optimizer's")
         self._held = [p for p in every if id(p) not in trained]
         # The backward is called outside the compiled function: ``Tensor.backward`` inside it is a
-        # graph break, on which Dynamo traced the whole loss a second time (about 7 s then; docs/results.md,
-        # "The compile's time"). AOTAutograd compiles the backward graph of the forward either way.
+        # graph break, on which Dynamo traces the whole loss a second time. AOTAutograd compiles
+        # the backward graph of the forward either way.
         self._objective: Callable = torch.compile(self._losses) if compile else self._losses
 
     def _losses(self, batch: TensorDictBase) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
@@ -145,8 +141,9 @@ def deterministic_algorithms() -> Iterator[None]:
         >>> torch.are_deterministic_algorithms_enabled()
         False
     """
-    import torch._inductor.config as inductor_config
+    from gnnpolicy.compat import inductor_config as _inductor_config
 
+    inductor_config = _inductor_config()
     enabled, warn_only = torch.are_deterministic_algorithms_enabled(), torch.is_deterministic_algorithms_warn_only_enabled()
     inductor, fill = inductor_config.deterministic, torch.utils.deterministic.fill_uninitialized_memory
     try:

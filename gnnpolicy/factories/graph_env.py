@@ -11,7 +11,7 @@ from torchrl.envs import Compose, RewardSum, TransformedEnv
 
 from gnnpolicy.envs import register_envs
 from gnnpolicy.envs.batched import BatchedMujocoEnv
-from gnnpolicy.envs.robots import Segment, robot_facts, robot_name
+from gnnpolicy.robots.facts import Segment, robot_facts, robot_name
 from gnnpolicy.graph import ObservationMap, RobotGraph
 from gnnpolicy.transforms import NORM_MODES, GraphObservation, GraphObservationNorm
 

@@ -12,10 +12,37 @@ from torch import nn
 from torchrl.envs import ExplorationType, set_exploration_type
 from torchrl.trainers import Trainer, TrainerHookBase
 
-from gnnpolicy.nn.image_encoder import EncoderStep
+from gnnpolicy.nn.image_encoder import ImageEncoder, TargetHead
 from gnnpolicy.transforms.image_features import pixels_to_image
 
-__all__ = ["EncoderTraining", "HeldLinearDecay", "reach_evaluation", "target_radius"]
+__all__ = ["EncoderStep", "EncoderTraining", "HeldLinearDecay", "reach_evaluation", "target_radius"]
+
+
+class EncoderStep:
+    """One auxiliary step: Adam on the mean squared error between ``head(encoder(images))`` and
+    the normalised target coordinates. The policy reads the encoder's features detached, so PPO's
+    gradients never reach it; this step is the only one that trains it.
+
+    Example:
+        >>> step = EncoderStep(ImageEncoder(image_size=32), TargetHead())
+        >>> loss = step(torch.rand(8, 1, 32, 32), torch.rand(8, 2) * 2 - 1)
+    """
+
+    def __init__(self, encoder: ImageEncoder, head: TargetHead, lr: float = 1e-3):
+        self.encoder, self.head = encoder, head
+        self.optimizer = torch.optim.Adam([*encoder.parameters(), *head.parameters()], lr=lr)
+
+    def __call__(self, images: torch.Tensor, targets: torch.Tensor) -> float:
+        loss = nn.functional.mse_loss(self.head(self.encoder(images)), targets)
+        self.optimizer.zero_grad()
+        loss.backward()
+        self.optimizer.step()
+        return loss.item()
+
+    @torch.no_grad()
+    def error(self, images: torch.Tensor, targets: torch.Tensor) -> float:
+        """The mean squared error on ``images`` (held out), without training."""
+        return nn.functional.mse_loss(self.head(self.encoder(images)), targets).item()
 
 
 def target_radius(env) -> float:
@@ -47,7 +74,7 @@ class EncoderTraining(TrainerHookBase):
     """After each batch's PPO updates (``post_steps``), ``epochs`` epochs of the image encoder
     on that batch's images: minibatches of ``minibatch_size``, Adam on the mean squared error to
     the normalised target coordinates (``target / radius``), through ``step``
-    (:class:`~gnnpolicy.nn.EncoderStep`). Logs ``train/encoder_loss`` (the mean over the
+    (:class:`~gnnpolicy.training.reach_encoder.EncoderStep`). Logs ``train/encoder_loss`` (the mean over the
     epochs' minibatches) after each batch. Its state (the optimiser) goes into checkpoints.
 
     Register it after the hook that prepares the PPO batch: it keeps the collected batch

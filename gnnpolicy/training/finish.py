@@ -9,10 +9,10 @@ from collections.abc import Mapping
 from collections.abc import Callable
 from pathlib import Path
 
-from gnnpolicy.runs.hooks import BestPolicy, Evaluation
-from gnnpolicy.utils.plotting import plot_reward_curves
+from gnnpolicy.training.hooks import BestPolicy, Evaluation
+from gnnpolicy.training.plotting import plot_reward_curves
 
-__all__ = ["train_and_finish", "final_evaluation", "final_video", "robot_evaluations", "write_summary"]
+__all__ = ["finish_run", "train_and_finish", "final_evaluation", "final_video", "robot_evaluations", "write_summary"]
 
 
 def final_evaluation(evaluation: Evaluation, best: BestPolicy | None, make_env: Callable[[], object], *,
@@ -53,7 +53,7 @@ def robot_evaluations(evaluation: Evaluation, spec: dict, *, episodes: int, seed
     on each robot alone, its weights in that robot's own GGNN actor, with the training env's
     per-type statistics: ``{name: {"return_mean", "return_std", "episodes"}}``, ``episodes``
     deterministic episodes each, seeded ``seed``."""
-    from gnnpolicy.runs.agent import build_agent
+    from gnnpolicy.training.agent import build_agent
 
     out = {}
     for body in spec["bodies"]:
@@ -73,9 +73,9 @@ def final_video(evaluation: Evaluation, make_env: Callable[[], object], logger, 
                 height: int = 240) -> Path | None:
     """One deterministic episode of ``evaluation.policy`` on ``make_env()`` (one robot, with the
     training env's statistics, frozen) as a video through TorchRL's ``VideoRecorder`` and
-    ``logger``, at step ``frames`` (:func:`gnnpolicy.runs.video.record_episode`). Returns the
+    ``logger``, at step ``frames`` (:func:`gnnpolicy.training.video.record_episode`). Returns the
     file the logger wrote when it is a CSV logger (``<run>/logs/videos/eval_video_<frames>.mp4``)."""
-    from gnnpolicy.runs.video import logged_video, record_episode
+    from gnnpolicy.training.video import logged_video, record_episode
 
     env = make_env()
     try:
@@ -101,17 +101,32 @@ def write_summary(run_dir: str | os.PathLike, summary: dict, *, curve, train_cur
     return full
 
 
+def finish_run(*, run_dir: str | os.PathLike, spec: dict, evaluation: Evaluation, episodes, best: BestPolicy,
+               checkpointer, logger, frames: int, fps: float, seed: int, final_episodes: int, video: bool, title: str,
+               summary: Mapping, build_env: Callable) -> dict:
+    """What every run does after its last batch: the final and the best policy on the same
+    ``final_episodes`` episodes (seeded ``seed + 20_000``), the checkpoint again with that
+    evaluation, the video (``video``: one episode seeded ``seed + 30_000``), ``summary.json``
+    (``summary`` with the evaluations, frames, fps and video) and the figure. Returns the summary."""
+    final = final_evaluation(evaluation, best, lambda: build_env(spec, num_envs=final_episodes, seed=seed + 20_000),
+                             frames=frames, seed=seed + 20_000, logger=logger)
+    checkpointer.save()  # with the final evaluation in its curve
+    path = final_video(evaluation, lambda: build_env(spec, num_envs=1, seed=seed + 30_000), logger,
+                       frames=frames) if video else None
+    out = write_summary(run_dir, {**final, **summary, "frames": frames, "fps": fps,
+                                  "video": None if path is None else str(path)},
+                        curve=evaluation.curve, train_curve=episodes.curve, title=title)
+    print(json.dumps({k: v for k, v in out.items() if k not in ("curve", "train_curve")}), flush=True)
+    return out
+
+
 def train_and_finish(trainer, *, run_dir: str | os.PathLike, spec: dict, evaluation: Evaluation, episodes,
                      best: BestPolicy, checkpointer, logger, rate, seed: int, final_episodes: int, video: bool,
                      title: str, summary: Callable[[], Mapping], build_env: Callable) -> dict:
-    """What every recipe does from ``trainer.train()`` on: train until the run's frames or a
-    signal (``trainer.stop_on_signal()``: the checkpointer saves that batch, and the run says how
-    to go on); then the final and the best policy on the same ``final_episodes`` episodes
-    (seeded ``seed + 20_000``), the checkpoint again with that evaluation, the video
-    (``video``: one episode seeded ``seed + 30_000``), ``summary.json`` (what ``summary()``
-    gives after training, with the evaluations, frames, fps and video) and the figure. Returns the summary (or, when stopped,
-    ``{"frames", "stopped"}``)."""
-    from gnnpolicy.runs.hooks import stop_reason
+    """A run on TorchRL's ``Trainer``: train until the run's frames or a signal
+    (``trainer.stop_on_signal()``: the checkpointer saves that batch, and the run says how to go
+    on), then :func:`finish_run`. Returns the summary (or, when stopped, ``{"frames", "stopped"}``)."""
+    from gnnpolicy.training.hooks import stop_reason
 
     if trainer.collected_frames < trainer.total_frames:  # else: resumed after its last batch, to finish
         with trainer.stop_on_signal():
@@ -120,13 +135,6 @@ def train_and_finish(trainer, *, run_dir: str | os.PathLike, spec: dict, evaluat
     if stop_reason(trainer):
         print(f"stopped ({stop_reason(trainer)}) at {frames} frames; continue with resume={run_dir}", flush=True)
         return {"frames": frames, "stopped": stop_reason(trainer)}
-    final = final_evaluation(evaluation, best, lambda: build_env(spec, num_envs=final_episodes, seed=seed + 20_000),
-                             frames=frames, seed=seed + 20_000, logger=logger)
-    checkpointer.save()  # with the final evaluation in its curve
-    path = final_video(evaluation, lambda: build_env(spec, num_envs=1, seed=seed + 30_000), logger,
-                       frames=frames) if video else None
-    out = write_summary(run_dir, {**final, **summary(), "frames": frames, "fps": rate.rate(),
-                                  "video": None if path is None else str(path)},
-                        curve=evaluation.curve, train_curve=episodes.curve, title=title)
-    print(json.dumps({k: v for k, v in out.items() if k not in ("curve", "train_curve")}), flush=True)
-    return out
+    return finish_run(run_dir=run_dir, spec=spec, evaluation=evaluation, episodes=episodes, best=best,
+                      checkpointer=checkpointer, logger=logger, frames=frames, fps=rate.rate(), seed=seed,
+                      final_episodes=final_episodes, video=video, title=title, summary=summary(), build_env=build_env)

@@ -2,7 +2,7 @@
 
 A run killed between two checkpoints logged steps that its resumed run logs again. Before the
 resumed run logs anything, CSV files lose their rows after the checkpoint
-(:func:`gnnpolicy.utils.drop_scalars_after`) and TensorBoard drops its events after it
+(:func:`gnnpolicy.training.drop_scalars_after`) and TensorBoard drops its events after it
 (``SummaryWriter(purge_step=...)``), so each step appears once in either.
 """
 
@@ -15,8 +15,8 @@ import torch
 from torchrl.record.loggers import CSVLogger, Logger, get_logger
 from torchrl.record.loggers.tensorboard import TensorboardLogger
 
-from gnnpolicy.utils.logs import drop_scalars_after
-from gnnpolicy.utils.setup import check_logger
+from gnnpolicy.training.scalars import drop_scalars_after
+from gnnpolicy.training.run_dir import check_logger
 
 __all__ = ["make_logger", "check_video", "close_logger", "PurgingTensorboardLogger"]
 

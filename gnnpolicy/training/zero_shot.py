@@ -6,14 +6,14 @@ from collections.abc import Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
-from gnnpolicy.runs.agent import Run, build_env, transfer_policy
-from gnnpolicy.utils.evaluation import evaluate_episodes
+from gnnpolicy.training.agent import Run, build_env, transfer_policy
+from gnnpolicy.training.evaluation import evaluate_episodes
 
 __all__ = ["robot_spec", "zero_shot", "zero_shot_video", "frames_to_reach"]
 
 
 def robot_spec(spec: dict, env_id: str, env_kwargs: dict) -> dict:
-    """The agent spec ``spec`` (of :func:`~gnnpolicy.runs.agent_spec`) with another robot: its
+    """The agent spec ``spec`` (of :func:`~gnnpolicy.training.agent_spec`) with another robot: its
     networks, normalisation and time limit, on ``env_id`` made with ``env_kwargs`` (one robot, also
     when ``spec`` is of several)."""
     return {**spec, "env_id": env_id, "env_kwargs": dict(env_kwargs), "bodies": None}
@@ -31,7 +31,7 @@ def zero_shot(run: Run, spec: dict, *, episodes: int = 100, max_steps: int = 100
 
     Example:
         >>> run = gnnpolicy.load_run("runs/ppo_centipede/ggnn-mlp-critic-Centipede-6-s0")  # doctest: +SKIP
-        >>> spec = robot_spec(run.checkpoint["agent"], *gnnpolicy.runs.centipede(8)[:2])  # doctest: +SKIP
+        >>> spec = robot_spec(run.checkpoint["agent"], *gnnpolicy.training.centipede(8)[:2])  # doctest: +SKIP
         >>> zero_shot(run, spec)["return_mean"]  # doctest: +SKIP
     """
     if episodes < 1:
@@ -49,9 +49,9 @@ def zero_shot_video(run: Run, spec: dict, logger, *, max_steps: int = 1000, seed
                     tag: str = "zero_shot_video", width: int = 320, height: int = 240) -> Path | None:
     """One deterministic episode of ``run``'s policy moved to the robot of ``spec`` (as
     :func:`zero_shot` moves it) as a video through ``logger`` (a TorchRL logger; MP4 with
-    ``make_logger(..., video=True)``), at step 0 (:func:`gnnpolicy.runs.video.record_episode`).
+    ``make_logger(..., video=True)``), at step 0 (:func:`gnnpolicy.training.video.record_episode`).
     Returns the file a CSV logger wrote (``<run>/logs/videos/<tag>_0.mp4``), else None."""
-    from gnnpolicy.runs.video import logged_video, record_episode
+    from gnnpolicy.training.video import logged_video, record_episode
 
     with _moved(run, spec, num_envs=1, seed=seed, mlpaa=mlpaa) as (env, actor):
         record_episode(env, actor, logger, tag=tag, step=0, max_steps=max_steps, width=width, height=height)

@@ -16,37 +16,13 @@ from types import SimpleNamespace
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.objectives import ClipPPOLoss
 from torchrl.trainers import OptimizationStepper, Trainer, UpdateWeights
 
-from gnnpolicy.runs.hooks import EpisodeLog, FrameRate
-from gnnpolicy.utils.update import GradientStep
+from gnnpolicy.compat import loss_mask_keys as compat_loss_mask_keys
+from gnnpolicy.training.hooks import EpisodeLog, FrameRate
+from gnnpolicy.training.gradient_step import GradientStep
 
-__all__ = ["PPOBatch", "LinearDecay", "PPOStepper", "clip_ppo_loss", "loss_mask_keys", "minibatch_entries", "ppo_minibatch_keys", "ppo_trainer"]
-
-
-def clip_ppo_loss(actor, critic, *, clip_epsilon: float, entropy_coeff: float, critic_coeff: float) -> ClipPPOLoss:
-    """The recipes' PPO loss: TorchRL's ``ClipPPOLoss`` with an l2 value loss, advantages
-    normalised per minibatch, and an entropy bonus only when ``entropy_coeff > 0``.
-
-    ``functional=False``: the loss calls ``actor`` and ``critic`` as they are (PPO has no target
-    networks). TorchRL's default swaps their parameters in on each call, and Dynamo's trace of
-    that took about 7 s of a 10 to 11 s warm compile (``docs/results.md``, "Tracing the loss").
-    The same parameters in the same order, the same losses and gradients (``tests/test_update.py``).
-
-    Example:
-        >>> import gnnpolicy
-        >>> from gnnpolicy.modules import make_mlp_actor, make_mlp_critic
-        >>> env = gnnpolicy.make_env("gnnpolicy/Centipede-6-v0", num_envs=2, seed=0)
-        >>> loss = clip_ppo_loss(make_mlp_actor(env), make_mlp_critic(env), clip_epsilon=0.2,
-        ...                      entropy_coeff=0.0, critic_coeff=0.5)
-        >>> loss.functional
-        False
-    """
-    return ClipPPOLoss(
-        actor, critic, clip_epsilon=clip_epsilon, entropy_bonus=entropy_coeff > 0, entropy_coeff=entropy_coeff,
-        critic_coeff=critic_coeff, loss_critic_type="l2", normalize_advantage=True, functional=False,
-    )
+__all__ = ["PPOBatch", "LinearDecay", "PPOStepper", "loss_mask_keys", "minibatch_entries", "ppo_minibatch_keys", "ppo_trainer"]
 
 
 class LinearDecay:
@@ -93,8 +69,7 @@ def loss_mask_keys(loss_module) -> list:
     (GAE with ``shifted=True``; PPO's advantage standardisation reads it even without a loss
     mask) and the loss's own mask keys (``("collector", "mask")``). :class:`PPOBatch` keeps
     those the batch has."""
-    masks = getattr(loss_module, "_loss_mask_keys", None)
-    return sorted(dict.fromkeys(["shifted_valid", *(masks() if callable(masks) else ())]), key=str)
+    return sorted(dict.fromkeys(["shifted_valid", *compat_loss_mask_keys(loss_module)]), key=str)
 
 
 def minibatch_entries(batch: TensorDictBase, loss_module) -> TensorDictBase:
@@ -121,8 +96,8 @@ class PPOBatch:
     variance and the mean action scale, and fill ``buffer`` (the minibatch sampler's storage)
     with the batch's ``keep`` entries (all when ``None``; with them the ``masks`` entries the
     batch has) minus ``exclude`` (keys the loss never reads, such as camera images). Keeping
-    only what the loss reads (:func:`ppo_minibatch_keys`) makes each minibatch's draw about 3
-    times cheaper (about 0.3 ms of a 16 ms step; the next observations are half the batch)."""
+    only what the loss reads (:func:`ppo_minibatch_keys`) makes each minibatch's draw cheaper:
+    the next observations alone are half the batch."""
 
     def __init__(self, advantage, buffer, reward_scale: float = 1.0, exclude=(), keep=None, masks=()) -> None:
         self.advantage, self.buffer, self.reward_scale = advantage, buffer, reward_scale
@@ -151,7 +126,7 @@ class PPOBatch:
 
 
 class PPOStepper(OptimizationStepper):
-    """One :class:`~gnnpolicy.utils.GradientStep` per minibatch (compiled or eager), and
+    """One :class:`~gnnpolicy.training.GradientStep` per minibatch (compiled or eager), and
     the target-KL stop: when an epoch's mean ``kl_approx`` exceeds ``target_kl`` (0: never), the
     iteration's remaining epochs draw no minibatch. After each iteration it logs the means of
     ``report`` over the iteration's steps as ``train/<key>``, with ``train/epochs``,
@@ -241,8 +216,8 @@ def ppo_trainer(collector, loss_module, update: GradientStep, advantage, buffer,
     rate (``lr_schedule(trainer)``, a hook with ``register``, or none), :class:`PPOBatch` (GAE
     once per batch into ``buffer``, the entries :func:`ppo_minibatch_keys` names, without the
     keys ``buffer_exclude``), the minibatch sampler behind :class:`PPOStepper`'s KL gate,
-    :class:`~gnnpolicy.runs.hooks.FrameRate`, TorchRL's ``UpdateWeights`` for the collector and
-    ``episodes`` (an :class:`~gnnpolicy.runs.hooks.EpisodeLog`); ``critic_update`` and
+    :class:`~gnnpolicy.training.hooks.FrameRate`, TorchRL's ``UpdateWeights`` for the collector and
+    ``episodes`` (an :class:`~gnnpolicy.training.hooks.EpisodeLog`); ``critic_update`` and
     ``critic_warmup_frames``: the stepper's critic warm-up. Register the recipe's own
     hooks (evaluation, checkpoints, ...) on ``out.trainer`` after it.
 

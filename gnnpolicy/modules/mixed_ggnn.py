@@ -123,7 +123,7 @@ def make_mixed_ggnn_actor(
 
     Example:
         >>> import gnnpolicy
-        >>> from gnnpolicy.modules.mixed import make_mixed_ggnn_actor
+        >>> from gnnpolicy.modules.mixed_ggnn import make_mixed_ggnn_actor
         >>> env = gnnpolicy.make_mixed_env("gnnpolicy/Centipede-v0", [{"num_legs": 4}, {"num_legs": 6}], 2)
         >>> td = make_mixed_ggnn_actor(env, num_steps=2)(env.reset())
         >>> td["action"].shape, td["action_mask"].sum(-1).tolist()

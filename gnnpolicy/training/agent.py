@@ -1,6 +1,6 @@
 """A training run's files as objects: rebuild its env and networks, move its policy to a robot.
 
-A gnnpolicy checkpoint (written by the recipes with :func:`gnnpolicy.utils.save_checkpoint`) is a
+A gnnpolicy checkpoint (written by the recipes with :func:`gnnpolicy.training.save_checkpoint`) is a
 dict of tensors and plain values:
 
 * ``agent``: what the env and networks were built from (:func:`agent_spec`): a PPO actor and
@@ -22,14 +22,15 @@ from omegaconf import OmegaConf
 from tensordict import TensorDict
 from torch import nn
 
-from gnnpolicy.envs.robots import Segment
-from gnnpolicy.make import GraphEnv, make_env
+from gnnpolicy.compat import collector_carrier
+from gnnpolicy.robots.facts import Segment
+from gnnpolicy.factories.graph_env import GraphEnv, make_env
 from gnnpolicy.modules.actor_critic import ACTOR_BUILDERS, CRITIC_BUILDERS, make_actor_critic
-from gnnpolicy.modules.reach import REACH_MODELS, make_reach_actor_critic
-from gnnpolicy.modules.td3 import make_td3_actor_critic
-from gnnpolicy.modules.transfer import graph_net, load_transferred, mlpaa_transfer
+from gnnpolicy.modules.cnn_gn import REACH_MODELS, make_reach_actor_critic
+from gnnpolicy.modules.deterministic import make_td3_actor_critic
+from gnnpolicy.modules.weight_transfer import graph_net, load_transferred, mlpaa_transfer
 from gnnpolicy.transforms import GraphObservationNorm
-from gnnpolicy.utils.checkpoint import load_checkpoint
+from gnnpolicy.training.checkpoint import load_checkpoint
 
 __all__ = [
     "Run",
@@ -56,13 +57,12 @@ __all__ = [
 def centipede(legs: int, disabled: bool = False) -> tuple[str, dict, str]:
     """The recipes' robot: ``(env_id, env_kwargs, name)`` of Centipede-``legs``, with NerveNet's
     two back legs' motors removed when ``disabled`` (CpCentipede)."""
-    from gnnpolicy.envs import CP_DISABLED_LEGS
-    from gnnpolicy.envs.centipede_xml import check_num_legs
+    from gnnpolicy.robots.centipede_xml import CP_DISABLED_LEGS, centipede_name, check_num_legs
 
     kwargs = {"num_legs": check_num_legs(legs)}
     if disabled:
         kwargs["disabled_legs"] = CP_DISABLED_LEGS
-    return "gnnpolicy/Centipede-v0", kwargs, f"{'Cp' if disabled else ''}Centipede-{legs}"
+    return "gnnpolicy/Centipede-v0", kwargs, centipede_name(legs, kwargs.get("disabled_legs", ()))
 
 
 def centipede_mix(legs: Sequence[int], disabled: bool | Sequence[bool] = False) -> tuple[str, list[dict], str]:
@@ -80,7 +80,7 @@ def centipede_mix(legs: Sequence[int], disabled: bool | Sequence[bool] = False) 
     robots = sorted(zip(legs, flags), key=lambda r: (r[0], not r[1]))
     if len(set(robots)) < len(robots):
         raise ValueError(f"the robots {robots} (legs, disabled) repeat one: give each once")
-    from gnnpolicy.mixed import mixed_name
+    from gnnpolicy.factories.mixed_env import mixed_name
 
     made = [centipede(n, f) for n, f in robots]
     return made[0][0], [kwargs for _, kwargs, _ in made], mixed_name([name for _, _, name in made])
@@ -160,7 +160,7 @@ def build_env(spec: dict, *, num_envs: int = 1, seed: int | None = None, device=
                   max_episode_steps=spec.get("max_episode_steps"), graph_kwargs=_tuples(spec.get("graph_kwargs") or {}),
                   layout=None if layout is None else [Segment(**segment) for segment in layout])
     if spec.get("bodies"):
-        from gnnpolicy.mixed import make_mixed_env
+        from gnnpolicy.factories.mixed_env import make_mixed_env
 
         return make_mixed_env(spec["env_id"], [_tuples(body) for body in spec["bodies"]], num_envs, **common)
     return make_env(spec["env_id"], num_envs, **common, **_tuples(spec["env_kwargs"]))
@@ -174,7 +174,7 @@ def build_agent(spec: dict, *, num_envs: int = 1, seed: int | None = None, devic
         actor, critic = make_td3_actor_critic(spec["model"], env, **_tuples(spec["actor_kwargs"]))
         return env, actor, critic
     if spec.get("bodies"):
-        from gnnpolicy.modules.mixed import make_mixed_actor_critic
+        from gnnpolicy.modules.mixed_ggnn import make_mixed_actor_critic
 
         actor, critic = make_mixed_actor_critic(spec["model"], env, spec["critic"], actor_kwargs=_tuples(spec["actor_kwargs"]),
                                                 critic_kwargs=_tuples(spec["critic_kwargs"]))
@@ -218,7 +218,7 @@ def load_run(run: str | os.PathLike | dict, *, num_envs: int = 1, seed: int | No
 
     Example:
         >>> run = load_run("runs/ppo_centipede/ggnn-mlp-critic-Centipede-6-s0")  # doctest: +SKIP
-        >>> returns = gnnpolicy.utils.evaluate(run.env, run.actor)  # doctest: +SKIP
+        >>> returns = gnnpolicy.training.evaluate(run.env, run.actor)  # doctest: +SKIP
     """
     state = run if isinstance(run, dict) else load_checkpoint(_checkpoint_path(run, checkpoint), map_location=device)
     missing = [key for key in ("agent", "actor", "critic", "normalizer") if key not in state]
@@ -247,7 +247,7 @@ def transfer_policy(actor: nn.Module, env: GraphEnv, *, normalizer: GraphObserva
     Builds an actor of the same kind and sizes for ``env``'s graph and loads ``actor``'s weights
     into it: a GGNN's weights are per node type, so they fit any robot of its type vocabulary;
     an MLP's move to another robot only with ``mlpaa=True`` (NerveNet's MLPAA rule,
-    :mod:`gnnpolicy.modules.transfer`: weights of inputs and outputs the source lacked start at
+    :mod:`gnnpolicy.modules.weight_transfer`: weights of inputs and outputs the source lacked start at
     zero). With ``normalizer`` (the source env's), its statistics move to ``env``'s normaliser by
     :meth:`GraphObservationNorm.transfer_to` (nodes by name, new nodes the mean of their type's),
     frozen unless ``freeze=False``; it is required when ``env`` normalises.
@@ -369,19 +369,10 @@ def load_env_state(env: GraphEnv, state: dict) -> None:
 def collector_state(collector) -> dict:
     """The tensordict a TorchRL ``Collector`` steps from next (the envs' last observations and
     running episode returns), as plain tensors."""
-    return _carrier(collector).to_dict()
+    return collector_carrier(collector).to_dict()
 
 
 def load_collector_state(collector, state: dict) -> None:
-    carrier = _carrier(collector)
+    carrier = collector_carrier(collector)
     carrier.update(TensorDict(state, batch_size=carrier.batch_size, device=carrier.device))
 
-
-def _carrier(collector) -> TensorDict:
-    carrier = getattr(collector, "_carrier", None)
-    if carrier is None or not hasattr(carrier, "batch_size"):
-        raise RuntimeError(
-            "this TorchRL Collector keeps its rollout state elsewhere than `_carrier` (TorchRL 0.15's "
-            "place); gnnpolicy's exact resume needs updating for this TorchRL version"
-        )
-    return carrier

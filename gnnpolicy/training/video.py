@@ -3,8 +3,8 @@ run's logger (``CSVLogger(video_format="mp4")`` writes MP4 files with ``torchcod
 FFmpeg's libraries: ``pip install -e ".[video]"`` and ``apt-get install ffmpeg``).
 
 Frames are rendered off-screen by MuJoCo (``MUJOCO_GL=egl``; the recipes set it unless the
-shell did) with the off-screen buffer sized to the image and shadows off, which rendered about
-1300 frames/s at 100x100 on one thread here against about 23 with MuJoCo's defaults. A
+shell did) with the off-screen buffer sized to the image and shadows off, far faster than MuJoCo's
+defaults on a software renderer. A
 ``mujoco.Renderer`` owns a GL context that is current on one thread: it is made and used in
 the calling thread, and closed before returning.
 """

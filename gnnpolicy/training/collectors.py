@@ -25,8 +25,8 @@ from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.envs import InitTracker, Transform
 from torchrl.weight_update import SharedMemWeightSyncScheme
 
-from gnnpolicy.make import GraphEnv
-from gnnpolicy.runs import build_env
+from gnnpolicy.factories.graph_env import GraphEnv
+from gnnpolicy.training import build_env
 from gnnpolicy.transforms import GraphObservationNorm
 
 __all__ = ["BACKENDS", "LAUNCHERS", "LearnerNormalization", "NormalizedPolicy", "WorkerEnv", "make_collector"]
@@ -37,7 +37,7 @@ EPISODE_START = "episode_start"  # the remote workers' InitTracker key: which ro
 
 
 class WorkerEnv:
-    """A picklable env factory for a collector worker: :func:`~gnnpolicy.runs.build_env` of
+    """A picklable env factory for a collector worker: :func:`~gnnpolicy.training.build_env` of
     ``spec`` with ``num_envs`` copies, its normaliser reading and updating ``statistics`` (the
     memory-mapped tensors of the main process's normaliser, ``share_statistics``), then ``append`` transforms (classes or
     other picklable callables returning a transform), its physics on ``num_threads`` threads
@@ -60,9 +60,7 @@ class WorkerEnv:
         the observations that start an episode (TorchRL's ``InitTracker``, key ``"episode_start"``),
         which :class:`LearnerNormalization` counts into the statistics. The worker's torch runs
         on one thread, as TorchRL gives its ``MultiSyncCollector`` workers: with torch's default
-        (a thread per core) in each, two local workers and the learner took turns for 2 cores
-        and the recipe ran at under half the speed (``docs/results.md``, "Collection on other
-        machines")."""
+        (a thread per core) in each, the workers and the learner take turns for the same cores."""
         return cls({**spec, "normalize": None}, num_envs, seed, num_threads=num_threads, torch_threads=1,
                    append=(*append, functools.partial(InitTracker, init_key=EPISODE_START)))
 
@@ -186,7 +184,7 @@ def make_collector(env: GraphEnv, policy, *, frames_per_batch: int, total_frames
             f"batch ({frames_per_batch}) a multiple of env.num_envs"
         )
     if spec is None:
-        raise ValueError(f"backend={backend!r} with {workers} workers needs the env's spec (gnnpolicy.runs.env_spec) "
+        raise ValueError(f"backend={backend!r} with {workers} workers needs the env's spec (gnnpolicy.training.env_spec) "
                          "to build the workers' envs")
     if backend != "local":
         return _remote_collector(env, policy, backend=backend, launcher=launcher, ray_address=ray_address,

@@ -7,20 +7,21 @@ import time
 from tensordict import TensorDict, TensorDictBase
 from torch import optim
 from torchrl.objectives.utils import TargetNetUpdater
-from torchrl.trainers.algorithms.td3 import TD3OptimizationStepper
+from torchrl.trainers import OptimizationStepper
 
-from gnnpolicy.utils.update import GradientStep, keep_implementation
+from gnnpolicy.training.gradient_step import GradientStep, keep_implementation
 
 __all__ = ["TD3Stepper"]
 
 
-class TD3Stepper(TD3OptimizationStepper):
-    """TorchRL's ``TD3OptimizationStepper`` (a critic step every batch, an actor step every
+class TD3Stepper(OptimizationStepper):
+    """TD3's update on TorchRL's ``Trainer`` (a critic step every batch, an actor step every
     ``policy_update_delay``), with the target networks updated together with the actor, as in
     Fujimoto's TD3 ("delayed policy updates": actor and targets every ``d`` critic steps).
-    TorchRL's ``TD3Trainer`` registers its ``SoftUpdate`` after every critic step instead.
+    TorchRL's experimental ``TD3Trainer`` registers its ``SoftUpdate`` after every critic step
+    instead. Its state dict has the keys of TorchRL's ``TD3OptimizationStepper``.
 
-    Each step is a :class:`~gnnpolicy.utils.GradientStep` of the trainer's ``loss_module``
+    Each step is a :class:`~gnnpolicy.training.GradientStep` of the trainer's ``loss_module``
     (``value_loss``, then ``actor_loss``): with ``compile=True`` each loss's forward and
     backward is one ``torch.compile``d function, compiled at its first call (the critic's at
     this process's first update, the actor's at its first actor step). ``max_grad_norm`` clips each step's gradients;
@@ -33,15 +34,20 @@ class TD3Stepper(TD3OptimizationStepper):
     and first actor step, which hold the compiles, and their part of ``seconds``.
     A critic-only step reports the last actor loss (TorchRL's reports 0 there, which halves the
     logged average at ``policy_update_delay=2``). ``actor_updates`` counts the actor and target
-    steps (over the whole run).
+    steps and ``critic_updates`` the critic steps (both over the whole run).
     """
+
+    updates_replay_priority = True  # the Trainer leaves the priorities to this stepper
 
     def __init__(self, optimizer_actor: optim.Optimizer, optimizer_critic: optim.Optimizer,
                  target_updater: TargetNetUpdater, *, policy_update_delay: int = 2, compile: bool = False,
                  max_grad_norm: float | None = None) -> None:
         if policy_update_delay < 1:
             raise ValueError(f"policy_update_delay must be at least 1, got {policy_update_delay}")
-        super().__init__(optimizer_actor, optimizer_critic, policy_update_delay=policy_update_delay)
+        self.optimizer_actor, self.optimizer_critic = optimizer_actor, optimizer_critic
+        self.policy_update_delay = int(policy_update_delay)
+        self.actor_loss_key, self.critic_loss_key = "loss_actor", "loss_qvalue"
+        self.critic_updates = 0
         self.target_updater = target_updater
         self.compile = compile
         self.max_grad_norm = max_grad_norm
@@ -74,11 +80,11 @@ class TD3Stepper(TD3OptimizationStepper):
                                  "Trainer with clip_norm=None and pass TD3Stepper(max_grad_norm=...)")
             self._steps = self._gradient_steps(trainer.loss_module)
         critic_step, actor_step = self._steps
-        self._update_counter += 1
+        self.critic_updates += 1
         first = self.updates == 0
         critic = critic_step(sub_batch)
         out = TensorDict({self.critic_loss_key: critic[self.critic_loss_key]}, batch_size=[])
-        if self._update_counter % self.policy_update_delay == 0:
+        if self.critic_updates % self.policy_update_delay == 0:
             self._last_actor_loss = actor_step(sub_batch)[self.actor_loss_key]
             self.target_updater.step()
             self.actor_updates += 1
@@ -101,9 +107,12 @@ class TD3Stepper(TD3OptimizationStepper):
         return out
 
     def state_dict(self) -> dict:
-        return {**super().state_dict(), "actor_updates": self.actor_updates}
+        return {"update_counter": self.critic_updates, "optimizer_actor": self.optimizer_actor.state_dict(),
+                "optimizer_critic": self.optimizer_critic.state_dict(), "actor_updates": self.actor_updates}
 
     def load_state_dict(self, state_dict: dict) -> None:
         with keep_implementation(self.optimizer_actor), keep_implementation(self.optimizer_critic):
-            super().load_state_dict(state_dict)
+            self.optimizer_actor.load_state_dict(state_dict["optimizer_actor"])
+            self.optimizer_critic.load_state_dict(state_dict["optimizer_critic"])
+        self.critic_updates = int(state_dict.get("update_counter", 0))
         self.actor_updates = int(state_dict.get("actor_updates", 0))

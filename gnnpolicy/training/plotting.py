@@ -1,15 +1,12 @@
-"""Reward-curve figures (matplotlib, no display needed)."""
+"""Reward-curve figures, drawn without pyplot: matplotlib's backend stays the user's."""
 
 from __future__ import annotations
 
 import os
 from collections.abc import Mapping, Sequence
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
+from matplotlib.figure import Figure
 
 __all__ = ["plot_reward_curves"]
 
@@ -22,8 +19,13 @@ def plot_reward_curves(
     xlabel: str = "environment frames",
     ylabel: str = "evaluation return",
 ) -> None:
-    """Plot one line per label from ``(frames, mean, std)`` points, with a +-std band."""
-    fig, ax = plt.subplots(figsize=(7, 4.2))
+    """Plot one line per label from ``(frames, mean, std)`` points, with a +-std band, into ``path``.
+
+    The figure is a bare :class:`matplotlib.figure.Figure` (its own Agg canvas when saved), so no
+    display is needed and pyplot's global state is never touched.
+    """
+    fig = Figure(figsize=(7, 4.2))
+    ax = fig.subplots()
     for label, points in curves.items():
         if not points:
             continue
@@ -38,4 +40,3 @@ def plot_reward_curves(
     ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)

@@ -22,7 +22,7 @@ import torch
 from torch import nn
 
 from gnnpolicy.modules.actor_critic import GraphInputCheck, MLPPolicyNet, MLPValueNet
-from gnnpolicy.modules.td3 import MLPDeterministicNet, MLPQNet
+from gnnpolicy.modules.deterministic import MLPDeterministicNet, MLPQNet
 
 __all__ = ["graph_net", "load_transferred", "mlpaa_transfer"]
 

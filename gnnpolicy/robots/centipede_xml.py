@@ -11,7 +11,28 @@ import math
 from collections.abc import Iterable
 from xml.etree import ElementTree as ET
 
-__all__ = ["centipede_xml", "check_num_legs", "check_disabled_legs", "leg_joint_names"]
+#: The legs NerveNet's ``CpCentipede-N`` disables: the two back legs, on ``torso_0``.
+CP_DISABLED_LEGS = (0, 1)
+
+__all__ = ["CP_DISABLED_LEGS", "centipede_name", "centipede_xml", "check_num_legs", "check_disabled_legs", "leg_joint_names"]
+
+
+
+def centipede_name(num_legs: int, disabled_legs: Iterable[int] = ()) -> str:
+    """The robot's name: ``Centipede-N``, ``CpCentipede-N`` (NerveNet's disabled back legs), or
+    ``Centipede-N (legs [...] disabled)`` for other disabled legs.
+
+    Example:
+        >>> centipede_name(8, CP_DISABLED_LEGS), centipede_name(6)
+        ('CpCentipede-8', 'Centipede-6')
+    """
+    disabled_legs = tuple(disabled_legs)
+    if not disabled_legs:
+        return f"Centipede-{num_legs}"
+    if disabled_legs == CP_DISABLED_LEGS:
+        return f"CpCentipede-{num_legs}"
+    return f"Centipede-{num_legs} (legs {list(disabled_legs)} disabled)"
+
 
 TORSO_SPACING = 0.5
 TORSO_RADIUS = 0.25

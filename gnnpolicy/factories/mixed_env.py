@@ -4,7 +4,7 @@ One GGNN policy trained on several Centipedes at once (SMP, AMORPHEUS: training 
 makes a policy generalise) needs batches that hold graphs of different sizes. Each robot keeps
 its own :func:`gnnpolicy.make_env` env; :class:`MixedBodyEnv` steps them as one batch and pads
 what they return to the largest robot, with the per-sample graph beside the features, so that
-the update stays one batched pass (:mod:`gnnpolicy.modules.mixed`).
+the update stays one batched pass (:mod:`gnnpolicy.modules.mixed_ggnn`).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from torchrl.envs import EnvBase, RewardSum, TransformedEnv
 
 from gnnpolicy.graph import ObservationMap, RobotGraph
 from gnnpolicy.graph.robot_graph import EDGE_TYPES
-from gnnpolicy.make import GraphEnv, make_env
+from gnnpolicy.factories.graph_env import GraphEnv, make_env
 from gnnpolicy.transforms import GraphObservationNorm
 
 __all__ = ["MixedBodyEnv", "MixedGraphEnv", "SharedNormalizer", "make_mixed_env", "mixed_name", "MIXED_GRAPH_KEYS", "MIXED_NORM_MODES"]
@@ -258,7 +258,7 @@ class MixedBodyEnv(EnvBase):
 class MixedGraphEnv(TransformedEnv):
     """The env :func:`make_mixed_env` returns: a :class:`MixedBodyEnv` with ``episode_reward``.
 
-    Like :class:`~gnnpolicy.make.GraphEnv` it names its robot's parts, here those of the largest
+    Like :class:`~gnnpolicy.factories.graph_env.GraphEnv` it names its robot's parts, here those of the largest
     robot (``graph``, ``obs_map``, ``env_id``, ``env_kwargs``: what a policy trained on the mix
     moves to another robot from), and ``normalizer`` is the robots' one shared set of per-type
     statistics (:class:`SharedNormalizer`). ``bodies`` are the robots' ``env_kwargs``, ``robots``

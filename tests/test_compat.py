@@ -1,0 +1,93 @@
+"""Each private attribute of torch and TorchRL that gnnpolicy reaches (gnnpolicy/compat.py),
+pinned against the installed versions: an upgrade that moves one fails here, by name."""
+
+import signal
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.collectors import Collector
+from torchrl.objectives import ClipPPOLoss, TD3Loss
+from torchrl.trainers import Trainer
+
+import gnnpolicy
+from gnnpolicy import compat
+from gnnpolicy.modules import make_mlp_actor, make_mlp_critic, make_td3_actor_critic
+
+
+@pytest.fixture(scope="module")
+def env():
+    env = gnnpolicy.make_env("gnnpolicy/Centipede-4-v0", num_envs=2, seed=0)
+    yield env
+    env.close()
+
+
+def trainer_of(env, frames=8):
+    actor, critic = make_mlp_actor(env), make_mlp_critic(env)
+    collector = Collector(env, actor, frames_per_batch=4, total_frames=frames)
+    loss = ClipPPOLoss(actor, critic)
+    optimizer = torch.optim.Adam(loss.parameters())
+    return Trainer(collector=collector, total_frames=frames, frame_skip=1, loss_module=loss, optimizer=optimizer,
+                   optim_steps_per_batch=1, log_interval=0), collector
+
+
+def test_the_trainers_counters_round_trip(env):
+    trainer, collector = trainer_of(env)
+    counters = compat.trainer_counters(trainer)
+    assert set(counters) == {"collected_frames", "optim_count", "last_log", "last_save"}
+    compat.set_trainer_counters(trainer, {"collected_frames": 12, "optim_count": 3, "last_log": {"a": 4}, "last_save": 8})
+    assert compat.trainer_counters(trainer) == {"collected_frames": 12, "optim_count": 3, "last_log": {"a": 4},
+                                                "last_save": 8}
+    collector.shutdown()
+
+
+def test_the_stop_reason_is_none_until_a_signal_stops_the_trainer(env):
+    trainer, collector = trainer_of(env, frames=400)
+    assert compat.trainer_stop_reason(trainer) is None
+    fired = []
+
+    def stop(batch):
+        if not fired:
+            fired.append(1)
+            signal.raise_signal(signal.SIGINT)
+
+    trainer.register_op("batch_process", stop)
+    with trainer.stop_on_signal():
+        trainer.train()
+    assert compat.trainer_stop_reason(trainer) is not None and "SIGINT" in str(compat.trainer_stop_reason(trainer))
+    assert trainer.collected_frames < 400
+
+
+def test_the_collectors_carrier_is_the_tensordict_it_steps_from(env):
+    collector = Collector(env, make_mlp_actor(env), frames_per_batch=4, total_frames=8)
+    next(iter(collector))
+    carrier = compat.collector_carrier(collector)
+    assert carrier.batch_size == env.batch_size and "node_obs" in carrier.keys()
+    collector.shutdown()
+
+
+def test_td3_losss_detached_critics_and_weakref_cleanup(env):
+    actor, qvalue = make_td3_actor_critic("mlp", env, hidden_sizes=(8,))
+    loss = TD3Loss(actor, qvalue, action_spec=env.action_spec_unbatched, num_qvalue_nets=2)
+    params = compat.detached_qvalue_params(loss)
+    assert params.batch_size[0] == 2 and not any(p.requires_grad for p in params.values(True, True))
+    compat.clear_loss_weakrefs(loss, TensorDict({}, []), "actor_network_params")
+
+
+def test_vmapped_tensors_are_told_apart():
+    assert not compat.is_vmapped(torch.ones(3))
+    seen = []
+    torch.vmap(lambda x: seen.append(compat.is_vmapped(x)) or x)(torch.ones(2, 3))
+    assert seen == [True]
+
+
+def test_a_losss_mask_keys_and_inductors_switches(env):
+    loss = ClipPPOLoss(make_mlp_actor(env), make_mlp_critic(env))
+    assert isinstance(compat.loss_mask_keys(loss), tuple)
+    assert compat.loss_mask_keys(object()) == ()
+    assert hasattr(compat.inductor_config(), "deterministic")
+
+
+def test_a_missing_attribute_names_itself_and_the_versions():
+    with pytest.raises(compat.IncompatibleVersion, match=r"has no '_optim_count' .*TorchRL 0\.15.*gnnpolicy/compat\.py"):
+        compat.trainer_counters(object())

@@ -1,0 +1,59 @@
+"""The package's folders are its data flow: each layer imports only the layers below it."""
+
+import ast
+from collections import Counter
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGE = ROOT / "gnnpolicy"
+
+#: Each room's layer; a module may import its own layer and those below.
+LAYERS = {
+    "compat": 0, "process": 0, "robots": 0,
+    "graph": 1,
+    "envs": 2, "transforms": 2, "nn": 2,
+    "factories": 3,
+    "modules": 4,
+    "losses": 5,
+    "training": 6,
+}
+
+
+def room(module: str) -> str:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else ""
+
+
+def imported_modules(path: Path) -> set[str]:
+    """Every ``gnnpolicy.*`` module ``path`` imports, at its top or inside a function."""
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            found |= {alias.name for alias in node.names if alias.name.startswith("gnnpolicy.")}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("gnnpolicy."):
+            found.add(node.module)
+    return found
+
+
+def test_every_room_has_a_layer():
+    rooms = {p.stem if p.is_file() else p.name for p in PACKAGE.iterdir() if not p.name.startswith("__")
+             and (p.suffix == ".py" or (p / "__init__.py").exists())}
+    assert rooms == set(LAYERS), rooms ^ set(LAYERS)
+
+
+def test_no_module_imports_a_layer_above_its_own():
+    upward = []
+    for path in PACKAGE.rglob("*.py"):
+        own = path.relative_to(ROOT).with_suffix("").as_posix().replace("/", ".")
+        if own == "gnnpolicy.__init__":
+            continue
+        for module in imported_modules(path):
+            if LAYERS[room(module)] > LAYERS[room(own)]:
+                upward.append(f"{own} imports {module}")
+    assert not upward, upward
+
+
+def test_no_two_files_share_a_name_and_no_grab_bag_or_output_like_folder():
+    names = Counter(p.name for p in PACKAGE.rglob("*.py") if p.name != "__init__.py")
+    assert not [name for name, count in names.items() if count > 1]
+    assert not (PACKAGE / "utils").exists() and not (PACKAGE / "runs").exists()
