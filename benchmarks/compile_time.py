@@ -32,7 +32,7 @@ from torch._dynamo.utils import compile_times
 from torchrl.collectors import Collector
 from update_rate import cpu_model
 
-from gnnpolicy.training import import_recipe, parse_overrides
+from gnnpolicy.training import import_recipe
 
 try:  # what the recipe's PPOBatch stores; an older gnnpolicy (before f70bdee) stored the whole batch
     from gnnpolicy.training.ppo import minibatch_entries
@@ -52,7 +52,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=50, help="steps after the first, for the median")
     args = parser.parse_args()
     recipe = import_recipe(RECIPE)
-    cfg = parse_overrides(recipe.Config, ["optim.compile=true", *args.overrides])
+    cfg = recipe.config(["optim.compile=true", *args.overrides])
     run = recipe.build(cfg, torch.device("cpu"))
     collector = Collector(run.env, run.actor, frames_per_batch=cfg.collector.frames_per_batch,
                           total_frames=cfg.collector.frames_per_batch, auto_register_policy_transforms=False)

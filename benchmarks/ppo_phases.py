@@ -32,7 +32,7 @@ from torchrl.collectors import Collector
 
 from gnnpolicy.nn import DenseGatedGraphConv
 from gnnpolicy.training.ppo import minibatch_entries
-from gnnpolicy.training import import_recipe, parse_overrides
+from gnnpolicy.training import import_recipe
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "ppo_centipede.py"
 
@@ -50,7 +50,7 @@ def main() -> None:
                         help="the collector compiles its policy (TorchRL's Collector(compile_policy=True))")
     args = parser.parse_args()
     recipe = load_recipe()
-    cfg = parse_overrides(recipe.Config, args.overrides)
+    cfg = recipe.config(args.overrides)
     run = recipe.build(cfg, torch.device("cpu"))
     actor, critic, advantage, loss_module, optimizer, buffer = (
         run.actor, run.critic, run.advantage, run.loss_module, run.optimizer, run.buffer)

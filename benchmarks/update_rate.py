@@ -123,8 +123,7 @@ def ppo_minibatch(device: torch.device, compile: bool, minibatch_size: int = 64)
     from torchrl.collectors import Collector
 
     recipe = load_recipe()
-    cfg = recipe.parse_overrides(recipe.Config, [f"optim.compile={compile}", f"device={device.type}",
-                                                     f"optim.minibatch_size={minibatch_size}"])
+    cfg = recipe.config([f"optim.compile={compile}", f"device={device.type}", f"optim.minibatch_size={minibatch_size}"])
     run = recipe.build(cfg, device)
     collector = Collector(run.env, run.actor, frames_per_batch=cfg.collector.frames_per_batch,
                           total_frames=cfg.collector.frames_per_batch, policy_device=device,

@@ -17,6 +17,7 @@ import torch
 import gnnpolicy  # noqa: F401 (load_run, load_policy)
 from gnnpolicy.training import hooks
 from gnnpolicy.training import import_recipe, load_checkpoint
+from gnnpolicy.training.ppo_config import PPO_RESUME_KEYS
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "ppo_centipede.py"
@@ -97,7 +98,7 @@ def test_a_checkpoint_holds_what_resuming_needs_and_old_ones_are_refused(tmp_pat
     r = recipe()
     r.main(tiny(tmp_path / "run", 128))
     checkpoint = load_checkpoint(tmp_path / "run")
-    assert set(checkpoint) == set(r.RESUME_KEYS)
+    assert set(checkpoint) == set(PPO_RESUME_KEYS)
     del checkpoint["env_state"]  # as in a checkpoint of the earlier format
     torch.save(checkpoint, tmp_path / "run" / "checkpoint.pt")
     with pytest.raises(ValueError, match=r"written by an older version of this recipe \(it has no \['env_state'\]\)"):
@@ -355,7 +356,7 @@ def test_two_collector_workers_train_on_one_set_of_statistics_and_resume(tmp_pat
     assert checkpoint["normalizer"]["count"].min() >= 256 + 4
     assert checkpoint["env_state"] is None  # resuming with workers is not exact (docs)
     torch.manual_seed(0)
-    untrained = r.build(r.parse_overrides(r.Config, overrides), torch.device("cpu"))
+    untrained = r.build(r.config(overrides), torch.device("cpu"))
     untrained.eval_env.close()
     assert any(not torch.equal(checkpoint["actor"][k], v) for k, v in untrained.actor.state_dict().items())
     summary = r.main([f"resume={tmp_path}", "collector.total_frames=384", "optim.lr=0.0001"])

@@ -172,9 +172,9 @@ def test_the_stepper_does_what_torchrls_stepper_and_loss_did_with_prioritised_re
         trainer = SimpleNamespace(loss_module=loss, replay_buffer=buffer, clip_norm=None, clip_grad_norm=True,
                                   compute_loss=lambda batch, method, loss=loss: getattr(loss, method)(batch))
         outs[name] = []
-        for batch in batches:
+        for step, batch in enumerate(batches, start=1):
             outs[name].append(stepper.step(trainer, batch.clone()))
-            if stepper is reference_stepper and stepper.critic_updates % 2 == 0:
+            if stepper is reference_stepper and step % 2 == 0:  # its actor stepped: the targets follow
                 reference_updater.step()
     for step, (mine, theirs) in enumerate(zip(outs["ours"], outs["reference"], strict=True), start=1):
         torch.testing.assert_close(mine["loss_qvalue"], theirs["loss_qvalue"], rtol=1e-4, atol=1e-6)

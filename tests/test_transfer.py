@@ -235,7 +235,7 @@ def test_eval_video_records_the_zero_shot_policy_on_the_target(sources, tmp_path
 
 def test_finetuning_starts_from_the_transferred_weights(sources, tmp_path):
     ppo = import_recipe(ROOT / "recipes" / "ppo_centipede.py")
-    cfg, _, _, _ = ppo.load_config(_ppo_tiny(tmp_path / "f", "env.legs=6", f"init={sources / 'mlp'}"))
+    cfg = ppo.start(_ppo_tiny(tmp_path / "f", "env.legs=6", f"init={sources / 'mlp'}")).cfg
     assert cfg.model == "mlp" and cfg.env.normalize == "element"
     run = ppo.build(cfg, torch.device("cpu"))
     assert not run.env.normalizer.frozen  # the statistics go on updating on the target
@@ -249,7 +249,7 @@ def test_finetuning_starts_from_the_transferred_weights(sources, tmp_path):
 def test_a_critic_warm_up_holds_the_actor_and_trains_the_critic(sources, tmp_path):
     ppo = import_recipe(ROOT / "recipes" / "ppo_centipede.py")
     args = ["env.legs=6", f"init={sources / 'none'}", "optim.critic_warmup_frames=128"]
-    cfg, _, _, _ = ppo.load_config(_ppo_tiny(tmp_path / "start", *args))
+    cfg = ppo.start(_ppo_tiny(tmp_path / "start", *args)).cfg
     torch.manual_seed(cfg.seed)  # as main seeds before it builds: the run's first weights
     start = ppo.build(cfg, torch.device("cpu"))
 
@@ -265,7 +265,7 @@ def test_a_critic_warm_up_holds_the_actor_and_trains_the_critic(sources, tmp_pat
     for bad in (-128, 100):
         with pytest.raises(ValueError, match=rf"optim.critic_warmup_frames={bad}: 0 \(no warm-up\) or a positive "
                                              r"multiple of collector.frames_per_batch \(128\)"):
-            ppo.load_config(_ppo_tiny(tmp_path / "bad", f"optim.critic_warmup_frames={bad}"))
+            ppo.start(_ppo_tiny(tmp_path / "bad", f"optim.critic_warmup_frames={bad}"))
 
 
 def test_zero_shot_only_and_no_normalisation(sources, tmp_path):
@@ -282,7 +282,7 @@ def test_transfer_errors_name_what_differs(sources, tmp_path):
         transfer(sources / "ggnn", tmp_path / "e1", "env.normalize=node_type")
     ppo = import_recipe(ROOT / "recipes" / "ppo_centipede.py")
     with pytest.raises(ValueError, match="was trained with model=ggnn, and its weights need it; model=mlp was given"):
-        ppo.load_config(_ppo_tiny(tmp_path / "e2", f"init={sources / 'ggnn'}", "model=mlp"))
+        ppo.start(_ppo_tiny(tmp_path / "e2", f"init={sources / 'ggnn'}", "model=mlp"))
     with pytest.raises(ValueError, match="finetune.critic='copy'; allowed: mlpaa, fresh"):
         transfer(sources / "ggnn", tmp_path / "e3", "finetune.critic=copy")
     with pytest.raises(ValueError, match="holds no zero_shot.json"):

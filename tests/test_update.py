@@ -20,8 +20,7 @@ def recipe():
 def a_run_and_a_batch():
     """The PPO recipe's parts on 2 robots (eager) and one collected batch of 128 frames."""
     r = recipe()
-    cfg = parse_overrides(r.Config, ["env.num_envs=2", "collector.frames_per_batch=128", "optim.minibatch_size=64",
-                                     "optim.compile=false"])
+    cfg = r.config(["env.num_envs=2", "collector.frames_per_batch=128", "optim.minibatch_size=64", "optim.compile=false"])
     run = r.build(cfg, torch.device("cpu"))
     collector = Collector(run.env, run.actor, frames_per_batch=128, total_frames=128,
                           auto_register_policy_transforms=False)

@@ -376,3 +376,18 @@ def load_collector_state(collector, state: dict) -> None:
     carrier = collector_carrier(collector)
     carrier.update(TensorDict(state, batch_size=carrier.batch_size, device=carrier.device))
 
+
+
+def load_source_weights(source_run: str | os.PathLike, env: GraphEnv, actor: nn.Module, critic: nn.Module, *,
+                        critic_rule: str = "fresh") -> None:
+    """Fine-tuning's start: load the actor and critic of the PPO run ``source_run`` into ``actor``
+    and ``critic`` (built for ``env``'s robot), moved by :func:`transfer_policy` (MLPAA for an
+    MLP, the normaliser's statistics by node name, not frozen: they go on updating) and
+    :func:`transfer_critic` (``critic_rule``)."""
+    source = load_run(source_run)
+    try:
+        actor.load_state_dict(transfer_policy(source.actor, env, normalizer=source.normalizer, freeze=False,
+                                              mlpaa=True).state_dict())
+        critic.load_state_dict(transfer_critic(source.critic, env, mlp=critic_rule).state_dict())
+    finally:
+        source.env.close()

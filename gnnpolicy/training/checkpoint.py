@@ -50,7 +50,7 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
     except pickle.UnpicklingError as err:
         raise ValueError(
             f"{path} holds objects other than tensors and plain values, so it is not loaded (a checkpoint "
-            "must not run code). gnnpolicy's checkpoints hold only those, . Refused: {err}"
+            f"must not run code; gnnpolicy's checkpoints hold only those). Refused: {err}"
         ) from None
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import dataclass
 import inspect
 import io
 import sys
@@ -12,9 +13,29 @@ from collections.abc import Sequence
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import ConfigKeyError, OmegaConfBaseException
 
-__all__ = ["parse_overrides", "flat_keys", "config_help", "field_docs"]
+__all__ = ["EvalConfig", "LoggerConfig", "parse_overrides", "flat_keys", "config_help", "field_docs"]
 
 HELP_FLAGS = ("-h", "--help")
+
+
+@dataclass
+class EvalConfig:
+    """The ``eval`` section every recipe shares (a recipe may give it other defaults)."""
+
+    interval: int = 100_000  # frames between deterministic evaluations
+    max_steps: int = 1000  # steps per evaluation episode
+    final_episodes: int = 20  # episodes of the evaluation at the end of the run
+    video: bool = False  # an MP4 of one deterministic episode of the final policy (logs/videos; needs the video extra)
+
+
+@dataclass
+class LoggerConfig:
+    """The ``logger`` section every recipe shares (a recipe may give it other defaults)."""
+
+    backend: str = "csv"  # csv | tensorboard | wandb
+    dir: str = ""  # the run folder; default: runs/<recipe>/<model>-...-s<seed> (the recipe's docstring names it)
+    checkpoint_interval: int = 50_000  # frames between checkpoints (a kill loses at most this)
+
 
 
 def flat_keys(cfg: DictConfig, prefix: str = "") -> list[str]:

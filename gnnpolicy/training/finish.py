@@ -107,13 +107,16 @@ def finish_run(*, run_dir: str | os.PathLike, spec: dict, evaluation: Evaluation
     """What every run does after its last batch: the final and the best policy on the same
     ``final_episodes`` episodes (seeded ``seed + 20_000``), the checkpoint again with that
     evaluation, the video (``video``: one episode seeded ``seed + 30_000``), ``summary.json``
-    (``summary`` with the evaluations, frames, fps and video) and the figure. Returns the summary."""
+    (``summary`` with the evaluations, frames, fps and video; for a policy of several robots,
+    ``eval_by_robot``: each robot alone, :func:`robot_evaluations`) and the figure. Returns the summary."""
     final = final_evaluation(evaluation, best, lambda: build_env(spec, num_envs=final_episodes, seed=seed + 20_000),
                              frames=frames, seed=seed + 20_000, logger=logger)
     checkpointer.save()  # with the final evaluation in its curve
     path = final_video(evaluation, lambda: build_env(spec, num_envs=1, seed=seed + 30_000), logger,
                        frames=frames) if video else None
-    out = write_summary(run_dir, {**final, **summary, "frames": frames, "fps": fps,
+    by_robot = {"eval_by_robot": robot_evaluations(evaluation, spec, episodes=final_episodes, seed=seed + 20_000)
+                } if spec.get("bodies") else {}
+    out = write_summary(run_dir, {**final, **summary, **by_robot, "frames": frames, "fps": fps,
                                   "video": None if path is None else str(path)},
                         curve=evaluation.curve, train_curve=episodes.curve, title=title)
     print(json.dumps({k: v for k, v in out.items() if k not in ("curve", "train_curve")}), flush=True)

@@ -178,7 +178,8 @@ class Evaluation(TrainerHookBase):
         return {"eval/return_mean": mean, "eval/return_std": std}
 
     def __call__(self, batch) -> dict | None:
-        return self.maybe(self._trainer.collected_frames)
+        out = self.maybe(self._trainer.collected_frames)
+        return None if out is None else {**out, "log_pbar": True}
 
     def maybe(self, frames: int) -> dict | None:
         """Evaluate if an interval has passed at ``frames`` (not at the run's end, ``stop_at``);
@@ -190,7 +191,7 @@ class Evaluation(TrainerHookBase):
         if self.best is not None:
             self.best.offer(frames, mean, std, self.statistics() if self.statistics else None)
         by_robot = {f"eval/return_mean_{name}": value for name, value in self.by_robot.items()}
-        return {**self.record(frames, mean, std), **by_robot, "log_pbar": True}
+        return {**self.record(frames, mean, std), **by_robot}
 
     def state_dict(self) -> dict:
         return {"curve": [list(point) for point in self.curve], "next_at": self.next_at,

@@ -1,7 +1,10 @@
-"""PPO on ``torchrl.trainers.Trainer``: the batch's advantages, the learning-rate decay, and the
-optimisation stepper with the target-KL stop (which TorchRL's ``PPOTrainer`` lacks).
+"""PPO's training parts: the learning-rate schedule, an iteration's statistics with the
+target-KL stop, the entries a minibatch needs, and (for recipes on ``torchrl.trainers.Trainer``)
+the same as Trainer hooks.
 
-A PPO iteration on the Trainer: ``batch_process`` (:class:`LinearDecay`, then
+A recipe's own loop (``recipes/ppo_centipede.py``) uses :class:`LinearSchedule`,
+:func:`minibatch_entries`, :func:`explained_variance` and :class:`PPOIteration`. A PPO
+iteration on the Trainer (``recipes/ppo_reach.py``): ``batch_process`` (:class:`LinearDecay`, then
 :class:`PPOBatch`: rewards scaled, GAE once per batch, diagnostics, the batch into the
 minibatch buffer), then ``num_epochs`` epochs of ``optim_steps_per_batch`` minibatches through
 :class:`PPOStepper`, which ends the iteration's epochs once an epoch's mean approximate KL
@@ -12,7 +15,9 @@ iteration's means.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from types import SimpleNamespace
+from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -22,7 +27,105 @@ from gnnpolicy.compat import loss_mask_keys as compat_loss_mask_keys
 from gnnpolicy.training.hooks import EpisodeLog, FrameRate
 from gnnpolicy.training.gradient_step import GradientStep
 
-__all__ = ["PPOBatch", "LinearDecay", "PPOStepper", "loss_mask_keys", "minibatch_entries", "ppo_minibatch_keys", "ppo_trainer"]
+__all__ = ["PPOParts", "LinearSchedule", "PPOIteration", "explained_variance", "PPOBatch", "LinearDecay", "PPOStepper", "loss_mask_keys", "minibatch_entries", "ppo_minibatch_keys", "ppo_trainer"]
+
+
+@dataclass
+class PPOParts:
+    """What a PPO recipe builds from its config: the training and evaluation envs, the networks,
+    the loss with its GAE, optimiser and gradient steps, and the minibatch buffer."""
+
+    env: Any
+    eval_env: Any
+    actor: torch.nn.Module
+    critic: torch.nn.Module
+    loss_module: Any
+    advantage: Any
+    optimizer: torch.optim.Optimizer
+    update: GradientStep
+    critic_update: GradientStep | None
+    buffer: Any
+    robot: str
+    spec: dict
+
+
+class LinearSchedule:
+    """A learning rate that decays linearly from ``lr`` at ``start`` frames to 0 at ``total``.
+
+    Example:
+        >>> LinearSchedule(0, 3e-4, 1000).rate(500)
+        0.00015
+    """
+
+    def __init__(self, start: int, lr: float, total: int) -> None:
+        self.start, self.lr, self.total = start, lr, total
+
+    def rate(self, frames: int) -> float:
+        """The rate for the updates of a batch collected after ``frames`` frames."""
+        return self.lr * max(0.0, (self.total - frames) / (self.total - self.start))
+
+    def apply(self, optimizer: torch.optim.Optimizer, frames: int) -> None:
+        for group in optimizer.param_groups:
+            group["lr"] = self.rate(frames)
+
+    def state(self) -> list:
+        return [self.start, self.lr, self.total]
+
+    @classmethod
+    def for_run(cls, lr: float, total: int, *, saved: Sequence | None = None, frames: int = 0,
+                lr_given: bool = False, anneal: bool = True) -> "LinearSchedule":
+        """The schedule of a new run (``saved=None``: from ``lr`` at 0 to 0 at ``total``) or of one
+        resumed at ``frames`` with its ``saved`` schedule: kept as it was, unless the total changed
+        or ``lr_given`` (``optim.lr`` passed with ``resume=``); then it goes on from its rate at
+        the checkpoint (or from ``lr`` when given) to 0 at the new total, so it never jumps back up."""
+        if saved is None:
+            return cls(0, lr, total)
+        start, saved_lr, old_total = saved
+        if total == old_total and not lr_given:
+            return cls(start, saved_lr, total)
+        lr_now = lr if lr_given else saved_lr * (old_total - frames) / (old_total - start)
+        if anneal and lr_now <= 0:
+            raise ValueError(f"the run's learning rate reached 0 at its {old_total} frames; pass optim.lr=X to "
+                             "continue it from rate X")
+        return cls(frames, lr_now, total)
+
+
+class PPOIteration:
+    """The statistics of one PPO iteration's minibatch steps, and the target-KL stop.
+
+    ``add(out)`` after each :class:`~gnnpolicy.training.GradientStep` (its ``kl_approx`` and the
+    ``report`` keys); ``end_epoch()`` after each epoch returns whether the epoch's mean
+    approximate KL passed ``target_kl`` (0: never), the usual ``break`` of PPO's epoch loop;
+    ``scalars()`` gives the iteration's means as ``train/<key>``, with ``train/kl_approx`` (the
+    last epoch's mean) and ``train/epochs``.
+    """
+
+    REPORT = ("loss_objective", "loss_critic", "clip_fraction", "grad_norm")
+
+    def __init__(self, target_kl: float = 0.0, report: Sequence[str] = REPORT) -> None:
+        self.target_kl, self.report = target_kl, tuple(report)
+        self.epochs, self.last_kl, self._epoch_kl, self._stats = 0, float("nan"), [], []
+
+    def add(self, out) -> None:
+        self._epoch_kl.append(out["kl_approx"])
+        self._stats.append(torch.stack([out[key] for key in self.report]))
+
+    def end_epoch(self) -> bool:
+        self.epochs += 1
+        self.last_kl = torch.stack(self._epoch_kl).mean().item()
+        self._epoch_kl = []
+        return bool(self.target_kl) and self.last_kl > self.target_kl
+
+    def scalars(self) -> dict:
+        means = torch.stack(self._stats).mean(0).tolist()
+        return {**{f"train/{key}": value for key, value in zip(self.report, means)},
+                "train/kl_approx": self.last_kl, "train/epochs": self.epochs}
+
+
+def explained_variance(batch: TensorDictBase) -> float:
+    """How much of the value targets' variance the critic's values explain (1: all, 0: none)."""
+    target, value = batch["value_target"], batch["state_value"]
+    return (1 - (target - value).var() / target.var()).item()
 
 
 class LinearDecay:

@@ -1,0 +1,119 @@
+"""The start and the stop of a recipe's run: its config with the overrides given now (a resumed
+run's own config underneath), every check before anything is written, the checkpoint to resume,
+the run folder and the device; a stop on SIGINT or SIGTERM at the next batch, and the exit
+status that tells a stopped run from a finished one."""
+
+from __future__ import annotations
+
+import signal
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from gnnpolicy.training.agent import check_resumable
+from gnnpolicy.training.checkpoint import load_checkpoint
+from gnnpolicy.training.config import parse_overrides
+from gnnpolicy.training.logger import check_video
+from gnnpolicy.training.run_dir import check_logger, new_run_dir, resolve_device, resumed_run_dir
+
+__all__ = ["RunStart", "start_run", "StopOnSignal", "exit_status"]
+
+
+@dataclass
+class RunStart:
+    """What a recipe's run starts from: ``cfg`` (typed by the recipe's config dataclass),
+    ``dir`` (the run folder, not created yet), ``checkpoint`` (the training state a resumed run
+    goes on from, or ``None``) and ``device``."""
+
+    cfg: DictConfig
+    dir: Path
+    checkpoint: dict | None
+    device: torch.device
+
+    @property
+    def frames(self) -> int:
+        """The frames the run has already trained on (0 for a new run)."""
+        return 0 if self.checkpoint is None else int(self.checkpoint["frames"])
+
+
+def start_run(config: type, argv: Sequence[str], *, algorithm: str, resume_keys: Sequence[str],
+              prepare: Callable[[DictConfig, list[str]], DictConfig], agent: Callable[[DictConfig], dict],
+              run_dir: Callable[[DictConfig], str]) -> RunStart:
+    """Parse ``argv`` (``key=value`` overrides of the dataclass ``config``) and check everything
+    before anything is written.
+
+    With ``resume=RUN`` the run goes on with its own saved config, the overrides given now on
+    top; the checkpoint must be a training state of this ``algorithm`` holding ``resume_keys``,
+    and its robot and networks (``agent(cfg)``) must not change. ``prepare(cfg, argv)`` is the
+    recipe's own checks, returning the config to run (it may fill in defaults that depend on
+    other keys). A new run's folder is ``logger.dir`` or ``run_dir(cfg)`` and must be empty.
+    """
+    argv = list(argv)
+    cfg = parse_overrides(config, argv)
+    checkpoint = None
+    if cfg.resume:
+        checkpoint = load_checkpoint(cfg.resume)
+        _check_training_state(checkpoint, cfg.resume, algorithm, resume_keys)
+        cfg = OmegaConf.merge(parse_overrides(config, []), checkpoint["config"], OmegaConf.from_dotlist(argv))
+    cfg = prepare(cfg, argv)
+    check_logger(cfg.logger.backend)
+    if cfg.eval.video:
+        check_video(cfg.logger.backend)
+    device = resolve_device(cfg.device)
+    if checkpoint is not None:
+        folder = resumed_run_dir(cfg.resume)
+        check_resumable(checkpoint, agent(cfg), cfg.collector.total_frames, finished=(folder / "summary.json").exists())
+    else:
+        folder = new_run_dir(cfg.logger.dir or run_dir(cfg))
+    return RunStart(cfg, folder, checkpoint, device)
+
+
+def _check_training_state(checkpoint: dict, path: str, algorithm: str, keys: Sequence[str]) -> None:
+    if "eval_return_mean" in checkpoint and "optimizer" not in checkpoint and "stepper" not in checkpoint:
+        raise ValueError(f"{path} holds a policy (best.pt), not a training state: resume the run folder, "
+                         "or load the policy with gnnpolicy.load_run(run_dir, checkpoint='best.pt')")
+    saved = (checkpoint.get("agent") or {}).get("algorithm", "ppo")
+    if saved != algorithm:
+        raise ValueError(f"{path} is a {saved.upper()} run; this recipe trains {algorithm.upper()} and resumes "
+                         f"{algorithm.upper()} runs only")
+    missing = [key for key in keys if key not in checkpoint]
+    if missing:
+        raise ValueError(f"{path} was written by an older version of this recipe (it has no {missing}) "
+                         "and cannot be resumed; start a new run")
+
+
+class StopOnSignal:
+    """Inside ``with stop.catching():``, SIGINT and SIGTERM set ``stop.reason`` instead of
+    ending the process, so the loop can finish its batch and write its checkpoint first."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.reason: str | None = None
+        self.signal: int | None = None
+
+    def _handle(self, signum, frame) -> None:
+        self.signal, self.reason = signum, f"received {signal.Signals(signum).name}"
+
+    @contextmanager
+    def catching(self) -> Iterator["StopOnSignal"]:
+        previous = {sig: signal.signal(sig, self._handle) for sig in self.SIGNALS}
+        try:
+            yield self
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+
+
+def exit_status(summary: dict) -> int:
+    """The process's exit status for a recipe's summary: 0 for a finished run, 128 + the signal
+    for one stopped by a signal (130 for SIGINT, 143 for SIGTERM), as shells report it."""
+    stopped = summary.get("stopped")
+    if not stopped:
+        return 0
+    name = str(stopped).split()[-1]
+    return 128 + int(getattr(signal.Signals, name, signal.SIGTERM))
