@@ -34,11 +34,7 @@ from update_rate import cpu_model
 
 from gnnpolicy.training import import_recipe
 
-try:  # what the recipe's PPOBatch stores; an older gnnpolicy (before f70bdee) stored the whole batch
-    from gnnpolicy.training.ppo import minibatch_entries
-except ImportError:
-    def minibatch_entries(batch, loss_module):
-        return batch
+from gnnpolicy.training.ppo import minibatch_entries  # what the recipe's minibatch buffer stores
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "ppo_centipede.py"
 SHOWN = ("_compile.compile_inner", "compile_attempt_0", "compile_attempt_1", "compile_attempt_2", "bytecode_tracing",

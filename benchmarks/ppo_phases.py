@@ -71,7 +71,7 @@ def main() -> None:
         with torch.no_grad():
             advantage(data)
         times["gae"].append(time.perf_counter() - tick)
-        buffer.extend(minibatch_entries(data.reshape(-1), loss_module))  # what the recipe's PPOBatch stores
+        buffer.extend(minibatch_entries(data.reshape(-1), loss_module))  # what the recipe stores for its minibatches
         split = {"loss forward": 0.0, "backward": 0.0, "optimiser step": 0.0}
         for batch in buffer:
             t0 = time.perf_counter()

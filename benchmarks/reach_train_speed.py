@@ -22,8 +22,8 @@ from gnnpolicy.process import process_settings, set_process_defaults
 set_process_defaults()  # before torch and MuJoCo load: OpenMP's thread waiting, off-screen rendering
 import torch
 
-from gnnpolicy.training import reach as reach_parts
-from gnnpolicy.training import ppo as ppo_parts
+from gnnpolicy.training import reach_encoder as reach_parts
+from gnnpolicy.training import gradient_step
 from gnnpolicy.training import import_recipe
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,18 +44,18 @@ class Timed:
 
 
 def measure(recipe, task: str, model: str, batches: int, threads: int) -> dict:
-    stepper_step, train = ppo_parts.PPOStepper.step, reach_parts.EncoderTraining.train
+    stepper_step, train = gradient_step.GradientStep.__call__, reach_parts.EncoderTraining.train
     ppo_timer, encoder_timer = Timed(None), Timed(None)
 
-    def timed_step(self, trainer, sub_batch):
-        ppo_timer.fn = lambda: stepper_step(self, trainer, sub_batch)
+    def timed_step(self, sub_batch):
+        ppo_timer.fn = lambda: stepper_step(self, sub_batch)
         return ppo_timer()
 
     def timed_train(self):
         encoder_timer.fn = lambda: train(self)
         return encoder_timer()
 
-    ppo_parts.PPOStepper.step, reach_parts.EncoderTraining.train = timed_step, timed_train
+    gradient_step.GradientStep.__call__, reach_parts.EncoderTraining.train = timed_step, timed_train
     try:
         with tempfile.TemporaryDirectory() as run_dir:
             start = time.perf_counter()
@@ -64,7 +64,7 @@ def measure(recipe, task: str, model: str, batches: int, threads: int) -> dict:
                                    f"logger.dir={run_dir}/run"])
             total = time.perf_counter() - start
     finally:
-        ppo_parts.PPOStepper.step, reach_parts.EncoderTraining.train = stepper_step, train
+        gradient_step.GradientStep.__call__, reach_parts.EncoderTraining.train = stepper_step, train
     return {"fps": summary["fps"], "total_s": total, "ppo_s": ppo_timer.seconds, "encoder_s": encoder_timer.seconds}
 
 

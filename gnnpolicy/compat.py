@@ -1,9 +1,9 @@
 """Every private attribute of torch and TorchRL that gnnpolicy reaches, in one place.
 
-The public APIs offer no way to do these few things: restore a ``Trainer``'s counters for an exact
-resume, read why it stopped, reach the tensordict a ``Collector`` steps from, run one critic of
-``TD3Loss``'s ensemble with its detached parameters, tell a tensor under ``torch.vmap`` from a
-plain one, and read a loss's optional mask keys. Each accessor checks that the attribute is
+The public APIs offer no way to do these few things: read why a ``Trainer`` stopped, reach the
+tensordict a ``Collector`` steps from, run one critic of ``TD3Loss``'s ensemble with its
+detached parameters, tell a tensor under ``torch.vmap`` from a plain one, and read a loss's
+optional mask keys. Each accessor checks that the attribute is
 where TorchRL 0.15 and torch 2.x keep it and otherwise raises :class:`IncompatibleVersion`
 naming it; ``tests/test_compat.py`` pins each one against the installed versions, so an upgrade
 fails there, with that message, rather than somewhere in a run.
@@ -13,15 +13,12 @@ Nothing outside this module touches a private attribute of torch or TorchRL.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from types import ModuleType
 
 import torch
 
 __all__ = [
     "IncompatibleVersion",
-    "trainer_counters",
-    "set_trainer_counters",
     "trainer_stop_reason",
     "collector_carrier",
     "detached_qvalue_params",
@@ -49,27 +46,6 @@ def _require(obj, name: str, what: str):
             f"for TorchRL 0.15 and torch 2.x, found {_versions()}: update gnnpolicy/compat.py"
         )
     return getattr(obj, name)
-
-
-_TRAINER_COUNTERS = ("_optim_count", "_last_log", "_last_save")
-
-
-def trainer_counters(trainer) -> dict:
-    """A ``torchrl.trainers.Trainer``'s frame and step counters and logging marks, as plain values
-    (``collected_frames`` is public; the optimisation count and the last log and save marks are not)."""
-    optim_count, last_log, last_save = (_require(trainer, name, "the Trainer's counters") for name in _TRAINER_COUNTERS)
-    return {"collected_frames": int(trainer.collected_frames), "optim_count": int(optim_count),
-            "last_log": {key: int(value) for key, value in last_log.items()}, "last_save": int(last_save)}
-
-
-def set_trainer_counters(trainer, state: Mapping) -> None:
-    """Restore what :func:`trainer_counters` read."""
-    for name in _TRAINER_COUNTERS:
-        _require(trainer, name, "the Trainer's counters")
-    trainer.collected_frames = state["collected_frames"]
-    trainer._optim_count = state["optim_count"]
-    trainer._last_log = dict(state["last_log"])
-    trainer._last_save = state["last_save"]
 
 
 def trainer_stop_reason(trainer) -> str | None:

@@ -19,11 +19,9 @@ logger.checkpoint_interval frames, atomically). SIGINT or SIGTERM stop it after 
 progress, with a checkpoint, and exit with 130 or 143. The run folder (logger.dir; default
 runs/ppo_centipede/<model>-<critic>-critic-<robot>-s<seed>) gets TorchRL logger scalars,
 checkpoint.pt, best.pt, reward_curve.png and summary.json (the final and the best policy on the
-same eval.final_episodes episodes); gnnpolicy.load_run(run_dir) loads it back.
-
-resume=RUN continues from the checkpoint exactly (physics, episodes in progress, generators,
-schedule; with collector.workers=1 and backend local); with a larger collector.total_frames the
-learning rate goes on from its value then and decays to 0 at the new total (optim.lr=X sets it).
+same eval.final_episodes episodes); gnnpolicy.load_run(run_dir) loads it back. resume=RUN goes on
+exactly (with collector.workers=1); with a larger collector.total_frames the learning rate goes on
+from its value then and decays to 0 at the new total (optim.lr=X sets it).
 """
 
 from __future__ import annotations
@@ -42,6 +40,7 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacement
 from torchrl.envs import StepCounter
 from torchrl.objectives.value import GAE
+from torchrl.checkpoint import StopOnSignal
 from tqdm import tqdm
 
 from gnnpolicy.losses import clip_ppo_loss
@@ -49,12 +48,13 @@ from gnnpolicy.training import agent_spec, build_agent, build_env, load_source_w
 from gnnpolicy.training.collectors import make_collector
 from gnnpolicy.training.config import EvalConfig, LoggerConfig, parse_overrides
 from gnnpolicy.training.finish import finish_run
+from gnnpolicy.training.guard import check_finite
 from gnnpolicy.training.gradient_step import GradientStep
 from gnnpolicy.training.hooks import BestPolicy, Checkpointer, CollectorState, EnvState, EpisodeLog, Evaluation, FrameRate, RNGState
-from gnnpolicy.training.logger import make_logger
+from gnnpolicy.training.logger import log_scalars, make_logger
 from gnnpolicy.training.ppo import LinearSchedule, PPOIteration, PPOParts, explained_variance, minibatch_entries
 from gnnpolicy.training.ppo_config import PPO_RESUME_KEYS, ppo_agent_spec, prepare_ppo_config, robot, run_folder_name
-from gnnpolicy.training.run import RunStart, StopOnSignal, exit_status, start_run
+from gnnpolicy.training.run import RunStart, exit_status, start_run
 
 
 # ----------------------------------------------------------------------------- config
@@ -94,7 +94,7 @@ class CollectorConfig:
     launcher: str = "mp"  # backend=distributed: mp (worker processes on this machine) | submitit (SLURM jobs; pip install submitit)
     slurm_partition: str = "train"  # launcher=submitit: the workers' SLURM partition
     slurm_timeout_min: int = 240  # launcher=submitit: the workers' SLURM time limit, minutes (TorchRL's default, 10, ends a run early)
-    ray_address: Optional[str] = None  # backend=ray: null starts Ray on this machine; auto (or host:port) joins a cluster started with `ray start` (not run here)
+    ray_address: Optional[str] = None  # backend=ray: null starts Ray on this machine; auto (or host:port) joins a cluster started with `ray start` (docs/scaling.md)
 
 
 @dataclass
@@ -230,70 +230,70 @@ def main(argv=None) -> dict:
     if run.checkpoint is not None:  # after the collector's first reset: the saved state replaces it
         checkpointer.restore(run.checkpoint, optional=("env_state", "collector_state"))
         collector.update_policy_weights_()  # workers hold copies of the policy
-    run.dir.mkdir(parents=True, exist_ok=True)
-
-    def log(scalars: dict | None) -> None:
-        for key, value in (scalars or {}).items():
-            logger.log_scalar(key, value, step=frames)
 
     # --------------------------------------------------------------------- training
     minibatches = cfg.collector.frames_per_batch // cfg.optim.minibatch_size
     stop, first_losses, progress = StopOnSignal(), None, tqdm(total=total_frames, initial=frames)
     checkpointer.start(frames)
     rate.begin(frames)
-    with stop.catching():
-        for batch in (collector if frames < total_frames else ()):  # a run resumed after its last batch: finish it
-            schedule.apply(optimizer, frames)  # the rate for this batch, from the frames before it
-            frames += batch.numel()
-            # GAE once per batch, on rewards scaled for the critic (the logged returns stay unscaled)
-            with torch.no_grad():
-                batch["next", "reward"] = batch["next", "reward"] * cfg.loss.reward_scale
-                parts.advantage(batch)
-            buffer.extend(minibatch_entries(batch, parts.loss_module).reshape(-1))
-            log(episodes.log(batch, frames))
-            # epochs of minibatch steps, until an epoch's mean approximate KL passes the target
-            step = parts.critic_update if frames <= cfg.optim.critic_warmup_frames else parts.update
-            iteration = PPOIteration(cfg.optim.target_kl)
-            for _ in range(cfg.optim.epochs):
-                for _ in range(minibatches):
-                    iteration.add(step(buffer.sample()))
-                if iteration.end_epoch():
+    stopped = False
+    try:
+        with stop:
+            for batch in (collector if frames < total_frames else ()):  # a run resumed after its last batch: finish it
+                if cfg.optim.anneal_lr:  # the rate for this batch, from the frames before it
+                    schedule.apply(optimizer, frames)
+                frames += batch.numel()
+                # GAE once per batch, on rewards scaled for the critic (the logged returns stay unscaled)
+                with torch.no_grad():
+                    batch["next", "reward"] = batch["next", "reward"] * cfg.loss.reward_scale
+                    parts.advantage(batch)
+                buffer.extend(minibatch_entries(batch, parts.loss_module).reshape(-1))
+                log_scalars(logger, episodes.log(batch, frames), frames)
+                # epochs of minibatch steps, until an epoch's mean approximate KL passes the target
+                step = parts.critic_update if frames <= cfg.optim.critic_warmup_frames else parts.update
+                iteration = PPOIteration(cfg.optim.target_kl)
+                for _ in range(cfg.optim.epochs):
+                    for _ in range(minibatches):
+                        iteration.add(step(buffer.sample()))
+                    if iteration.end_epoch():
+                        break
+                scalars = iteration.scalars()
+                check_finite(scalars, frames=frames, parameters={"actor": actor, "critic": critic})  # before any writing
+                if first_losses is None:
+                    first_losses = [scalars["train/loss_objective"], scalars["train/loss_critic"]]
+                    print(f"first losses: objective {first_losses[0]:.6f} critic {first_losses[1]:.6f}", flush=True)
+                log_scalars(logger, {**scalars, "train/lr": optimizer.param_groups[0]["lr"],
+                                     "train/explained_variance": explained_variance(batch), "train/fps": rate.rate(frames),
+                                     "train/action_scale": batch["scale"].mean().item() if "scale" in batch.keys() else float("nan")},
+                            frames)
+                collector.update_policy_weights_()
+                evaluated = evaluation.maybe(frames)
+                log_scalars(logger, evaluated, frames)
+                stopped = stop.requested  # read once: the batch saved is the batch the loop stops after
+                checkpointer.save_if_due(frames, last=frames >= total_frames or stopped)
+                progress.update(batch.numel())
+                if evaluated:
+                    progress.set_description(f"eval/return_mean {evaluated['eval/return_mean']:.1f}")
+                if stopped:
                     break
-            scalars = iteration.scalars()
-            if first_losses is None:
-                first_losses = [scalars["train/loss_objective"], scalars["train/loss_critic"]]
-                print(f"first losses: objective {first_losses[0]:.6f} critic {first_losses[1]:.6f}", flush=True)
-            log({**scalars, "train/lr": optimizer.param_groups[0]["lr"], "train/explained_variance": explained_variance(batch),
-                 "train/action_scale": batch["scale"].mean().item() if "scale" in batch.keys() else float("nan"),
-                 "train/fps": rate.rate(frames)})
-            collector.update_policy_weights_()
-            evaluated = evaluation.maybe(frames)
-            log(evaluated)
-            checkpointer.save_if_due(frames, last=frames >= total_frames or stop.reason is not None)
-            progress.update(batch.numel())
-            if evaluated:
-                progress.set_description(f"eval/return_mean {evaluated['eval/return_mean']:.1f}")
-            if stop.reason:
-                break
-    progress.close()
-    if stop.reason:
-        collector.shutdown()
-        print(f"stopped ({stop.reason}) at {frames} frames; continue with resume={run.dir}", flush=True)
-        return {"frames": frames, "stopped": stop.reason}
+        progress.close()
+        if stopped:
+            print(f"stopped (received {stop.signal_name}) at {frames} frames; continue with resume={run.dir}", flush=True)
+            return {"frames": frames, "stopped": f"received {stop.signal_name}"}
 
-    # ---------------------------------------------- final evaluation, summary, figure
-    summary = finish_run(
-        run_dir=run.dir, spec=parts.spec, evaluation=evaluation, episodes=episodes, best=best, checkpointer=checkpointer,
-        logger=logger, frames=frames, fps=rate.rate(frames), seed=cfg.seed, final_episodes=cfg.eval.final_episodes,
-        video=cfg.eval.video, title=f"PPO {cfg.model} on {parts.robot}", build_env=build_env,
-        summary={"eval_episodes_during_training": cfg.env.eval_envs, "model": cfg.model, "critic": cfg.critic,
-                 "robot": parts.robot, "env": env.env_id, "env_kwargs": parts.spec["env_kwargs"], "seed": cfg.seed,
-                 "device": str(run.device), "first_losses": first_losses},
-    )
-    collector.shutdown()
-    env.close()
-    parts.eval_env.close()
-    return summary
+        # ---------------------------------------------- final evaluation, summary, figure
+        return finish_run(
+            run_dir=run.dir, spec=parts.spec, evaluation=evaluation, episodes=episodes, best=best, checkpointer=checkpointer,
+            logger=logger, frames=frames, fps=rate.rate(frames), seed=cfg.seed, final_episodes=cfg.eval.final_episodes,
+            video=cfg.eval.video, title=f"PPO {cfg.model} on {parts.robot}", build_env=build_env,
+            summary={"eval_episodes_during_training": cfg.env.eval_envs, "model": cfg.model, "critic": cfg.critic,
+                     "robot": parts.robot, "env": env.env_id, "env_kwargs": parts.spec["env_kwargs"], "seed": cfg.seed,
+                     "device": str(run.device), "first_losses": first_losses},
+        )
+    finally:  # the collector's workers and the envs' threads end with the run, however it ends
+        collector.shutdown()
+        env.close()
+        parts.eval_env.close()
 
 
 if __name__ == "__main__":

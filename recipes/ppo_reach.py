@@ -9,7 +9,6 @@ below is a `key=value` override; `--help` lists them with their defaults:
     python recipes/ppo_reach.py env.task=arm model=gn seed=1     # the GN baseline on the 7-DoF arm (6 joints)
     python recipes/ppo_reach.py model=cnn-mlp-img                # images only
     python recipes/ppo_reach.py policy.input_models=false        # the ablation without input models
-    python recipes/ppo_reach.py policy.output=shared             # node-level actions from a shared output layer
     python recipes/ppo_reach.py resume=runs/ppo_reach/cnn-gn-planar-s0
 
 Models: cnn-gn | cnn-mlp | cnn-mlp-img (camera images) | gn | mlp (the full numeric state,
@@ -17,11 +16,12 @@ target included; their envs render no images). The PPO settings are the paper's:
 steps = 5120 frames per batch, 4 epochs of 32 minibatches of 160, clip 0.2, value coefficient
 0.5, no entropy bonus, Adam 2.5e-4 with lr_t = lr_0 min(1, 5/4 - t/T).
 
+The loop in `main` is the PPO recipe's, with the paper's learning-rate rule and the encoder's
+own epochs on the batch's images after the policy's updates.
+
 Writes into the run folder (logger.dir; default runs/ppo_reach/<model>-<task>-s<seed>) what the
-Centipede recipe writes: TorchRL logger scalars, checkpoint.pt (every logger.checkpoint_interval
-frames), best.pt, reward_curve.png and summary.json, which adds the final policy's success rate
-and the encoder's error on held-out images beside that of always predicting the mean target.
-A resumed run goes on exactly where its checkpoint was taken.
+Centipede recipe writes; summary.json adds the final policy's success rate and the encoder's
+error on held-out images beside that of always predicting the mean target. resume= is exact.
 """
 
 from __future__ import annotations
@@ -32,47 +32,33 @@ set_process_defaults()  # before torch and MuJoCo load: OpenMP's thread waiting,
 
 import sys
 from dataclasses import dataclass, field
-from types import SimpleNamespace
 
 import numpy as np
 import torch
-from omegaconf import OmegaConf
+from omegaconf import DictConfig, OmegaConf
+from torchrl.checkpoint import StopOnSignal
 from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacement
 from torchrl.envs import StepCounter
 from torchrl.objectives.value import GAE
+from tqdm import tqdm
 
-from gnnpolicy.training.collectors import make_collector
-from gnnpolicy.modules import IMAGE_MODELS, OUTPUT_MODELS, REACH_MODELS, reach_encoder, without_encoder
-from gnnpolicy.nn import TargetHead
-from gnnpolicy.training.reach_encoder import EncoderStep
-from gnnpolicy.training import agent_spec, build_agent, build_env, check_resumable
-from gnnpolicy.training.finish import train_and_finish
-from gnnpolicy.training.hooks import (
-    BestPolicy,
-    Checkpointer,
-    CollectorState,
-    EnvState,
-    EpisodeLog,
-    Evaluation,
-    RNGState,
-    TrainerCounters,
-)
-from gnnpolicy.training.logger import check_video, make_logger
 from gnnpolicy.losses import clip_ppo_loss
-from gnnpolicy.training.ppo import ppo_trainer
-from gnnpolicy.training.reach_encoder import EncoderTraining, HeldLinearDecay, reach_evaluation, target_radius
+from gnnpolicy.modules import reach_encoder, without_encoder
+from gnnpolicy.nn import TargetHead
+from gnnpolicy.training import GradientStep, agent_spec, build_agent, build_env
+from gnnpolicy.training.collectors import make_collector
+from gnnpolicy.training.config import EvalConfig as SharedEvalConfig, LoggerConfig as SharedLoggerConfig, parse_overrides
+from gnnpolicy.training.finish import finish_run
+from gnnpolicy.training.guard import check_finite
+from gnnpolicy.training.hooks import BestPolicy, Checkpointer, CollectorState, EnvState, EpisodeLog, Evaluation, FrameRate, RNGState
+from gnnpolicy.training.logger import log_scalars, make_logger
+from gnnpolicy.training.ppo import PPOIteration, explained_variance, minibatch_entries
+from gnnpolicy.training.reach_config import (REACH_RESUME_KEYS, check_reach_checkpoint, prepare_reach_config,
+                                            reach_agent_spec, reach_run_folder_name)
+from gnnpolicy.training.reach_encoder import (EncoderStep, EncoderTraining, HeldLinearDecay, ReachParts, reach_evaluation,
+                                              target_radius)
+from gnnpolicy.training.run import RunStart, exit_status, start_run
 from gnnpolicy.transforms import ImageFeatures
-from gnnpolicy.training import (
-    GradientStep,
-    check_logger,
-    load_checkpoint,
-    new_run_dir,
-    parse_overrides,
-    resolve_device,
-    resumed_run_dir,
-)
-
-TASKS = {"planar": "gnnpolicy/PlanarReach-v0", "arm": "gnnpolicy/ArmReach-v0"}
 
 
 # ----------------------------------------------------------------------------- config
@@ -129,17 +115,14 @@ class OptimConfig:
 
 
 @dataclass
-class EvalConfig:
+class EvalConfig(SharedEvalConfig):
     interval: int = 51_200  # frames between deterministic evaluations (every 10 batches)
     max_steps: int = 500  # steps per evaluation episode (the tasks end at 300 / 500)
     final_episodes: int = 50  # episodes of the evaluation at the end of the run
-    video: bool = False  # an MP4 of one deterministic episode of the final policy (needs the video extra)
 
 
 @dataclass
-class LoggerConfig:
-    backend: str = "csv"  # csv | tensorboard | wandb
-    dir: str = ""  # the run folder; default: runs/ppo_reach/<model>-<task>-s<seed>
+class LoggerConfig(SharedLoggerConfig):
     checkpoint_interval: int = 51_200  # frames between checkpoints (a kill loses at most this)
 
 
@@ -159,71 +142,10 @@ class Config:
     logger: LoggerConfig = field(default_factory=LoggerConfig)
 
 
-RESUME_KEYS = ("config", "agent", "actor", "critic", "optimizer", "rng", "env_state", "collector_state", "sampler",
-               "trainer", "evaluation", "episodes", "frames")
-
-
-def load_config(argv):
-    """The config, the checkpoint to resume (or None), the run folder and the device; every check
-    runs here, before anything is written."""
-    cfg = parse_overrides(Config, argv)
-    checkpoint = None
-    if cfg.resume:
-        checkpoint = load_checkpoint(cfg.resume)
-        missing = [key for key in RESUME_KEYS if key not in checkpoint]
-        if missing:
-            raise ValueError(f"{cfg.resume} is not a training checkpoint of this recipe (it has no {missing}); "
-                             "resume a run folder of recipes/ppo_reach.py")
-        cfg = OmegaConf.merge(parse_overrides(Config, []), checkpoint["config"], OmegaConf.from_dotlist(list(argv)))
-        if cfg.model in IMAGE_MODELS and not {"encoder_training", "target_head"} <= set(checkpoint):
-            raise ValueError(f"{cfg.resume} has no image encoder's training state (encoder_training, target_head): "
-                             "it is not a checkpoint of this recipe's image models")
-    checks = [
-        (cfg.model in REACH_MODELS, f"model={cfg.model!r}; allowed: {', '.join(REACH_MODELS)}"),
-        (cfg.env.task in TASKS, f"env.task={cfg.env.task!r}; allowed: {', '.join(TASKS)}"),
-        (cfg.policy.output in OUTPUT_MODELS, f"policy.output={cfg.policy.output!r}; allowed: {', '.join(OUTPUT_MODELS)}"),
-        (cfg.policy.output == "pooled" or cfg.model in ("cnn-gn", "gn"),
-         f"policy.output={cfg.policy.output!r} is an ablation of the graph models (cnn-gn, gn), not of {cfg.model}"),
-        (min(cfg.env.num_envs, cfg.env.eval_envs, cfg.eval.final_episodes) >= 1,
-         "env.num_envs, env.eval_envs and eval.final_episodes must be at least 1"),
-        (cfg.collector.frames_per_batch % cfg.env.num_envs == 0,
-         "collector.frames_per_batch must be a multiple of env.num_envs"),
-        (cfg.collector.frames_per_batch % cfg.optim.minibatch_size == 0,
-         "collector.frames_per_batch must be a multiple of optim.minibatch_size"),
-        (cfg.loss.reward_scale > 0, f"loss.reward_scale={cfg.loss.reward_scale}: must be positive"),
-        (cfg.encoder.epochs >= 0 and cfg.encoder.minibatch_size >= 1,
-         "encoder.epochs must be at least 0 and encoder.minibatch_size at least 1"),
-    ]
-    for ok, message in checks:
-        if not ok:
-            raise ValueError(message)
-    check_logger(cfg.logger.backend)
-    if cfg.eval.video:
-        check_video(cfg.logger.backend)
-    device = resolve_device(cfg.device)
-    if cfg.resume:
-        run_dir = resumed_run_dir(cfg.resume)
-        check_resumable(checkpoint, agent(cfg), cfg.collector.total_frames,
-                        finished=(run_dir / "summary.json").exists())
-    else:
-        run_dir = new_run_dir(cfg.logger.dir or f"runs/ppo_reach/{cfg.model}-{cfg.env.task}-s{cfg.seed}")
-    return cfg, checkpoint, run_dir, device
-
-
-def agent(cfg) -> dict:
-    """The task and networks of ``cfg``, as the agent spec that checkpoints keep (gnnpolicy.training)."""
-    kwargs = {"input_models": cfg.policy.input_models, "output": cfg.policy.output, "hidden": cfg.policy.hidden,
-              "image_size": None, "image_features": cfg.policy.image_features, "init_log_std": cfg.policy.init_log_std,
-              "end_effector_edges": cfg.policy.end_effector_edges}
-    return {"env_id": TASKS[cfg.env.task], "normalize": None,
-            "env_kwargs": {"image_size": cfg.env.image_size, "pixels": cfg.model in IMAGE_MODELS},
-            "model": cfg.model, "actor_kwargs": kwargs, "critic": cfg.model, "critic_kwargs": kwargs}
-
-
-def build(cfg, device: torch.device) -> SimpleNamespace:
+def build(cfg, device: torch.device) -> ReachParts:
     """The run's parts: envs, actor and critic (whole, and without the encoder for the loss), the
     encoder's own training step, GAE, the PPO loss, optimiser, gradient step and buffer."""
-    spec = agent(cfg)
+    spec = reach_agent_spec(cfg)
     env, actor, critic = build_agent(spec, num_envs=cfg.env.num_envs, seed=cfg.seed, num_threads=cfg.env.threads or None)
     encoder = reach_encoder(actor)
     if encoder is not None:
@@ -239,98 +161,140 @@ def build(cfg, device: torch.device) -> SimpleNamespace:
     update = GradientStep(loss_module, optimizer, ["loss_objective", "loss_critic"], ["kl_approx", "clip_fraction"],
                           optional_keys=["loss_entropy"], max_grad_norm=cfg.optim.max_grad_norm)
     head = TargetHead(cfg.policy.image_features).to(device) if encoder is not None else None
-    return SimpleNamespace(
-        env=env, eval_env=eval_env, actor=actor, critic=critic, policy=policy, spec=spec, loss_module=loss_module,
-        encoder=encoder, head=head,
-        encoder_step=EncoderStep(encoder, head, lr=cfg.encoder.lr) if encoder is not None else None,
-        advantage=GAE(gamma=cfg.loss.gamma, lmbda=cfg.loss.gae_lambda, value_network=value, average_gae=False),
-        optimizer=optimizer, update=update,
-        buffer=ReplayBuffer(storage=LazyTensorStorage(cfg.collector.frames_per_batch, device=device),
-                            sampler=SamplerWithoutReplacement(), batch_size=cfg.optim.minibatch_size),
-    )
+    return ReachParts(
+        env, eval_env, actor, critic, loss_module,
+        GAE(gamma=cfg.loss.gamma, lmbda=cfg.loss.gae_lambda, value_network=value, average_gae=False), optimizer, update,
+        None, ReplayBuffer(storage=LazyTensorStorage(cfg.collector.frames_per_batch, device=device),
+                           sampler=SamplerWithoutReplacement(), batch_size=cfg.optim.minibatch_size),
+        f"{cfg.env.task} reaching", spec, policy=policy, encoder=encoder, head=head,
+        encoder_step=EncoderStep(encoder, head, lr=cfg.encoder.lr) if encoder is not None else None)
+
+
+def config(argv) -> DictConfig:
+    """The config with ``argv``'s overrides, checked."""
+    return prepare_reach_config(parse_overrides(Config, argv), list(argv))
+
+
+def start(argv) -> RunStart:
+    """The config with ``argv``'s overrides, checked, and the run folder and checkpoint (nothing written yet)."""
+    return start_run(Config, argv, algorithm="ppo", resume_keys=REACH_RESUME_KEYS, prepare=prepare_reach_config,
+                     agent=reach_agent_spec, run_dir=reach_run_folder_name, check_checkpoint=check_reach_checkpoint)
 
 
 def main(argv=None) -> dict:
     argv = sys.argv[1:] if argv is None else list(argv)
-    cfg, checkpoint, run_dir, device = load_config(argv)
+    run = start(argv)
+    cfg, frames, total_frames = run.cfg, run.frames, run.cfg.collector.total_frames
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
 
-    # ----------------------------------------------------------- envs, models, loss
-    run = build(cfg, device)
-    env, actor = run.env, run.actor
-    total_frames = cfg.collector.total_frames
-    frames = 0 if checkpoint is None else checkpoint["frames"]
-    collector = make_collector(env, run.policy, frames_per_batch=cfg.collector.frames_per_batch,
-                               total_frames=total_frames - frames, seed=cfg.seed + frames, device=device)
-    logger = make_logger(cfg.logger.backend, run_dir, resumed_at=None if checkpoint is None else frames,
-                         video=cfg.eval.video)
-    parts = ppo_trainer(
-        collector, run.loss_module, run.update, run.advantage, run.buffer, total_frames=total_frames,
-        frames_per_batch=cfg.collector.frames_per_batch, minibatch_size=cfg.optim.minibatch_size,
-        epochs=cfg.optim.epochs, target_kl=cfg.optim.target_kl, reward_scale=cfg.loss.reward_scale, logger=logger,
-        lr_schedule=(lambda trainer: HeldLinearDecay(trainer, run.optimizer, cfg.optim.lr, total_frames))
-        if cfg.optim.anneal_lr else None,
-        episodes=EpisodeLog(terminated_name="success_rate"),
-        buffer_exclude=("pixels", ("next", "pixels")),  # PPO reads the features; the encoder's step keeps the batch
-    )
-    trainer, stepper, episodes, rate = parts.trainer, parts.stepper, parts.episodes, parts.rate
+    # ------------------------------------------------- envs, networks, loss, collector, buffer
+    parts = build(cfg, run.device)
+    env, actor, critic, optimizer, buffer = parts.env, parts.actor, parts.critic, parts.optimizer, parts.buffer
+    collector = make_collector(env, parts.policy, frames_per_batch=cfg.collector.frames_per_batch,
+                               total_frames=total_frames - frames, seed=cfg.seed + frames, device=run.device)
+    schedule = HeldLinearDecay(cfg.optim.lr, total_frames)  # lr_t = lr_0 min(1, 5/4 - t/T)
+    encoder_training = None if parts.encoder is None else EncoderTraining(  # Algorithm 1: the encoder's own epochs
+        parts.encoder_step, radius=target_radius(env), epochs=cfg.encoder.epochs, minibatch_size=cfg.encoder.minibatch_size)
 
-    # ------------------------------------------------------------ the run's hooks
-    encoder_training = None
-    if run.encoder is not None:  # Algorithm 1: the encoder's own epochs after the policy's
-        encoder_training = EncoderTraining(run.encoder_step, radius=target_radius(env), epochs=cfg.encoder.epochs,
-                                           minibatch_size=cfg.encoder.minibatch_size)
-        encoder_training.register(trainer)
+    # --------------------------------------- logger, evaluation with best.pt, checkpoints
+    logger = make_logger(cfg.logger.backend, run.dir, resumed_at=None if run.checkpoint is None else frames,
+                         video=cfg.eval.video)
 
     def constants() -> dict:
-        return {"config": OmegaConf.to_container(cfg), "agent": agent_spec(env, actor, run.critic), "normalizer": {},
-                "frames": int(trainer.collected_frames)}
+        return {"config": OmegaConf.to_container(cfg), "agent": agent_spec(env, actor, critic), "normalizer": {},
+                "frames": frames}
 
-    best = BestPolicy(run_dir / "best.pt", {"actor": actor, "critic": run.critic}, constants)
-    evaluation = Evaluation(run.eval_env, actor, interval=cfg.eval.interval, max_steps=cfg.eval.max_steps, best=best,
+    best = BestPolicy(run.dir / "best.pt", {"actor": actor, "critic": critic}, constants)
+    evaluation = Evaluation(parts.eval_env, actor, interval=cfg.eval.interval, max_steps=cfg.eval.max_steps, best=best,
                             stop_at=total_frames)
-    evaluation.register(trainer)
-    components = {
-        "actor": actor, "critic": run.critic, "optimizer": run.optimizer, "sampler": run.buffer.sampler,
-        "trainer": TrainerCounters(trainer), "evaluation": evaluation, "episodes": episodes, "rng": RNGState(),
-        "env_state": EnvState(env), "collector_state": CollectorState(collector),
-    }
+    episodes, rate = EpisodeLog(terminated_name="success_rate"), FrameRate()
+    components = {"actor": actor, "critic": critic, "optimizer": optimizer, "sampler": buffer.sampler,
+                  "evaluation": evaluation, "episodes": episodes, "rng": RNGState(), "env_state": EnvState(env),
+                  "collector_state": CollectorState(collector)}
     if encoder_training is not None:  # the encoder's weights are the actor's; its head and optimiser go beside them
-        components |= {"encoder_training": encoder_training, "target_head": run.head}
-    checkpointer = Checkpointer(run_dir / "checkpoint.pt", cfg.logger.checkpoint_interval, components, constants)
-    checkpointer.register(trainer)  # after the evaluation: a checkpoint holds the batch's evaluation
-    if checkpoint is not None:  # after the collector's first reset: the saved state replaces it
-        checkpointer.restore(checkpoint)
+        components |= {"encoder_training": encoder_training, "target_head": parts.head}
+    checkpointer = Checkpointer(run.dir / "checkpoint.pt", cfg.logger.checkpoint_interval, components, constants)
+    if run.checkpoint is not None:  # after the collector's first reset: the saved state replaces it
+        checkpointer.restore(run.checkpoint)
         collector.update_policy_weights_()
-        if run.encoder_step is not None:  # an encoder.lr given now wins over the saved optimiser's
-            for group in run.encoder_step.optimizer.param_groups:
+        if parts.encoder_step is not None:  # an encoder.lr given now wins over the saved optimiser's
+            for group in parts.encoder_step.optimizer.param_groups:
                 group["lr"] = cfg.encoder.lr
-    run_dir.mkdir(parents=True, exist_ok=True)
 
-    # ------------------------------------------- training, final evaluation, summary
-    def task_summary() -> dict:
-        """The final policy on fresh episodes: success rate, and the encoder's held-out error."""
-        held_out = build_env(run.spec, num_envs=cfg.eval.final_episodes, seed=cfg.seed + 40_000)
-        try:
-            reach = reach_evaluation(held_out, actor, encoder=run.encoder, head=run.head, radius=target_radius(env),
-                                     max_steps=cfg.eval.max_steps)
-        finally:
-            held_out.close()
-        return {"success_rate": reach["success_rate"], "held_out": reach, "model": cfg.model, "task": cfg.env.task,
-                "env": env.env_id, "seed": cfg.seed, "device": str(device), "first_losses": stepper.first_losses,
-                "eval_episodes_during_training": cfg.env.eval_envs}
+    # --------------------------------------------------------------------- training
+    minibatches = cfg.collector.frames_per_batch // cfg.optim.minibatch_size
+    stop, first_losses, progress = StopOnSignal(), None, tqdm(total=total_frames, initial=frames)
+    checkpointer.start(frames)
+    rate.begin(frames)
+    stopped = False
+    try:
+        with stop:
+            for batch in (collector if frames < total_frames else ()):  # a run resumed after its last batch: finish it
+                if cfg.optim.anneal_lr:  # the rate for this batch, from the frames before it
+                    schedule.apply(optimizer, frames)
+                frames += batch.numel()
+                with torch.no_grad():  # GAE once per batch, on rewards scaled for the critic
+                    batch["next", "reward"] = batch["next", "reward"] * cfg.loss.reward_scale
+                    parts.advantage(batch)
+                # PPO reads the encoded features; the encoder's own training reads the batch's images
+                buffer.extend(minibatch_entries(batch, parts.loss_module).exclude("pixels", ("next", "pixels")).reshape(-1))
+                log_scalars(logger, episodes.log(batch, frames), frames)
+                iteration = PPOIteration(cfg.optim.target_kl)
+                for _ in range(cfg.optim.epochs):
+                    for _ in range(minibatches):
+                        iteration.add(parts.update(buffer.sample()))
+                    if iteration.end_epoch():
+                        break
+                scalars = iteration.scalars()
+                check_finite(scalars, frames=frames, parameters={"actor": actor, "critic": critic})  # before any writing
+                if first_losses is None:
+                    first_losses = [scalars["train/loss_objective"], scalars["train/loss_critic"]]
+                    print(f"first losses: objective {first_losses[0]:.6f} critic {first_losses[1]:.6f}", flush=True)
+                log_scalars(logger, {**scalars, "train/lr": optimizer.param_groups[0]["lr"],
+                                     "train/explained_variance": explained_variance(batch), "train/fps": rate.rate(frames),
+                                     "train/action_scale": batch["scale"].mean().item() if "scale" in batch.keys() else float("nan")},
+                            frames)
+                collector.update_policy_weights_()
+                if encoder_training is not None:
+                    log_scalars(logger, {"train/encoder_loss": encoder_training.train_on(batch)}, frames)
+                evaluated = evaluation.maybe(frames)
+                log_scalars(logger, evaluated, frames)
+                stopped = stop.requested  # read once: the batch saved is the batch the loop stops after
+                checkpointer.save_if_due(frames, last=frames >= total_frames or stopped)
+                progress.update(batch.numel())
+                if evaluated:
+                    progress.set_description(f"eval/return_mean {evaluated['eval/return_mean']:.1f}")
+                if stopped:
+                    break
+        progress.close()
+        if stopped:
+            print(f"stopped (received {stop.signal_name}) at {frames} frames; continue with resume={run.dir}", flush=True)
+            return {"frames": frames, "stopped": f"received {stop.signal_name}"}
 
-    summary = train_and_finish(
-        trainer, run_dir=run_dir, spec=run.spec, evaluation=evaluation, episodes=episodes, best=best,
-        checkpointer=checkpointer, logger=logger, rate=rate, seed=cfg.seed, final_episodes=cfg.eval.final_episodes,
-        video=cfg.eval.video, title=f"PPO {cfg.model} on {cfg.env.task} reaching", build_env=build_env,
-        summary=task_summary,
-    )
-    env.close()
-    run.eval_env.close()
-    return summary
+        # ------------------------- final evaluation, success rate, encoder's held-out error, summary
+        def task_summary() -> dict:  # the final policy on fresh episodes: success rate, the encoder's error
+            held_out = build_env(parts.spec, num_envs=cfg.eval.final_episodes, seed=cfg.seed + 40_000)
+            try:
+                reach = reach_evaluation(held_out, actor, encoder=parts.encoder, head=parts.head,
+                                         radius=target_radius(env), max_steps=cfg.eval.max_steps)
+            finally:
+                held_out.close()
+            return {"success_rate": reach["success_rate"], "held_out": reach, "model": cfg.model, "task": cfg.env.task,
+                    "env": env.env_id, "seed": cfg.seed, "device": str(run.device), "first_losses": first_losses,
+                    "eval_episodes_during_training": cfg.env.eval_envs}
+
+        return finish_run(
+            run_dir=run.dir, spec=parts.spec, evaluation=evaluation, episodes=episodes, best=best, checkpointer=checkpointer,
+            logger=logger, frames=frames, fps=rate.rate(frames), seed=cfg.seed, final_episodes=cfg.eval.final_episodes,
+            video=cfg.eval.video, title=f"PPO {cfg.model} on {cfg.env.task} reaching", build_env=build_env,
+            summary=task_summary,
+        )
+    finally:  # the collector and the envs' threads end with the run, however it ends
+        collector.shutdown()
+        env.close()
+        parts.eval_env.close()
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(exit_status(main()))

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from gnnpolicy.training.study import keep_or_resume, last_frames_mean, mean_curve
+from gnnpolicy.training.scalars import strict_json
 from gnnpolicy.training import import_recipe, parse_overrides, plot_reward_curves
 
 HERE = Path(__file__).resolve().parent
@@ -112,7 +113,7 @@ def main(argv=None) -> dict:
                             for model, curve in curves.items()}, figure,
                            title=f"PPO on the {TASK_NAMES[task]}: evaluation, mean over seeds")
         figures.append(str(figure))
-    (root / "table.json").write_text(json.dumps({"last_frames": cfg.last_frames, "rows": rows}, indent=2))
+    (root / "table.json").write_text(strict_json({"last_frames": cfg.last_frames, "rows": rows}, indent=2))
     (root / "table.md").write_text(table(rows, cfg.last_frames))
     print(table(rows, cfg.last_frames), flush=True)
     return {"rows": rows, "figures": figures}

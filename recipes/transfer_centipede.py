@@ -47,6 +47,7 @@ from typing import Optional
 
 from omegaconf import OmegaConf
 
+from gnnpolicy.training.scalars import strict_json
 from gnnpolicy.training import CRITIC_RULES, centipede, load_run
 from gnnpolicy.training.logger import check_video, close_logger, make_logger
 from gnnpolicy.training.zero_shot import frames_to_reach, robot_spec, zero_shot, zero_shot_video
@@ -230,7 +231,7 @@ def main(argv=None) -> dict:
                                     max_steps=cfg.zero_shot.max_steps, seed=cfg.seed + 40_000)
             result["zero_shot_video"] = None if video is None else str(video)
         close_logger(logger)  # the fine-tuning opens its own (a W&B run of its own)
-        (run_dir / "zero_shot.json").write_text(json.dumps(result, indent=2))
+        (run_dir / "zero_shot.json").write_text(strict_json(result, indent=2))
         print(f"zero-shot on {target}: {result['zero_shot']['return_mean']:.1f} +- "
               f"{result['zero_shot']['return_std']:.1f} over {cfg.zero_shot.episodes} episodes", flush=True)
     else:
@@ -263,13 +264,13 @@ def main(argv=None) -> dict:
     for key in ("zero_shot", "source_zero_shot"):
         if key in summary:
             summary[key] = without_returns(summary[key])
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    (run_dir / "summary.json").write_text(strict_json(summary, indent=2))
     zero = summary["zero_shot"]
     plot_reward_curves({"zero-shot (frame 0), then fine-tuned": [(0, zero["return_mean"], zero["return_std"])] +
                         [tuple(p[:3]) for p in finetuned.get("curve", [])]}, run_dir / "reward_curve.png",
                        title=f"{summary['model']} from {summary['source_robot']} on {summary['robot']}",
                        xlabel="fine-tuning frames", ylabel="deterministic evaluation return")
-    print(json.dumps({k: v for k, v in summary.items() if k not in ("curve", "train_curve")}), flush=True)
+    print(strict_json({k: v for k, v in summary.items() if k not in ("curve", "train_curve")}), flush=True)
     return summary
 
 

@@ -36,6 +36,7 @@ import numpy as np
 
 from gnnpolicy.training.study import keep_or_resume, mean_curve
 from gnnpolicy.training.zero_shot import frames_to_reach
+from gnnpolicy.training.scalars import strict_json
 from gnnpolicy.training import import_recipe, parse_overrides, plot_reward_curves
 
 HERE = Path(__file__).resolve().parent
@@ -156,7 +157,7 @@ def main(argv=None) -> dict:
     if not rows and not cfg.train:  # nothing finished: keep any table already there
         raise ValueError(f"train=false: no finished runs under {root} for experiments={list(cfg.experiments)}, "
                          f"normalize={list(cfg.normalize)}, seeds={list(cfg.seeds)}")
-    (root / "study.json").write_text(json.dumps({"target_return": cfg.target_return, "rows": rows}, indent=2))
+    (root / "study.json").write_text(strict_json({"target_return": cfg.target_return, "rows": rows}, indent=2))
     (root / "study.md").write_text(table(rows, cfg.target_return))
     print(table(rows, cfg.target_return), flush=True)
     return {"rows": rows, "figures": figures}

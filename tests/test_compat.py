@@ -31,16 +31,6 @@ def trainer_of(env, frames=8):
                    optim_steps_per_batch=1, log_interval=0), collector
 
 
-def test_the_trainers_counters_round_trip(env):
-    trainer, collector = trainer_of(env)
-    counters = compat.trainer_counters(trainer)
-    assert set(counters) == {"collected_frames", "optim_count", "last_log", "last_save"}
-    compat.set_trainer_counters(trainer, {"collected_frames": 12, "optim_count": 3, "last_log": {"a": 4}, "last_save": 8})
-    assert compat.trainer_counters(trainer) == {"collected_frames": 12, "optim_count": 3, "last_log": {"a": 4},
-                                                "last_save": 8}
-    collector.shutdown()
-
-
 def test_the_stop_reason_is_none_until_a_signal_stops_the_trainer(env):
     trainer, collector = trainer_of(env, frames=400)
     assert compat.trainer_stop_reason(trainer) is None
@@ -83,11 +73,12 @@ def test_vmapped_tensors_are_told_apart():
 
 def test_a_losss_mask_keys_and_inductors_switches(env):
     loss = ClipPPOLoss(make_mlp_actor(env), make_mlp_critic(env))
+    assert callable(getattr(loss, "_loss_mask_keys", None)), "TorchRL's losses no longer name their mask keys there"
     assert isinstance(compat.loss_mask_keys(loss), tuple)
     assert compat.loss_mask_keys(object()) == ()
     assert hasattr(compat.inductor_config(), "deterministic")
 
 
 def test_a_missing_attribute_names_itself_and_the_versions():
-    with pytest.raises(compat.IncompatibleVersion, match=r"has no '_optim_count' .*TorchRL 0\.15.*gnnpolicy/compat\.py"):
-        compat.trainer_counters(object())
+    with pytest.raises(compat.IncompatibleVersion, match=r"has no '_stop_training' .*TorchRL 0\.15.*gnnpolicy/compat\.py"):
+        compat.trainer_stop_reason(object())

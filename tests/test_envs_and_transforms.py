@@ -274,3 +274,25 @@ def test_shared_statistics_are_one_set_across_pickles_and_save_as_plain_tensors(
         eight.normalizer.use_statistics(shared)
     for e in (env, other, eight):
         e.close()
+
+
+def test_a_non_finite_action_is_refused_naming_the_env():
+    """MuJoCo would reset the physics on a NaN command and the robot would jump to its start."""
+    env = gnnpolicy.make_env("gnnpolicy/Centipede-4-v0", num_envs=2, seed=0)
+    td = env.reset()
+    td["action"] = torch.zeros(2, 10)
+    td["action"][1, 3] = float("nan")
+    with pytest.raises(ValueError, match=r"the action of env\(s\) \[1\] has non-finite entries"):
+        env.step(td)
+    td["action"][1, 3] = 0.0
+    assert torch.isfinite(env.step(td)["next", "reward"]).all()
+    env.close()
+
+
+def test_the_thread_pool_follows_the_cpu_affinity(monkeypatch):
+    from gnnpolicy.envs import batched
+
+    monkeypatch.setattr(batched.os, "sched_getaffinity", lambda pid: {0}, raising=False)
+    env = gnnpolicy.make_env("gnnpolicy/Centipede-4-v0", num_envs=8, seed=0)
+    assert env.base_env.num_threads == 1  # one usable core, however many the machine has
+    env.close()

@@ -25,13 +25,20 @@ def room(module: str) -> str:
 
 
 def imported_modules(path: Path) -> set[str]:
-    """Every ``gnnpolicy.*`` module ``path`` imports, at its top or inside a function."""
+    """Every ``gnnpolicy.*`` module ``path`` imports, at its top or inside a function; a name taken
+    from the package itself (``from gnnpolicy import make_env``) counts as the module it loads."""
+    import gnnpolicy
+
     found = set()
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.Import):
             found |= {alias.name for alias in node.names if alias.name.startswith("gnnpolicy.")}
-        elif isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("gnnpolicy."):
-            found.add(node.module)
+        elif isinstance(node, ast.ImportFrom):
+            assert node.level == 0, f"{path}: relative import (gnnpolicy imports by absolute name)"
+            if node.module and node.module.startswith("gnnpolicy."):
+                found.add(node.module)
+            elif node.module == "gnnpolicy":
+                found |= {gnnpolicy._EXPORTS.get(alias.name, f"gnnpolicy.{alias.name}") for alias in node.names}
     return found
 
 

@@ -180,15 +180,11 @@ def test_initialisation_follows_the_paper():
 
 
 def test_the_papers_learning_rate_rule():
-    class Counter:
-        collected_frames = 0
-
-    trainer, optimizer = Counter(), torch.optim.Adam([torch.nn.Parameter(torch.zeros(1))], lr=1.0)
-    decay = HeldLinearDecay(trainer, optimizer, lr=2.5e-4, total=1000)
+    optimizer = torch.optim.Adam([torch.nn.Parameter(torch.zeros(1))], lr=1.0)
+    decay = HeldLinearDecay(lr=2.5e-4, total=1000)
     rates = {frames: decay.rate(frames) for frames in (0, 250, 500, 1000)}
     assert rates == pytest.approx({0: 2.5e-4, 250: 2.5e-4, 500: 2.5e-4 * 0.75, 1000: 2.5e-4 * 0.25})
-    trainer.collected_frames = 500
-    decay(None)
+    decay.apply(optimizer, 500)
     assert optimizer.param_groups[0]["lr"] == pytest.approx(2.5e-4 * 0.75)
 
 

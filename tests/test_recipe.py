@@ -441,3 +441,58 @@ def test_a_run_stopped_after_its_last_checkpoint_finishes_on_resume(tmp_path):
     assert summary["eval_return_mean"] == pytest.approx(first["eval_return_mean"])  # the same final policy and episodes
     with pytest.raises(ValueError, match="the run already has 256 frames; pass collector.total_frames=N"):
         r.main([f"resume={tmp_path}"])
+
+
+def test_sigterm_stops_after_the_batch_with_its_checkpoint_and_exits_143(tmp_path):
+    """A stopped run is told apart from a finished one (128 + the signal, as a shell reports it),
+    its last batch is checkpointed, and resume= finishes it."""
+    run = tmp_path / "stopped"
+    args = tiny(run, 100_000, "eval.interval=1000000", "logger.checkpoint_interval=1000000")
+    proc = subprocess.Popen([sys.executable, str(RECIPE), *args], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.DEVNULL, text=True)
+    deadline = time.time() + 240
+    while time.time() < deadline and not (run / "logs" / "scalars" / "train" / "loss_objective.csv").exists():
+        assert proc.poll() is None, "the recipe exited early"
+        time.sleep(0.2)
+    os.kill(proc.pid, signal.SIGTERM)
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 143 and "stopped (received SIGTERM)" in out and f"resume={run}" in out
+    saved = load_checkpoint(run)["frames"]
+    assert saved >= 128 and saved % 128 == 0, "the checkpoint is of the last whole batch"
+    resumed = recipe().main([f"resume={run}", f"collector.total_frames={saved + 128}", "optim.lr=0.0001"])
+    assert resumed["frames"] == saved + 128
+
+
+def test_a_constant_learning_rate_stays_constant(tmp_path):
+    recipe().main(tiny(tmp_path, 384, "optim.anneal_lr=false", "optim.lr=0.0002"))
+    assert [v for _, v in scalars(tmp_path, "train/lr")] == [0.0002] * 3
+
+
+def test_summary_json_is_strict_and_one_episodes_std_is_0(tmp_path):
+    """jq and JavaScript reject a bare NaN; the population's std (numpy's) of one episode is 0."""
+    recipe().main(tiny(tmp_path, 128, "env.eval_envs=1", "eval.final_episodes=1"))
+    text = (tmp_path / "summary.json").read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    summary = json.loads(text)
+    assert summary["eval_return_std"] == 0.0 and all(std == 0.0 for _, _, std in summary["curve"])
+
+
+def test_a_run_whose_numbers_go_non_finite_stops_and_keeps_its_last_good_checkpoint(tmp_path):
+    """A checkpoint whose weights hold a NaN resumes into NaN losses: the run stops at that batch,
+    naming the entry and the frames, and writes nothing over its checkpoint, best.pt or summary."""
+    from gnnpolicy.training.guard import NonFiniteError
+
+    r = recipe()
+    r.main(tiny(tmp_path, 128))
+    checkpoint = load_checkpoint(tmp_path)
+    name = next(k for k, v in checkpoint["actor"].items() if torch.is_floating_point(v) and v.numel() > 1)
+    checkpoint["actor"][name].view(-1)[0] = float("nan")
+    torch.save(checkpoint, tmp_path / "checkpoint.pt")
+    before = {f: (tmp_path / f).read_bytes() for f in ("checkpoint.pt", "summary.json")}
+    best = load_checkpoint(tmp_path / "best.pt")["actor"]
+    with pytest.raises(NonFiniteError, match=r"(train/\w+ is nan|parameter actor\.\S+ has non-finite entries) at 256 frames"):
+        r.main([f"resume={tmp_path}", "collector.total_frames=256", "optim.lr=0.0001"])
+    assert {f: (tmp_path / f).read_bytes() for f in before} == before
+    # best.pt is written again on resume (from the checkpoint's best policy), never with the poisoned weights
+    assert all(torch.equal(v, best[k]) for k, v in load_checkpoint(tmp_path / "best.pt")["actor"].items()
+               if isinstance(v, torch.Tensor))

@@ -11,7 +11,7 @@ import torch
 
 import gnnpolicy
 from gnnpolicy.training.logger import check_video
-from gnnpolicy.training import import_recipe, load_checkpoint, parse_overrides
+from gnnpolicy.training import import_recipe, load_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "td3_centipede.py"
@@ -84,7 +84,7 @@ def ggnn_run(tmp_path, compile):
     overrides = tiny(tmp_path, 512, "model=ggnn", "ggnn.hidden_size=16", "ggnn.num_steps=2", "ggnn.critic_steps=2",
                      "td3.policy_noise=0", f"optim.compile={str(compile).lower()}")
     torch.manual_seed(0)
-    return r.build(parse_overrides(r.Config, overrides), torch.device("cpu"))
+    return r.build(r.config(overrides), torch.device("cpu"))
 
 
 def assert_same_state(loss, reference, **tolerance):
@@ -199,7 +199,7 @@ def test_time_limit_targets_bootstrap_and_falls_do_not(tmp_path):
     they ended. At a truncated step (time limit) the target is r + gamma * Q'(s', a'); at a
     terminated one (a fall) it is r."""
     r = recipe()
-    cfg = parse_overrides(r.Config, tiny(tmp_path))
+    cfg = r.config(tiny(tmp_path))
     run = r.build(cfg, torch.device("cpu"))
     td = run.env.reset()  # two robots
     td["action"] = torch.zeros(2, 16)
@@ -245,8 +245,10 @@ def test_a_ppo_run_is_not_resumed_by_the_td3_recipe(tmp_path):
     ppo.main(["collector.total_frames=128", "collector.frames_per_batch=128", "env.num_envs=2",
               "optim.minibatch_size=64", "optim.epochs=1", "eval.interval=128", "env.eval_envs=1",
               "eval.max_steps=5", "eval.final_episodes=1", "optim.compile=false", f"logger.dir={tmp_path}"])
-    with pytest.raises(ValueError, match="not a training checkpoint of this recipe"):
+    with pytest.raises(ValueError, match="is a PPO run; this recipe trains TD3 and resumes TD3 runs only"):
         recipe().main([f"resume={tmp_path}", "collector.total_frames=256"])
+    with pytest.raises(ValueError, match=r"holds a policy \(best.pt\), not a training state"):
+        recipe().main([f"resume={tmp_path / 'best.pt'}", "collector.total_frames=256"])
 
 
 @pytest.mark.parametrize("override,message", [
@@ -287,7 +289,7 @@ def test_sigterm_stops_at_a_batch_boundary_with_a_checkpoint_and_the_run_resumes
         time.sleep(0.2)
     os.kill(proc.pid, signal.SIGTERM)
     out, _ = proc.communicate(timeout=120)
-    assert proc.returncode == 0 and "stopped (received SIGTERM)" in out
+    assert proc.returncode == 143 and "stopped (received SIGTERM)" in out  # 128 + SIGTERM, as a shell reports it
     saved = load_checkpoint(run)["frames"]
     assert saved >= 256 and saved % 128 == 0, "the checkpoint is of the last whole batch"
     resumed = recipe().main([f"resume={run}", f"collector.total_frames={saved + 256}"])

@@ -207,17 +207,18 @@ def test_the_ppo_minibatches_hold_what_the_loss_reads():
     from torchrl.data import LazyTensorStorage, ReplayBuffer
     from torchrl.objectives import ClipPPOLoss, KLPENPPOLoss
 
-    from gnnpolicy.training.ppo import PPOBatch, loss_mask_keys, minibatch_entries, ppo_minibatch_keys
+    from gnnpolicy.training.ppo import minibatch_entries, ppo_minibatch_keys
 
     run, data = a_run_and_a_batch()
     keys = ppo_minibatch_keys(run.loss_module)
     assert {"action", "action_log_prob", "advantage", "value_target"} <= set(keys)
     assert not [key for key in keys if isinstance(key, tuple) and key[0] == "next"]
+    with torch.no_grad():
+        run.advantage(data)  # as the recipes do once per batch
     buffer = ReplayBuffer(storage=LazyTensorStorage(128))
-    PPOBatch(run.advantage, buffer, keep=keys)(data)
+    buffer.extend(minibatch_entries(data, run.loss_module).reshape(-1))
     stored = buffer.storage[:]
     assert set(stored.keys(include_nested=True, leaves_only=True)) == set(keys)
-    assert set(minibatch_entries(data, run.loss_module).keys(True, True)) == set(keys)  # the benchmarks' helper
     full = data.reshape(-1)
     torch.manual_seed(0)
     on_full = run.loss_module(full.clone())
@@ -228,13 +229,9 @@ def test_the_ppo_minibatches_hold_what_the_loss_reads():
     # a mask entry the batch has is kept (PPO's advantage standardisation reads shifted_valid)
     masked = data.clone()
     masked["shifted_valid"] = torch.ones(masked.shape, dtype=torch.bool)
-    buffer.empty()
-    PPOBatch(run.advantage, buffer, keep=keys, masks=loss_mask_keys(run.loss_module))(masked)
-    assert set(buffer.storage[:].keys(include_nested=True, leaves_only=True)) == {*keys, "shifted_valid"}
+    assert set(minibatch_entries(masked, run.loss_module).keys(True, True)) == {*keys, "shifted_valid"}
     with pytest.raises(KeyError, match="the PPO minibatches need action_log_prob, which the batch does not have"):
-        PPOBatch(run.advantage, buffer, keep=keys)(data.exclude("action_log_prob"))
-    with pytest.raises(ValueError, match=r"takes out \['advantage'\], which the loss reads"):
-        PPOBatch(run.advantage, buffer, keep=keys, exclude=["advantage"])
+        minibatch_entries(data.exclude("action_log_prob"), run.loss_module)
     # KLPENPPOLoss also reads the old distribution's parameters; clip_value the old value
     kl_keys = ppo_minibatch_keys(KLPENPPOLoss(run.actor, run.critic))
     assert {"loc", "scale"} <= set(kl_keys) and "state_value" not in kl_keys

@@ -13,7 +13,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 import gnnpolicy  # noqa: E402, F401
-from gnnpolicy.utils import import_recipe  # noqa: E402
+from gnnpolicy.training import import_recipe  # noqa: E402
 
 new = import_recipe(ROOT / "recipes" / "ppo_centipede.py")
 old = import_recipe(sys.argv[1])

@@ -20,6 +20,12 @@ from torchrl.envs import EnvBase
 __all__ = ["BatchedMujocoEnv"]
 
 
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the OS tells it, else all)."""
+    affinity = getattr(os, "sched_getaffinity", None)
+    return len(affinity(0)) if affinity is not None else (os.cpu_count() or 1)
+
+
 class BatchedMujocoEnv(EnvBase):
     """``num_envs`` copies of a Gymnasium MuJoCo env, stepped together on worker threads.
 
@@ -34,7 +40,8 @@ class BatchedMujocoEnv(EnvBase):
     each copy's own ``step`` runs on the threads.
 
     Actions are clipped to the action space's bounds before they reach the robots (a Gaussian
-    policy's samples leave them); the tensordict keeps the unclipped sample.
+    policy's samples leave them); the tensordict keeps the unclipped sample. A NaN or infinite
+    action raises a ``ValueError`` naming the env (MuJoCo would silently reset the physics).
 
     The time limit is a truncation (``truncated=True``, ``terminated=False``), so GAE and
     TD losses bootstrap through it. Sub-envs are reset by TorchRL's partial ``_reset`` mask.
@@ -48,7 +55,8 @@ class BatchedMujocoEnv(EnvBase):
         make_env: a callable that returns a new (unwrapped) Gymnasium ``MujocoEnv``.
         num_envs: number of copies; the env's batch size is ``[num_envs]``.
         max_episode_steps: steps after which an episode is truncated (``None``: never).
-        num_threads: worker threads; default ``min(os.cpu_count(), num_envs)``.
+        num_threads: worker threads; default ``min(cores this process may run on, num_envs)``
+            (the CPU affinity, which ``taskset`` or a container's cpuset narrows).
         device: device of the output tensors (the physics runs on the CPU).
 
     Example:
@@ -83,7 +91,7 @@ class BatchedMujocoEnv(EnvBase):
             )
         self.num_envs = num_envs
         self.max_episode_steps = max_episode_steps
-        self.num_threads = max(1, min(num_threads or os.cpu_count() or 1, num_envs))
+        self.num_threads = max(1, min(num_threads or usable_cores(), num_envs))
         # The calling thread works beside the pool's threads (run_chunks).
         self._pool = ThreadPoolExecutor(self.num_threads - 1) if self.num_threads > 1 else None
         self._batch_step = getattr(type(first), "batch_step", None)
@@ -247,6 +255,11 @@ class BatchedMujocoEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         actions = tensordict.get("action").detach().to("cpu", torch.float64).numpy()
+        finite = np.isfinite(actions)
+        if not finite.all():  # MuJoCo would reset the physics silently: the robot would jump to its start
+            rows = np.flatnonzero(~finite.all(axis=-1)).tolist()
+            raise ValueError(f"the action of env(s) {rows} has non-finite entries ({actions[rows[0]].tolist()}); "
+                             "a NaN or inf action reaches no robot (check the policy's outputs)")
         # A Gaussian policy's samples leave the bounds; the robot gets (and is charged for)
         # the clipped command, while the tensordict keeps the sample for its log-prob.
         actions = np.clip(actions, self._action_low, self._action_high)

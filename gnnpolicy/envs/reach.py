@@ -57,8 +57,8 @@ class ThreadRenderer(mujoco.Renderer):
 
 def _load_triton_first() -> None:
     """Mesa's software EGL (llvmpipe) and Triton (torch.compile's GPU backend, installed with
-    torch) each load an LLVM; Triton imported after a GL context exists crashed the process
-    (segmentation fault, torch 2.15 with Mesa's EGL), so where it is installed it loads first."""
+    torch) each load an LLVM; Triton imported after a GL context exists can crash the process
+    (a segmentation fault), so where it is installed it loads first."""
     if importlib.util.find_spec("triton") is not None:
         import triton  # noqa: F401
 

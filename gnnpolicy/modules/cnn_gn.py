@@ -74,7 +74,7 @@ _GRAPH_MODELS = ("cnn-gn", "gn")
 
 class PixelFeatures(nn.Module):
     """``pixels`` ``[*B, H, W, C]`` uint8 -> the encoder's feature ``[*B, m]``, never with
-    gradient: the encoder trains on its own (:class:`~gnnpolicy.nn.EncoderStep`)."""
+    gradient: the encoder trains on its own (:class:`~gnnpolicy.training.reach_encoder.EncoderStep`)."""
 
     def __init__(self, encoder: ImageEncoder):
         super().__init__()

@@ -157,6 +157,7 @@ def make_td3_actor_critic(
     hidden_sizes: Sequence[int] = (256, 256),
     output_stage: str = "tanh",
     activation: str = "tanh",
+    critic: str = "ggnn",
     in_keys: Sequence[str] = GRAPH_KEYS,
 ) -> tuple[TensorDictModule, ValueOperator]:
     """A deterministic actor and a Q-value network for ``torchrl.objectives.TD3Loss``.
@@ -167,7 +168,9 @@ def make_td3_actor_critic(
     no parameter depends on the number of nodes; ``model="mlp"``: MLPs of ``hidden_sizes`` on
     the flattened node features (one robot). ``output_stage`` (``"tanh"`` or ``"linear"``) and
     ``activation`` (``"tanh"`` or ``"relu"``, of the GGNNs and of the MLP actor; the MLP Q
-    network uses ReLU as in Fujimoto's TD3) are Rusinov's ablation switches.
+    network uses ReLU as in Fujimoto's TD3) are Rusinov's ablation switches. ``critic="mlp"``
+    with ``model="ggnn"``: a GGNN actor beside MLP Q networks of ``hidden_sizes`` on the flattened
+    node features and the action (NerveNet's pairing for PPO; a Q network of one robot's size).
 
     Example:
         >>> import gnnpolicy
@@ -191,9 +194,16 @@ def make_td3_actor_critic(
                      output_hidden_sizes=tuple(output_hidden_sizes), activation=activation)
         actor_net = GGNNDeterministicNet(obs_map, low, high, output_stage=output_stage, keys=keys,
                                          num_steps=num_steps, **sizes)
-        q_net = GGNNQNet(obs_map, low, high, keys=keys, num_steps=critic_steps, **sizes)
+        if critic == "mlp":
+            q_net = MLPQNet(obs_map, low, high, hidden_sizes=hidden_sizes, keys=keys)
+        elif critic == "ggnn":
+            q_net = GGNNQNet(obs_map, low, high, keys=keys, num_steps=critic_steps, **sizes)
+        else:
+            raise ValueError(f"unknown critic {critic!r}; allowed: ggnn, mlp")
         orthogonal_init(actor_net.ggnn.output, output_gain=0.01)
         kwargs = dict(sizes, num_steps=num_steps, critic_steps=critic_steps)
+        if critic == "mlp":  # recorded only when it differs, so that earlier runs' specs stay as they were
+            kwargs |= dict(critic="mlp", hidden_sizes=tuple(hidden_sizes))
     else:
         actor_net = MLPDeterministicNet(obs_map, low, high, hidden_sizes=hidden_sizes, output_stage=output_stage,
                                         activation=activation, keys=keys)

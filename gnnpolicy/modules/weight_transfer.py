@@ -33,7 +33,7 @@ def graph_net(module: nn.Module) -> nn.Module:
     """The network inside an actor or critic of gnnpolicy's builders (the module that checks its
     robot's inputs)."""
     for sub in module.modules():
-        if isinstance(sub._modules.get("check"), GraphInputCheck):  # not wrappers that forward attributes
+        if isinstance(dict(sub.named_children()).get("check"), GraphInputCheck):  # not wrappers that forward attributes
             return sub
     raise TypeError(f"{type(module).__name__} holds no gnnpolicy graph network (made by gnnpolicy's builders?)")
 

@@ -3,16 +3,16 @@ and ``summary.json``."""
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Mapping
 from collections.abc import Callable
 from pathlib import Path
 
 from gnnpolicy.training.hooks import BestPolicy, Evaluation
+from gnnpolicy.training.scalars import strict_json
 from gnnpolicy.training.plotting import plot_reward_curves
 
-__all__ = ["finish_run", "train_and_finish", "final_evaluation", "final_video", "robot_evaluations", "write_summary"]
+__all__ = ["finish_run", "final_evaluation", "final_video", "robot_evaluations", "write_summary"]
 
 
 def final_evaluation(evaluation: Evaluation, best: BestPolicy | None, make_env: Callable[[], object], *,
@@ -97,17 +97,18 @@ def write_summary(run_dir: str | os.PathLike, summary: dict, *, curve, train_cur
     plot_reward_curves({"evaluation (deterministic)": curve, "training episodes": train_curve},
                        run_dir / "reward_curve.png", title=title, ylabel="return")
     full = {**summary, "curve": [list(p) for p in curve], "train_curve": [list(p) for p in train_curve]}
-    (run_dir / "summary.json").write_text(json.dumps(full, indent=2))
+    (run_dir / "summary.json").write_text(strict_json(full, indent=2))
     return full
 
 
 def finish_run(*, run_dir: str | os.PathLike, spec: dict, evaluation: Evaluation, episodes, best: BestPolicy,
                checkpointer, logger, frames: int, fps: float, seed: int, final_episodes: int, video: bool, title: str,
-               summary: Mapping, build_env: Callable) -> dict:
+               summary: Mapping | Callable[[], Mapping], build_env: Callable) -> dict:
     """What every run does after its last batch: the final and the best policy on the same
     ``final_episodes`` episodes (seeded ``seed + 20_000``), the checkpoint again with that
     evaluation, the video (``video``: one episode seeded ``seed + 30_000``), ``summary.json``
-    (``summary`` with the evaluations, frames, fps and video; for a policy of several robots,
+    (``summary``, or what ``summary()`` gives after the video, with the evaluations, frames, fps and
+    video; for a policy of several robots,
     ``eval_by_robot``: each robot alone, :func:`robot_evaluations`) and the figure. Returns the summary."""
     final = final_evaluation(evaluation, best, lambda: build_env(spec, num_envs=final_episodes, seed=seed + 20_000),
                              frames=frames, seed=seed + 20_000, logger=logger)
@@ -116,28 +117,9 @@ def finish_run(*, run_dir: str | os.PathLike, spec: dict, evaluation: Evaluation
                        frames=frames) if video else None
     by_robot = {"eval_by_robot": robot_evaluations(evaluation, spec, episodes=final_episodes, seed=seed + 20_000)
                 } if spec.get("bodies") else {}
+    summary = summary() if callable(summary) else summary
     out = write_summary(run_dir, {**final, **summary, **by_robot, "frames": frames, "fps": fps,
                                   "video": None if path is None else str(path)},
                         curve=evaluation.curve, train_curve=episodes.curve, title=title)
-    print(json.dumps({k: v for k, v in out.items() if k not in ("curve", "train_curve")}), flush=True)
+    print(strict_json({k: v for k, v in out.items() if k not in ("curve", "train_curve")}), flush=True)
     return out
-
-
-def train_and_finish(trainer, *, run_dir: str | os.PathLike, spec: dict, evaluation: Evaluation, episodes,
-                     best: BestPolicy, checkpointer, logger, rate, seed: int, final_episodes: int, video: bool,
-                     title: str, summary: Callable[[], Mapping], build_env: Callable) -> dict:
-    """A run on TorchRL's ``Trainer``: train until the run's frames or a signal
-    (``trainer.stop_on_signal()``: the checkpointer saves that batch, and the run says how to go
-    on), then :func:`finish_run`. Returns the summary (or, when stopped, ``{"frames", "stopped"}``)."""
-    from gnnpolicy.training.hooks import stop_reason
-
-    if trainer.collected_frames < trainer.total_frames:  # else: resumed after its last batch, to finish
-        with trainer.stop_on_signal():
-            trainer.train()
-    frames = int(trainer.collected_frames)
-    if stop_reason(trainer):
-        print(f"stopped ({stop_reason(trainer)}) at {frames} frames; continue with resume={run_dir}", flush=True)
-        return {"frames": frames, "stopped": stop_reason(trainer)}
-    return finish_run(run_dir=run_dir, spec=spec, evaluation=evaluation, episodes=episodes, best=best,
-                      checkpointer=checkpointer, logger=logger, frames=frames, fps=rate.rate(), seed=seed,
-                      final_episodes=final_episodes, video=video, title=title, summary=summary(), build_env=build_env)

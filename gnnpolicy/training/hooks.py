@@ -11,8 +11,8 @@
   came; :class:`ReplayWarmup` (``process_optim_batch``): no updates until a replay buffer holds
   enough transitions (a resumed off-policy run refills its buffer first).
 
-The state adapters (:class:`TrainerCounters`, :class:`EnvState`, :class:`CollectorState`,
-:class:`RNGState`) give the Trainer's counters, the envs' physics, the collector's episodes in
+The state adapters (:class:`EnvState`, :class:`CollectorState`,
+:class:`RNGState`) give the envs' physics, the collector's episodes in
 progress and the global generators the ``state_dict`` / ``load_state_dict`` pair the
 checkpointer saves.
 """
@@ -29,7 +29,7 @@ from typing import Any
 from torch import nn
 from torchrl.trainers import Trainer, TrainerHookBase
 
-from gnnpolicy.compat import set_trainer_counters, trainer_counters, trainer_stop_reason
+from gnnpolicy.compat import trainer_stop_reason
 from gnnpolicy.training.agent import collector_state, env_state, load_collector_state, load_env_state
 from gnnpolicy.training.checkpoint import rng_state, save_checkpoint, set_rng_state
 from gnnpolicy.training.evaluation import evaluate
@@ -42,7 +42,6 @@ __all__ = [
     "ReplayFill",
     "ReplayWarmup",
     "FrameRate",
-    "TrainerCounters",
     "EnvState",
     "CollectorState",
     "FirstCritic",
@@ -171,7 +170,7 @@ class Evaluation(TrainerHookBase):
         robots = getattr(env.base_env, "names", None) if hasattr(env, "robots") else None
         self.by_robot = {} if robots is None else {
             name: returns[rows].mean().item() for name, rows in zip(robots, env.base_env.rows)}
-        return returns.mean().item(), returns.std().item()
+        return returns.mean().item(), returns.std(correction=0).item()  # the population's: one episode's is 0
 
     def record(self, frames: int, mean: float, std: float) -> dict:
         self.curve.append((frames, mean, std))
@@ -380,6 +379,8 @@ class FrameRate(TrainerHookBase):
             self.frames = frames
         elif self._trainer is not None:
             self.frames = self._trainer.collected_frames
+        if self.frames == self.start_frames:  # nothing collected yet (or a run resumed at its end)
+            return float("nan")
         return (self.frames - self.start_frames) / max(time.perf_counter() - self.start, 1e-9)
 
     def state_dict(self) -> dict:
@@ -394,19 +395,6 @@ class FrameRate(TrainerHookBase):
 
 
 # ----------------------------------------------------------------- state adapters
-class TrainerCounters:
-    """The Trainer's frame and step counters and its logging marks."""
-
-    def __init__(self, trainer: Trainer) -> None:
-        self.trainer = trainer
-
-    def state_dict(self) -> dict:
-        return trainer_counters(self.trainer)
-
-    def load_state_dict(self, state: Mapping) -> None:
-        set_trainer_counters(self.trainer, state)
-
-
 class _LiveState:
     """The state of an object the collector owns, read live; after ``snapshot()``, the state of
     that moment (the Trainer shuts the collector and its envs down when its loop ends)."""

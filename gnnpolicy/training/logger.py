@@ -18,7 +18,7 @@ from torchrl.record.loggers.tensorboard import TensorboardLogger
 from gnnpolicy.training.scalars import drop_scalars_after
 from gnnpolicy.training.run_dir import check_logger
 
-__all__ = ["make_logger", "check_video", "close_logger", "PurgingTensorboardLogger"]
+__all__ = ["log_scalars", "make_logger", "check_video", "close_logger", "PurgingTensorboardLogger"]
 
 
 class PurgingTensorboardLogger(TensorboardLogger):
@@ -39,9 +39,9 @@ def check_video(backend: str) -> None:
     """Raise unless ``backend`` can write the video of ``eval.video=true``: CSV writes MP4 files
     through ``torchcodec`` (the ``video`` extra), which needs FFmpeg's shared libraries.
 
-    torchcodec 1.0 imports without FFmpeg and loads its libraries when a ``VideoEncoder`` is made
-    (earlier versions fail at import), so this imports it and encodes two blank frames: a run learns
-    at its start, not after its training, that it cannot write its video.
+    torchcodec may import without FFmpeg and load its libraries only when a ``VideoEncoder`` is
+    made, so this imports it and encodes two blank frames: a run learns at its start, not after its
+    training, that it cannot write its video.
     """
     if backend != "csv":
         raise ValueError(f"eval.video=true writes MP4 files with logger.backend=csv; logger.backend={backend} "
@@ -92,6 +92,12 @@ def make_logger(backend: str, run_dir: str | os.PathLike, *, resumed_at: int | N
             drop_scalars_after(run_dir / "logs", resumed_at)
         return CSVLogger("logs", log_dir=str(run_dir), video_format="mp4" if video else "pt")
     return get_logger(backend, logger_name=str(run_dir), experiment_name="logs")
+
+
+def log_scalars(logger: Logger, scalars: dict | None, step: int) -> None:
+    """Log each of ``scalars`` (``None``: nothing) at ``step``."""
+    for key, value in (scalars or {}).items():
+        logger.log_scalar(key, value, step=step)
 
 
 def close_logger(logger) -> None:

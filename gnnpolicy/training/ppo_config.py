@@ -79,7 +79,11 @@ def prepare_ppo_config(cfg: DictConfig, argv: list[str]) -> DictConfig:
         raise ValueError(f"env.disabled={cfg.env.disabled!r}: true or false (a list only with a list of legs)")
     for key in ("model", "critic"):
         if cfg[key] not in MODELS:
-            raise ValueError(f"{key}={cfg[key]!r} is not a model; allowed: {', '.join(MODELS)}")
+            raise ValueError(f"{key}={cfg[key]!r} is not a model; allowed: {', '.join(MODELS)}"
+                             + (", null (mlp for one robot, ggnn for several)" if key == "critic" else ""))
+    legs = list(cfg.env.legs) if several_robots(cfg) else [cfg.env.legs]
+    if not all(isinstance(n, int) and n >= 4 for n in legs):
+        raise ValueError(f"env.legs={cfg.env.legs!r}: a Centipede has 4 legs or more (a list for several robots)")
     counts = {"env.num_envs": cfg.env.num_envs, "env.eval_envs": cfg.env.eval_envs,
               "eval.final_episodes": cfg.eval.final_episodes, "collector.frames_per_batch": cfg.collector.frames_per_batch,
               "optim.minibatch_size": cfg.optim.minibatch_size, "optim.epochs": cfg.optim.epochs,
@@ -103,6 +107,11 @@ def prepare_ppo_config(cfg: DictConfig, argv: list[str]) -> DictConfig:
          f"collector.frames_per_batch ({cfg.collector.frames_per_batch}) must be a multiple of optim.minibatch_size "
          f"({cfg.optim.minibatch_size})"),
         (cfg.loss.reward_scale > 0, f"loss.reward_scale={cfg.loss.reward_scale}: must be positive"),
+        (0 < cfg.loss.gamma <= 1 and 0 <= cfg.loss.gae_lambda <= 1,
+         f"loss.gamma={cfg.loss.gamma} must be in (0, 1] and loss.gae_lambda={cfg.loss.gae_lambda} in [0, 1]"),
+        (cfg.loss.clip_epsilon > 0 and cfg.optim.lr > 0 and cfg.optim.max_grad_norm > 0,
+         f"loss.clip_epsilon={cfg.loss.clip_epsilon}, optim.lr={cfg.optim.lr} and optim.max_grad_norm="
+         f"{cfg.optim.max_grad_norm} must be positive"),
         (cfg.optim.critic_warmup_frames >= 0 and cfg.optim.critic_warmup_frames % cfg.collector.frames_per_batch == 0,
          f"optim.critic_warmup_frames={cfg.optim.critic_warmup_frames}: 0 (no warm-up) or a positive multiple of "
          f"collector.frames_per_batch ({cfg.collector.frames_per_batch}): the warm-up is whole batches"),

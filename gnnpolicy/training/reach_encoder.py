@@ -5,6 +5,8 @@ the success rate and the encoder's error on held-out images."""
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
 
 import torch
 from tensordict import TensorDictBase
@@ -13,9 +15,22 @@ from torchrl.envs import ExplorationType, set_exploration_type
 from torchrl.trainers import Trainer, TrainerHookBase
 
 from gnnpolicy.nn.image_encoder import ImageEncoder, TargetHead
+from gnnpolicy.training.ppo import PPOParts
 from gnnpolicy.transforms.image_features import pixels_to_image
 
-__all__ = ["EncoderStep", "EncoderTraining", "HeldLinearDecay", "reach_evaluation", "target_radius"]
+__all__ = ["ReachParts", "EncoderStep", "EncoderTraining", "HeldLinearDecay", "reach_evaluation", "target_radius"]
+
+
+@dataclass
+class ReachParts(PPOParts):
+    """What the reaching recipe builds: :class:`~gnnpolicy.training.ppo.PPOParts` and the actor
+    without its encoder (``policy``, what the collector runs on the envs' encoded images), the
+    encoder, its target head and its own training step (``None`` for the numeric models)."""
+
+    policy: Any = None
+    encoder: Any = None
+    head: Any = None
+    encoder_step: Any = None
 
 
 class EncoderStep:
@@ -53,21 +68,23 @@ def target_radius(env) -> float:
 
 class HeldLinearDecay:
     """Oliva et al.'s rule ``lr_t = lr_0 * min(1, hold - t / T)`` (``hold = 5/4``: the rate is
-    ``lr_0`` up to ``T / 4`` frames, then falls linearly to ``lr_0 / 4`` at ``T``), set before each
-    batch's updates from the frames collected before it (``batch_process``)."""
+    ``lr_0`` up to ``T / 4`` frames, then falls linearly to ``lr_0 / 4`` at ``T``); ``apply(optimizer,
+    frames)`` sets it before each batch's updates, from the frames collected before it.
 
-    def __init__(self, trainer: Trainer, optimizer: torch.optim.Optimizer, lr: float, total: int, hold: float = 1.25):
-        self.trainer, self.optimizer, self.lr, self.total, self.hold = trainer, optimizer, lr, total, hold
+    Example:
+        >>> HeldLinearDecay(1.0, 1000).rate(500)
+        0.75
+    """
+
+    def __init__(self, lr: float, total: int, hold: float = 1.25):
+        self.lr, self.total, self.hold = lr, total, hold
 
     def rate(self, frames: int) -> float:
         return self.lr * min(1.0, self.hold - frames / self.total)
 
-    def __call__(self, batch) -> None:
-        for group in self.optimizer.param_groups:
-            group["lr"] = self.rate(self.trainer.collected_frames)
-
-    def register(self, trainer: Trainer) -> None:
-        trainer.register_op("batch_process", self)
+    def apply(self, optimizer: torch.optim.Optimizer, frames: int) -> None:
+        for group in optimizer.param_groups:
+            group["lr"] = self.rate(frames)
 
 
 class EncoderTraining(TrainerHookBase):
@@ -93,6 +110,12 @@ class EncoderTraining(TrainerHookBase):
 
     def keep(self, batch: TensorDictBase) -> None:
         self._batch = batch
+
+    def train_on(self, batch: TensorDictBase) -> float:
+        """The encoder's epochs on ``batch``'s images; the mean loss."""
+        self.keep(batch)
+        self.train()
+        return self.last_loss
 
     def train(self) -> None:
         if self._batch is None or self.epochs == 0:
@@ -153,7 +176,7 @@ def reach_evaluation(env, policy: nn.Module, *, encoder: nn.Module | None = None
             if not running.any():
                 break
     returns[running] = out["next", "episode_reward"].reshape(env.batch_size)[running]
-    summary = {"return_mean": returns.mean().item(), "return_std": returns.std().item(),
+    summary = {"return_mean": returns.mean().item(), "return_std": returns.std(correction=0).item(),
                "success_rate": reached.float().mean().item(), "episodes": int(env.batch_size[0])}
     if encoder is not None:
         error, label = torch.cat(errors), torch.cat(targets)

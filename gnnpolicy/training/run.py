@@ -1,13 +1,12 @@
-"""The start and the stop of a recipe's run: its config with the overrides given now (a resumed
+"""The start and the end of a recipe's run: its config with the overrides given now (a resumed
 run's own config underneath), every check before anything is written, the checkpoint to resume,
-the run folder and the device; a stop on SIGINT or SIGTERM at the next batch, and the exit
-status that tells a stopped run from a finished one."""
+the run folder and the device; and the exit status that tells a run stopped by a signal
+(TorchRL's ``torchrl.checkpoint.StopOnSignal`` in the recipes' loops) from a finished one."""
 
 from __future__ import annotations
 
 import signal
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,7 +19,7 @@ from gnnpolicy.training.config import parse_overrides
 from gnnpolicy.training.logger import check_video
 from gnnpolicy.training.run_dir import check_logger, new_run_dir, resolve_device, resumed_run_dir
 
-__all__ = ["RunStart", "start_run", "StopOnSignal", "exit_status"]
+__all__ = ["RunStart", "start_run", "exit_status"]
 
 
 @dataclass
@@ -42,7 +41,8 @@ class RunStart:
 
 def start_run(config: type, argv: Sequence[str], *, algorithm: str, resume_keys: Sequence[str],
               prepare: Callable[[DictConfig, list[str]], DictConfig], agent: Callable[[DictConfig], dict],
-              run_dir: Callable[[DictConfig], str]) -> RunStart:
+              run_dir: Callable[[DictConfig], str],
+              check_checkpoint: Callable[[DictConfig, dict], None] | None = None) -> RunStart:
     """Parse ``argv`` (``key=value`` overrides of the dataclass ``config``) and check everything
     before anything is written.
 
@@ -50,7 +50,8 @@ def start_run(config: type, argv: Sequence[str], *, algorithm: str, resume_keys:
     top; the checkpoint must be a training state of this ``algorithm`` holding ``resume_keys``,
     and its robot and networks (``agent(cfg)``) must not change. ``prepare(cfg, argv)`` is the
     recipe's own checks, returning the config to run (it may fill in defaults that depend on
-    other keys). A new run's folder is ``logger.dir`` or ``run_dir(cfg)`` and must be empty.
+    other keys); ``check_checkpoint(cfg, checkpoint)`` its checks of a checkpoint to resume. A new
+    run's folder is ``logger.dir`` or ``run_dir(cfg)`` and must be empty.
     """
     argv = list(argv)
     cfg = parse_overrides(config, argv)
@@ -60,6 +61,12 @@ def start_run(config: type, argv: Sequence[str], *, algorithm: str, resume_keys:
         _check_training_state(checkpoint, cfg.resume, algorithm, resume_keys)
         cfg = OmegaConf.merge(parse_overrides(config, []), checkpoint["config"], OmegaConf.from_dotlist(argv))
     cfg = prepare(cfg, argv)
+    total, batch = cfg.collector.total_frames, cfg.collector.frames_per_batch
+    if total % batch:  # the collector collects whole batches
+        print(f"collector.total_frames={total} is not a multiple of collector.frames_per_batch={batch}: the run "
+              f"trains {-(-total // batch) * batch} frames ({-(-total // batch)} batches)", flush=True)
+    if checkpoint is not None and check_checkpoint is not None:
+        check_checkpoint(cfg, checkpoint)
     check_logger(cfg.logger.backend)
     if cfg.eval.video:
         check_video(cfg.logger.backend)
@@ -84,29 +91,6 @@ def _check_training_state(checkpoint: dict, path: str, algorithm: str, keys: Seq
     if missing:
         raise ValueError(f"{path} was written by an older version of this recipe (it has no {missing}) "
                          "and cannot be resumed; start a new run")
-
-
-class StopOnSignal:
-    """Inside ``with stop.catching():``, SIGINT and SIGTERM set ``stop.reason`` instead of
-    ending the process, so the loop can finish its batch and write its checkpoint first."""
-
-    SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-    def __init__(self) -> None:
-        self.reason: str | None = None
-        self.signal: int | None = None
-
-    def _handle(self, signum, frame) -> None:
-        self.signal, self.reason = signum, f"received {signal.Signals(signum).name}"
-
-    @contextmanager
-    def catching(self) -> Iterator["StopOnSignal"]:
-        previous = {sig: signal.signal(sig, self._handle) for sig in self.SIGNALS}
-        try:
-            yield self
-        finally:
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
 
 
 def exit_status(summary: dict) -> int:

@@ -1,12 +1,34 @@
-"""Keep a resumed run's CSV logs consistent with its checkpoint."""
+"""What a run writes as text: CSV logs kept consistent with its checkpoint on resume, and strict JSON."""
 
 from __future__ import annotations
 
 import csv
+import json
+import math
 import os
 from pathlib import Path
 
-__all__ = ["drop_scalars_after"]
+__all__ = ["drop_scalars_after", "strict_json"]
+
+
+def strict_json(value, **kwargs) -> str:
+    """``value`` as strict JSON (what ``jq`` and JavaScript read): a non-finite float (NaN, inf)
+    becomes ``null`` instead of Python's bare ``NaN``; ``kwargs`` go to :func:`json.dumps`.
+
+    Example:
+        >>> strict_json({"mean": float("nan"), "curve": [[0, 1.5, float("inf")]]})
+        '{"mean": null, "curve": [[0, 1.5, null]]}'
+    """
+    def finite(item):
+        if isinstance(item, float) and not math.isfinite(item):
+            return None
+        if isinstance(item, dict):
+            return {key: finite(v) for key, v in item.items()}
+        if isinstance(item, (list, tuple)):
+            return [finite(v) for v in item]
+        return item
+
+    return json.dumps(finite(value), allow_nan=False, **kwargs)
 
 
 def drop_scalars_after(log_dir: str | os.PathLike, step: int) -> int:

@@ -1,8 +1,10 @@
-"""TD3 on ``torchrl.trainers.Trainer``: the optimisation stepper."""
+"""TD3's training parts: what a recipe builds, and the update (a TorchRL ``OptimizationStepper``)."""
 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
+from typing import Any
 
 from tensordict import TensorDict, TensorDictBase
 from torch import optim
@@ -11,7 +13,25 @@ from torchrl.trainers import OptimizationStepper
 
 from gnnpolicy.training.gradient_step import GradientStep, keep_implementation
 
-__all__ = ["TD3Stepper"]
+__all__ = ["TD3Parts", "TD3Stepper"]
+
+
+@dataclass
+class TD3Parts:
+    """What a TD3 recipe builds from its config: the training and evaluation envs, the actor and Q
+    network, the exploration policy, the loss with its target updater and stepper, and the buffer."""
+
+    env: Any
+    eval_env: Any
+    actor: Any
+    qvalue: Any
+    exploration: Any
+    loss: Any
+    target_updater: Any
+    stepper: "TD3Stepper"
+    buffer: Any
+    robot: str
+    spec: dict
 
 
 class TD3Stepper(OptimizationStepper):
@@ -73,12 +93,19 @@ class TD3Stepper(OptimizationStepper):
                 GradientStep(actor_terms, self.optimizer_actor, [self.actor_loss_key], **options))
 
     def step(self, trainer, sub_batch: TensorDictBase) -> TensorDictBase:
+        """The Trainer's call: :meth:`update` with the trainer's loss and replay buffer."""
+        if self._steps is None and getattr(trainer, "clip_norm", None) is not None:
+            raise ValueError(f"the trainer's clip_norm={trainer.clip_norm} is not applied by TD3Stepper: build the "
+                             "Trainer with clip_norm=None and pass TD3Stepper(max_grad_norm=...)")
+        return self.update(sub_batch, trainer.loss_module, getattr(trainer, "replay_buffer", None))
+
+    def update(self, sub_batch: TensorDictBase, loss_module, replay_buffer=None) -> TensorDictBase:
+        """One TD3 update of ``loss_module`` (a critic step; every ``policy_update_delay``-th an actor
+        and target step) on ``sub_batch``; with a prioritised ``replay_buffer`` its priorities
+        follow the critic step's TD errors. Returns the critic's and the last actor loss."""
         start = time.perf_counter()
         if self._steps is None:
-            if getattr(trainer, "clip_norm", None) is not None:
-                raise ValueError(f"the trainer's clip_norm={trainer.clip_norm} is not applied by TD3Stepper: build the "
-                                 "Trainer with clip_norm=None and pass TD3Stepper(max_grad_norm=...)")
-            self._steps = self._gradient_steps(trainer.loss_module)
+            self._steps = self._gradient_steps(loss_module)
         critic_step, actor_step = self._steps
         self.critic_updates += 1
         first = self.updates == 0
@@ -94,9 +121,8 @@ class TD3Stepper(OptimizationStepper):
             out[self.actor_loss_key] = self._last_actor_loss
         else:
             out[self.actor_loss_key] = critic[self.critic_loss_key].new_zeros(())
-        replay_buffer = getattr(trainer, "replay_buffer", None)
         if replay_buffer is not None and hasattr(replay_buffer, "update_tensordict_priority"):
-            sub_batch.set(getattr(trainer.loss_module.tensor_keys, "priority", "td_error"), critic["td_error"])
+            sub_batch.set(getattr(loss_module.tensor_keys, "priority", "td_error"), critic["td_error"])
             replay_buffer.update_tensordict_priority(sub_batch)
         seconds = time.perf_counter() - start
         self.updates += 1

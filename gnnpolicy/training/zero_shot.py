@@ -39,7 +39,7 @@ def zero_shot(run: Run, spec: dict, *, episodes: int = 100, max_steps: int = 100
     with _moved(run, spec, num_envs=episodes, seed=seed, mlpaa=mlpaa) as (env, actor):
         out = evaluate_episodes(env, actor, max_steps, progress=progress)
     returns = out["returns"]
-    return {"return_mean": returns.mean().item(), "return_std": returns.std().item() if episodes > 1 else 0.0,
+    return {"return_mean": returns.mean().item(), "return_std": returns.std(correction=0).item(),
             "episodes": episodes, "terminated_episodes": int(out["terminated"].sum()),
             "length_mean": out["lengths"].float().mean().item(), "returns": returns.tolist(),
             "lengths": out["lengths"].tolist(), "terminated": out["terminated"].tolist()}

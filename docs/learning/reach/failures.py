@@ -13,7 +13,7 @@ import torch
 from torchrl.envs import ExplorationType, set_exploration_type
 
 import gnnpolicy  # noqa: F401
-from gnnpolicy.runs import load_run
+from gnnpolicy.training import load_run
 
 for run_dir in sys.argv[1:]:
     run = load_run(run_dir, num_envs=100, seed=777)

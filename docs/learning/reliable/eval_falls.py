@@ -4,7 +4,7 @@ import sys, json
 import numpy as np, torch
 from torchrl.envs import ExplorationType, set_exploration_type
 import gnnpolicy
-from gnnpolicy.utils import load_checkpoint
+from gnnpolicy.training import load_checkpoint
 from gnnpolicy.modules import make_actor_critic
 
 run = sys.argv[1]

@@ -5,9 +5,9 @@ import json, sys
 import torch
 torch.set_num_threads(1)
 import gnnpolicy
-from gnnpolicy.utils import load_checkpoint
+from gnnpolicy.training import load_checkpoint
 from gnnpolicy.modules import make_actor_critic
-from gnnpolicy.utils import evaluate
+from gnnpolicy.training import evaluate
 
 run = sys.argv[1]
 ck = load_checkpoint(run)  # weights only: a checkpoint never runs code

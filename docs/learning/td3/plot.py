@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gnnpolicy.utils import plot_reward_curves
+from gnnpolicy.training import plot_reward_curves
 
 HERE = Path(__file__).resolve().parent
 

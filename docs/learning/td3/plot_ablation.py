@@ -14,7 +14,7 @@ import sys
 
 import numpy as np
 
-from gnnpolicy.utils import plot_reward_curves
+from gnnpolicy.training import plot_reward_curves
 from plot import HERE, latest, rows  # the TD3 figure's own readers (this folder)
 
 FIRST_FRAME, LAST_FRAME = 20_000, 150_528
