@@ -32,7 +32,7 @@ def main() -> None:
     env = gnnpolicy.make_env(env_id, args.episodes, normalize=None, seed=args.seed, **kwargs)
     torch.manual_seed(args.seed)
     returns = evaluate(env, RandomPolicy(env.action_spec))
-    print(f"{name}, random policy, {args.episodes} episodes: {returns.mean():.1f} +- {returns.std():.1f}")
+    print(f"{name}, random policy, {args.episodes} episodes: {returns.mean():.1f} +- {returns.std(correction=0):.1f}")
 
 
 if __name__ == "__main__":

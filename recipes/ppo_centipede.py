@@ -52,7 +52,7 @@ from gnnpolicy.training.guard import check_finite
 from gnnpolicy.training.gradient_step import GradientStep
 from gnnpolicy.training.hooks import BestPolicy, Checkpointer, CollectorState, EnvState, EpisodeLog, Evaluation, FrameRate, RNGState
 from gnnpolicy.training.logger import log_scalars, make_logger
-from gnnpolicy.training.ppo import LinearSchedule, PPOIteration, PPOParts, explained_variance, minibatch_entries
+from gnnpolicy.training.ppo import first_losses, LinearSchedule, PPOIteration, PPOParts, explained_variance, minibatch_entries
 from gnnpolicy.training.ppo_config import PPO_RESUME_KEYS, ppo_agent_spec, prepare_ppo_config, robot, run_folder_name
 from gnnpolicy.training.run import RunStart, exit_status, start_run
 
@@ -197,7 +197,7 @@ def main(argv=None) -> dict:
     if run.checkpoint is not None and not exact and env.normalizer is not None:  # before the workers start
         env.normalizer.load_state_dict(run.checkpoint["normalizer"])
     collector = make_collector(
-        env, actor, frames_per_batch=cfg.collector.frames_per_batch, total_frames=total_frames - frames,
+        env, actor, frames_per_batch=cfg.collector.frames_per_batch, total_frames=max(total_frames - frames, cfg.collector.frames_per_batch),
         workers=cfg.collector.workers, seed=cfg.seed + frames, spec=parts.spec, append=[StepCounter], device=run.device,
         backend=cfg.collector.backend, launcher=cfg.collector.launcher, ray_address=cfg.collector.ray_address or None,
         slurm_kwargs={"slurm_partition": cfg.collector.slurm_partition, "timeout_min": cfg.collector.slurm_timeout_min},
@@ -233,7 +233,7 @@ def main(argv=None) -> dict:
 
     # --------------------------------------------------------------------- training
     minibatches = cfg.collector.frames_per_batch // cfg.optim.minibatch_size
-    stop, first_losses, progress = StopOnSignal(), None, tqdm(total=total_frames, initial=frames)
+    stop, losses, progress = StopOnSignal(), None, tqdm(total=total_frames, initial=frames)
     checkpointer.start(frames)
     rate.begin(frames)
     stopped = False
@@ -259,9 +259,7 @@ def main(argv=None) -> dict:
                         break
                 scalars = iteration.scalars()
                 check_finite(scalars, frames=frames, parameters={"actor": actor, "critic": critic})  # before any writing
-                if first_losses is None:
-                    first_losses = [scalars["train/loss_objective"], scalars["train/loss_critic"]]
-                    print(f"first losses: objective {first_losses[0]:.6f} critic {first_losses[1]:.6f}", flush=True)
+                losses = first_losses(losses, scalars)
                 log_scalars(logger, {**scalars, "train/lr": optimizer.param_groups[0]["lr"],
                                      "train/explained_variance": explained_variance(batch), "train/fps": rate.rate(frames),
                                      "train/action_scale": batch["scale"].mean().item() if "scale" in batch.keys() else float("nan")},
@@ -277,6 +275,7 @@ def main(argv=None) -> dict:
                 if stopped:
                     break
         progress.close()
+        stopped = stopped or stop.requested  # a signal after the last batch's check: its checkpoint is written
         if stopped:
             print(f"stopped (received {stop.signal_name}) at {frames} frames; continue with resume={run.dir}", flush=True)
             return {"frames": frames, "stopped": f"received {stop.signal_name}"}
@@ -288,7 +287,7 @@ def main(argv=None) -> dict:
             video=cfg.eval.video, title=f"PPO {cfg.model} on {parts.robot}", build_env=build_env,
             summary={"eval_episodes_during_training": cfg.env.eval_envs, "model": cfg.model, "critic": cfg.critic,
                      "robot": parts.robot, "env": env.env_id, "env_kwargs": parts.spec["env_kwargs"], "seed": cfg.seed,
-                     "device": str(run.device), "first_losses": first_losses},
+                     "device": str(run.device), "first_losses": losses},
         )
     finally:  # the collector's workers and the envs' threads end with the run, however it ends
         collector.shutdown()

@@ -52,7 +52,7 @@ from gnnpolicy.training.finish import finish_run
 from gnnpolicy.training.guard import check_finite
 from gnnpolicy.training.hooks import BestPolicy, Checkpointer, CollectorState, EnvState, EpisodeLog, Evaluation, FrameRate, RNGState
 from gnnpolicy.training.logger import log_scalars, make_logger
-from gnnpolicy.training.ppo import PPOIteration, explained_variance, minibatch_entries
+from gnnpolicy.training.ppo import first_losses, PPOIteration, explained_variance, minibatch_entries
 from gnnpolicy.training.reach_config import (REACH_RESUME_KEYS, check_reach_checkpoint, prepare_reach_config,
                                             reach_agent_spec, reach_run_folder_name)
 from gnnpolicy.training.reach_encoder import (EncoderStep, EncoderTraining, HeldLinearDecay, ReachParts, reach_evaluation,
@@ -192,7 +192,7 @@ def main(argv=None) -> dict:
     parts = build(cfg, run.device)
     env, actor, critic, optimizer, buffer = parts.env, parts.actor, parts.critic, parts.optimizer, parts.buffer
     collector = make_collector(env, parts.policy, frames_per_batch=cfg.collector.frames_per_batch,
-                               total_frames=total_frames - frames, seed=cfg.seed + frames, device=run.device)
+                               total_frames=max(total_frames - frames, cfg.collector.frames_per_batch), seed=cfg.seed + frames, device=run.device)
     schedule = HeldLinearDecay(cfg.optim.lr, total_frames)  # lr_t = lr_0 min(1, 5/4 - t/T)
     encoder_training = None if parts.encoder is None else EncoderTraining(  # Algorithm 1: the encoder's own epochs
         parts.encoder_step, radius=target_radius(env), epochs=cfg.encoder.epochs, minibatch_size=cfg.encoder.minibatch_size)
@@ -224,7 +224,7 @@ def main(argv=None) -> dict:
 
     # --------------------------------------------------------------------- training
     minibatches = cfg.collector.frames_per_batch // cfg.optim.minibatch_size
-    stop, first_losses, progress = StopOnSignal(), None, tqdm(total=total_frames, initial=frames)
+    stop, losses, progress = StopOnSignal(), None, tqdm(total=total_frames, initial=frames)
     checkpointer.start(frames)
     rate.begin(frames)
     stopped = False
@@ -247,17 +247,16 @@ def main(argv=None) -> dict:
                     if iteration.end_epoch():
                         break
                 scalars = iteration.scalars()
-                check_finite(scalars, frames=frames, parameters={"actor": actor, "critic": critic})  # before any writing
-                if first_losses is None:
-                    first_losses = [scalars["train/loss_objective"], scalars["train/loss_critic"]]
-                    print(f"first losses: objective {first_losses[0]:.6f} critic {first_losses[1]:.6f}", flush=True)
+                check_finite(scalars, frames=frames)  # before anything of this batch is written
+                losses = first_losses(losses, scalars)
                 log_scalars(logger, {**scalars, "train/lr": optimizer.param_groups[0]["lr"],
                                      "train/explained_variance": explained_variance(batch), "train/fps": rate.rate(frames),
                                      "train/action_scale": batch["scale"].mean().item() if "scale" in batch.keys() else float("nan")},
                             frames)
                 collector.update_policy_weights_()
-                if encoder_training is not None:
-                    log_scalars(logger, {"train/encoder_loss": encoder_training.train_on(batch)}, frames)
+                encoder = {} if encoder_training is None else {"train/encoder_loss": encoder_training.train_on(batch)}
+                check_finite(encoder, frames=frames, parameters={"actor": actor, "critic": critic})  # the encoder's too
+                log_scalars(logger, encoder, frames)
                 evaluated = evaluation.maybe(frames)
                 log_scalars(logger, evaluated, frames)
                 stopped = stop.requested  # read once: the batch saved is the batch the loop stops after
@@ -268,6 +267,7 @@ def main(argv=None) -> dict:
                 if stopped:
                     break
         progress.close()
+        stopped = stopped or stop.requested  # a signal after the last batch's check: its checkpoint is written
         if stopped:
             print(f"stopped (received {stop.signal_name}) at {frames} frames; continue with resume={run.dir}", flush=True)
             return {"frames": frames, "stopped": f"received {stop.signal_name}"}
@@ -281,7 +281,7 @@ def main(argv=None) -> dict:
             finally:
                 held_out.close()
             return {"success_rate": reach["success_rate"], "held_out": reach, "model": cfg.model, "task": cfg.env.task,
-                    "env": env.env_id, "seed": cfg.seed, "device": str(run.device), "first_losses": first_losses,
+                    "env": env.env_id, "seed": cfg.seed, "device": str(run.device), "first_losses": losses,
                     "eval_episodes_during_training": cfg.env.eval_envs}
 
         return finish_run(

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from gnnpolicy.training.study import keep_or_resume, last_frames_mean, mean_curve
+from gnnpolicy.training.reach_config import TASKS
 from gnnpolicy.training.scalars import strict_json
 from gnnpolicy.training import import_recipe, parse_overrides, plot_reward_curves
 
@@ -61,7 +62,7 @@ class Config:
 
 
 def check(cfg) -> None:
-    for name, values, allowed in (("tasks", cfg.tasks, reach.TASKS), ("models", cfg.models, PAPER["planar"])):
+    for name, values, allowed in (("tasks", cfg.tasks, TASKS), ("models", cfg.models, PAPER["planar"])):
         wrong = [v for v in values if v not in allowed]
         if wrong or not values:
             raise ValueError(f"{name}={list(values)}: allowed values are {', '.join(allowed)} (at least one)")

@@ -205,7 +205,7 @@ def main(argv=None) -> dict:
     # A run resumed inside its random phase finishes it; after it, the restored policy refills the buffer.
     random_frames = max(0, cfg.collector.init_random_frames - frames)
     collector = make_collector(env, parts.exploration, frames_per_batch=cfg.collector.frames_per_batch,
-                               total_frames=total_frames - frames, seed=cfg.seed + frames, device=run.device,
+                               total_frames=max(total_frames - frames, cfg.collector.frames_per_batch), seed=cfg.seed + frames, device=run.device,
                                init_random_frames=random_frames)
 
     # --------------------------------------- logger, evaluation with best.pt, checkpoints
@@ -262,6 +262,7 @@ def main(argv=None) -> dict:
                 if stopped:
                     break
         progress.close()
+        stopped = stopped or stop.requested  # a signal after the last batch's check: its checkpoint is written
         if stopped:
             print(f"stopped (received {stop.signal_name}) at {frames} frames; continue with resume={run.dir}", flush=True)
             return {"frames": frames, "stopped": f"received {stop.signal_name}"}

@@ -137,7 +137,7 @@ def test_help_lists_the_keys(capsys):
 
 def test_the_recipes_loss_never_holds_the_encoder_and_reads_no_images(gl, tmp_path):
     r = recipe()
-    cfg, _, _, _ = r.load_config(tiny(tmp_path))
+    cfg = r.config(tiny(tmp_path))
     run = r.build(cfg, torch.device("cpu"))
     encoder = {id(p) for p in reach_encoder(run.actor).parameters()}
     assert not encoder & {id(p) for group in run.optimizer.param_groups for p in group["params"]}

@@ -6,10 +6,15 @@
 * :mod:`~gnnpolicy.training.collectors`: TorchRL collectors for gnnpolicy's envs, one process or many.
 * :mod:`~gnnpolicy.training.gradient_step`: one optimiser step of a loss, compiled or eager.
 * :mod:`~gnnpolicy.training.ppo`, :mod:`~gnnpolicy.training.td3`, :mod:`~gnnpolicy.training.reach_encoder`:
-  the algorithms' steppers and batch preparation on ``torchrl.trainers.Trainer``.
-* :mod:`~gnnpolicy.training.hooks`: Trainer hooks that log training episodes, evaluate the policy
-  and keep the best one (``best.pt``), write checkpoints, and hold updates back until a replay
-  buffer is filled.
+  the algorithms' parts for a recipe's loop (schedules, an iteration's statistics and KL stop,
+  the TD3 update, the image encoder's own training).
+* :mod:`~gnnpolicy.training.ppo_config`, :mod:`~gnnpolicy.training.td3_config`,
+  :mod:`~gnnpolicy.training.reach_config`, :mod:`~gnnpolicy.training.run`: each recipe's checks,
+  written once, and the start of a run (config, resume, folder, device).
+* :mod:`~gnnpolicy.training.hooks`: what a loop uses beside its algorithm (episode logs, the
+  evaluation with ``best.pt``, checkpoints), each also a ``torchrl.trainers.Trainer`` hook, and
+  for TD3 on a Trainer the replay buffer's fill and warm-up.
+* :mod:`~gnnpolicy.training.guard`: a run stops at a non-finite loss or parameter.
 * :mod:`~gnnpolicy.training.evaluation`, :mod:`~gnnpolicy.training.zero_shot`: deterministic
   episodes, on the robot trained on or another.
 * :mod:`~gnnpolicy.training.checkpoint`, :mod:`~gnnpolicy.training.run_dir`,

@@ -16,7 +16,7 @@ from tensordict import TensorDictBase
 from gnnpolicy.compat import loss_mask_keys as compat_loss_mask_keys
 from gnnpolicy.training.gradient_step import GradientStep
 
-__all__ = ["PPOParts", "LinearSchedule", "PPOIteration", "explained_variance", "loss_mask_keys", "minibatch_entries", "ppo_minibatch_keys"]
+__all__ = ["PPOParts", "LinearSchedule", "PPOIteration", "first_losses", "explained_variance", "loss_mask_keys", "minibatch_entries", "ppo_minibatch_keys"]
 
 
 @dataclass
@@ -111,6 +111,16 @@ class PPOIteration:
                 "train/kl_approx": self.last_kl, "train/epochs": self.epochs}
 
 
+def first_losses(kept: list | None, scalars: dict) -> list:
+    """The run's first ``[objective, critic]`` losses: ``kept`` once there are some, else this
+    iteration's, printed (a quick check that two runs of one seed start alike)."""
+    if kept is not None:
+        return kept
+    losses = [scalars["train/loss_objective"], scalars["train/loss_critic"]]
+    print(f"first losses: objective {losses[0]:.6f} critic {losses[1]:.6f}", flush=True)
+    return losses
+
+
 def explained_variance(batch: TensorDictBase) -> float:
     """How much of the value targets' variance the critic's values explain (1: all, 0: none)."""
     target, value = batch["value_target"], batch["state_value"]
@@ -142,8 +152,8 @@ def ppo_minibatch_keys(loss_module) -> list | None:
 def loss_mask_keys(loss_module) -> list:
     """The optional mask entries TorchRL's losses read when a batch has them: ``shifted_valid``
     (GAE with ``shifted=True``; PPO's advantage standardisation reads it even without a loss
-    mask) and the loss's own mask keys (``("collector", "mask")``). :class:`PPOBatch` keeps
-    those the batch has."""
+    mask) and the loss's own mask keys (``("collector", "mask")``). :func:`minibatch_entries`
+    keeps those the batch has."""
     return sorted(dict.fromkeys(["shifted_valid", *compat_loss_mask_keys(loss_module)]), key=str)
 
 

@@ -67,6 +67,11 @@ def prepare_reach_config(cfg: DictConfig, argv: list[str]) -> DictConfig:
          f"collector.frames_per_batch ({cfg.collector.frames_per_batch}) must be a multiple of optim.minibatch_size "
          f"({cfg.optim.minibatch_size})"),
         (cfg.loss.reward_scale > 0, f"loss.reward_scale={cfg.loss.reward_scale}: must be positive"),
+        (0 < cfg.loss.gamma <= 1 and 0 <= cfg.loss.gae_lambda <= 1,
+         f"loss.gamma={cfg.loss.gamma} must be in (0, 1] and loss.gae_lambda={cfg.loss.gae_lambda} in [0, 1]"),
+        (cfg.loss.clip_epsilon > 0 and cfg.optim.lr > 0 and cfg.optim.max_grad_norm > 0 and cfg.encoder.lr > 0,
+         f"loss.clip_epsilon={cfg.loss.clip_epsilon}, optim.lr={cfg.optim.lr}, optim.max_grad_norm="
+         f"{cfg.optim.max_grad_norm} and encoder.lr={cfg.encoder.lr} must be positive"),
         (cfg.encoder.epochs >= 0, f"encoder.epochs={cfg.encoder.epochs}: must be at least 0"),
     ]
     for ok, message in checks:

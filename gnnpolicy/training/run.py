@@ -62,9 +62,10 @@ def start_run(config: type, argv: Sequence[str], *, algorithm: str, resume_keys:
         cfg = OmegaConf.merge(parse_overrides(config, []), checkpoint["config"], OmegaConf.from_dotlist(argv))
     cfg = prepare(cfg, argv)
     total, batch = cfg.collector.total_frames, cfg.collector.frames_per_batch
-    if total % batch:  # the collector collects whole batches
+    trained = -(-total // batch) * batch  # the collector collects whole batches
+    if trained != total:
         print(f"collector.total_frames={total} is not a multiple of collector.frames_per_batch={batch}: the run "
-              f"trains {-(-total // batch) * batch} frames ({-(-total // batch)} batches)", flush=True)
+              f"trains {trained} frames ({trained // batch} batches)", flush=True)
     if checkpoint is not None and check_checkpoint is not None:
         check_checkpoint(cfg, checkpoint)
     check_logger(cfg.logger.backend)
@@ -73,7 +74,7 @@ def start_run(config: type, argv: Sequence[str], *, algorithm: str, resume_keys:
     device = resolve_device(cfg.device)
     if checkpoint is not None:
         folder = resumed_run_dir(cfg.resume)
-        check_resumable(checkpoint, agent(cfg), cfg.collector.total_frames, finished=(folder / "summary.json").exists())
+        check_resumable(checkpoint, agent(cfg), trained, finished=(folder / "summary.json").exists())
     else:
         folder = new_run_dir(cfg.logger.dir or run_dir(cfg))
     return RunStart(cfg, folder, checkpoint, device)
