@@ -40,8 +40,6 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacement
 from torchrl.envs import StepCounter
 from torchrl.objectives.value import GAE
-from torchrl.checkpoint import StopOnSignal
-from tqdm import tqdm
 
 from gnnpolicy.losses import clip_ppo_loss
 from gnnpolicy.training import agent_spec, build_agent, build_env, load_source_weights
@@ -54,7 +52,7 @@ from gnnpolicy.training.hooks import BestPolicy, Checkpointer, CollectorState, E
 from gnnpolicy.training.logger import log_scalars, make_logger
 from gnnpolicy.training.ppo import first_losses, LinearSchedule, PPOIteration, PPOParts, explained_variance, minibatch_entries
 from gnnpolicy.training.ppo_config import PPO_RESUME_KEYS, ppo_agent_spec, prepare_ppo_config, robot, run_folder_name
-from gnnpolicy.training.run import RunStart, exit_status, start_run
+from gnnpolicy.training.run import RunStart, TrainingLoop, exit_status, start_run
 
 
 # ----------------------------------------------------------------------------- config
@@ -233,52 +231,40 @@ def main(argv=None) -> dict:
 
     # --------------------------------------------------------------------- training
     minibatches = cfg.collector.frames_per_batch // cfg.optim.minibatch_size
-    stop, losses, progress = StopOnSignal(), None, tqdm(total=total_frames, initial=frames)
-    checkpointer.start(frames)
+    losses, loop = None, TrainingLoop(collector, evaluation=evaluation, checkpointer=checkpointer, logger=logger,
+                                      frames=frames, total_frames=total_frames, closing=(env, parts.eval_env))
     rate.begin(frames)
-    stopped = False
-    try:
-        with stop:
-            for batch in (collector if frames < total_frames else ()):  # a run resumed after its last batch: finish it
-                if cfg.optim.anneal_lr:  # the rate for this batch, from the frames before it
-                    schedule.apply(optimizer, frames)
-                frames += batch.numel()
-                # GAE once per batch, on rewards scaled for the critic (the logged returns stay unscaled)
-                with torch.no_grad():
-                    batch["next", "reward"] = batch["next", "reward"] * cfg.loss.reward_scale
-                    parts.advantage(batch)
-                buffer.extend(minibatch_entries(batch, parts.loss_module).reshape(-1))
-                log_scalars(logger, episodes.log(batch, frames), frames)
-                # epochs of minibatch steps, until an epoch's mean approximate KL passes the target
-                step = parts.critic_update if frames <= cfg.optim.critic_warmup_frames else parts.update
-                iteration = PPOIteration(cfg.optim.target_kl)
-                for _ in range(cfg.optim.epochs):
-                    for _ in range(minibatches):
-                        iteration.add(step(buffer.sample()))
-                    if iteration.end_epoch():
-                        break
-                scalars = iteration.scalars()
-                check_finite(scalars, frames=frames, parameters={"actor": actor, "critic": critic})  # before any writing
-                losses = first_losses(losses, scalars)
-                log_scalars(logger, {**scalars, "train/lr": optimizer.param_groups[0]["lr"],
-                                     "train/explained_variance": explained_variance(batch), "train/fps": rate.rate(frames),
-                                     "train/action_scale": batch["scale"].mean().item() if "scale" in batch.keys() else float("nan")},
-                            frames)
-                collector.update_policy_weights_()
-                evaluated = evaluation.maybe(frames)
-                log_scalars(logger, evaluated, frames)
-                stopped = stop.requested  # read once: the batch saved is the batch the loop stops after
-                checkpointer.save_if_due(frames, last=frames >= total_frames or stopped)
-                progress.update(batch.numel())
-                if evaluated:
-                    progress.set_description(f"eval/return_mean {evaluated['eval/return_mean']:.1f}")
-                if stopped:
+    with loop:
+        for batch in loop.batches():
+            if cfg.optim.anneal_lr:  # the rate for this batch, from the frames before it
+                schedule.apply(optimizer, frames)
+            frames += batch.numel()
+            # GAE once per batch, on rewards scaled for the critic (the logged returns stay unscaled)
+            with torch.no_grad():
+                batch["next", "reward"] = batch["next", "reward"] * cfg.loss.reward_scale
+                parts.advantage(batch)
+            buffer.extend(minibatch_entries(batch, parts.loss_module).reshape(-1))
+            log_scalars(logger, episodes.log(batch, frames), frames)
+            # epochs of minibatch steps, until an epoch's mean approximate KL passes the target
+            step = parts.critic_update if frames <= cfg.optim.critic_warmup_frames else parts.update
+            iteration = PPOIteration(cfg.optim.target_kl)
+            for _ in range(cfg.optim.epochs):
+                for _ in range(minibatches):
+                    iteration.add(step(buffer.sample()))
+                if iteration.end_epoch():
                     break
-        progress.close()
-        stopped = stopped or stop.requested  # a signal after the last batch's check: its checkpoint is written
+            scalars = iteration.scalars()
+            check_finite(scalars, frames=frames, parameters={"actor": actor, "critic": critic})  # before any writing
+            losses = first_losses(losses, scalars)
+            log_scalars(logger, {**scalars, "train/lr": optimizer.param_groups[0]["lr"],
+                                 "train/explained_variance": explained_variance(batch), "train/fps": rate.rate(frames),
+                                 "train/action_scale": batch["scale"].mean().item() if "scale" in batch.keys() else float("nan")},
+                        frames)
+            if loop.end_of_batch(frames):  # weights, evaluation, checkpoint; a signal stops after this batch
+                break
+        stopped = loop.stopped_summary(run.dir)  # a signal stopped it: the command that continues it
         if stopped:
-            print(f"stopped (received {stop.signal_name}) at {frames} frames; continue with resume={run.dir}", flush=True)
-            return {"frames": frames, "stopped": f"received {stop.signal_name}"}
+            return stopped
 
         # ---------------------------------------------- final evaluation, summary, figure
         return finish_run(
@@ -289,10 +275,6 @@ def main(argv=None) -> dict:
                      "robot": parts.robot, "env": env.env_id, "env_kwargs": parts.spec["env_kwargs"], "seed": cfg.seed,
                      "device": str(run.device), "first_losses": losses},
         )
-    finally:  # the collector's workers and the envs' threads end with the run, however it ends
-        collector.shutdown()
-        env.close()
-        parts.eval_env.close()
 
 
 if __name__ == "__main__":

@@ -36,11 +36,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
-from torchrl.checkpoint import StopOnSignal
 from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacement
 from torchrl.envs import StepCounter
 from torchrl.objectives.value import GAE
-from tqdm import tqdm
 
 from gnnpolicy.losses import clip_ppo_loss
 from gnnpolicy.modules import reach_encoder, without_encoder
@@ -57,7 +55,7 @@ from gnnpolicy.training.reach_config import (REACH_RESUME_KEYS, check_reach_chec
                                             reach_agent_spec, reach_run_folder_name)
 from gnnpolicy.training.reach_encoder import (EncoderStep, EncoderTraining, HeldLinearDecay, ReachParts, reach_evaluation,
                                               target_radius)
-from gnnpolicy.training.run import RunStart, exit_status, start_run
+from gnnpolicy.training.run import RunStart, TrainingLoop, exit_status, start_run
 from gnnpolicy.transforms import ImageFeatures
 
 
@@ -224,53 +222,41 @@ def main(argv=None) -> dict:
 
     # --------------------------------------------------------------------- training
     minibatches = cfg.collector.frames_per_batch // cfg.optim.minibatch_size
-    stop, losses, progress = StopOnSignal(), None, tqdm(total=total_frames, initial=frames)
-    checkpointer.start(frames)
+    losses, loop = None, TrainingLoop(collector, evaluation=evaluation, checkpointer=checkpointer, logger=logger,
+                                      frames=frames, total_frames=total_frames, closing=(env, parts.eval_env))
     rate.begin(frames)
-    stopped = False
-    try:
-        with stop:
-            for batch in (collector if frames < total_frames else ()):  # a run resumed after its last batch: finish it
-                if cfg.optim.anneal_lr:  # the rate for this batch, from the frames before it
-                    schedule.apply(optimizer, frames)
-                frames += batch.numel()
-                with torch.no_grad():  # GAE once per batch, on rewards scaled for the critic
-                    batch["next", "reward"] = batch["next", "reward"] * cfg.loss.reward_scale
-                    parts.advantage(batch)
-                # PPO reads the encoded features; the encoder's own training reads the batch's images
-                buffer.extend(minibatch_entries(batch, parts.loss_module).exclude("pixels", ("next", "pixels")).reshape(-1))
-                log_scalars(logger, episodes.log(batch, frames), frames)
-                iteration = PPOIteration(cfg.optim.target_kl)
-                for _ in range(cfg.optim.epochs):
-                    for _ in range(minibatches):
-                        iteration.add(parts.update(buffer.sample()))
-                    if iteration.end_epoch():
-                        break
-                scalars = iteration.scalars()
-                check_finite(scalars, frames=frames)  # before anything of this batch is written
-                losses = first_losses(losses, scalars)
-                log_scalars(logger, {**scalars, "train/lr": optimizer.param_groups[0]["lr"],
-                                     "train/explained_variance": explained_variance(batch), "train/fps": rate.rate(frames),
-                                     "train/action_scale": batch["scale"].mean().item() if "scale" in batch.keys() else float("nan")},
-                            frames)
-                collector.update_policy_weights_()
-                encoder = {} if encoder_training is None else {"train/encoder_loss": encoder_training.train_on(batch)}
-                check_finite(encoder, frames=frames, parameters={"actor": actor, "critic": critic})  # the encoder's too
-                log_scalars(logger, encoder, frames)
-                evaluated = evaluation.maybe(frames)
-                log_scalars(logger, evaluated, frames)
-                stopped = stop.requested  # read once: the batch saved is the batch the loop stops after
-                checkpointer.save_if_due(frames, last=frames >= total_frames or stopped)
-                progress.update(batch.numel())
-                if evaluated:
-                    progress.set_description(f"eval/return_mean {evaluated['eval/return_mean']:.1f}")
-                if stopped:
+    with loop:
+        for batch in loop.batches():
+            if cfg.optim.anneal_lr:  # the rate for this batch, from the frames before it
+                schedule.apply(optimizer, frames)
+            frames += batch.numel()
+            with torch.no_grad():  # GAE once per batch, on rewards scaled for the critic
+                batch["next", "reward"] = batch["next", "reward"] * cfg.loss.reward_scale
+                parts.advantage(batch)
+            # PPO reads the encoded features; the encoder's own training reads the batch's images
+            buffer.extend(minibatch_entries(batch, parts.loss_module).exclude("pixels", ("next", "pixels")).reshape(-1))
+            log_scalars(logger, episodes.log(batch, frames), frames)
+            iteration = PPOIteration(cfg.optim.target_kl)
+            for _ in range(cfg.optim.epochs):
+                for _ in range(minibatches):
+                    iteration.add(parts.update(buffer.sample()))
+                if iteration.end_epoch():
                     break
-        progress.close()
-        stopped = stopped or stop.requested  # a signal after the last batch's check: its checkpoint is written
+            scalars = iteration.scalars()
+            check_finite(scalars, frames=frames)  # before anything of this batch is written
+            losses = first_losses(losses, scalars)
+            log_scalars(logger, {**scalars, "train/lr": optimizer.param_groups[0]["lr"],
+                                 "train/explained_variance": explained_variance(batch), "train/fps": rate.rate(frames),
+                                 "train/action_scale": batch["scale"].mean().item() if "scale" in batch.keys() else float("nan")},
+                        frames)
+            encoder = {} if encoder_training is None else {"train/encoder_loss": encoder_training.train_on(batch)}
+            check_finite(encoder, frames=frames, parameters={"actor": actor, "critic": critic})  # the encoder's too
+            log_scalars(logger, encoder, frames)
+            if loop.end_of_batch(frames):  # weights, evaluation, checkpoint; a signal stops after this batch
+                break
+        stopped = loop.stopped_summary(run.dir)  # a signal stopped it: the command that continues it
         if stopped:
-            print(f"stopped (received {stop.signal_name}) at {frames} frames; continue with resume={run.dir}", flush=True)
-            return {"frames": frames, "stopped": f"received {stop.signal_name}"}
+            return stopped
 
         # ------------------------- final evaluation, success rate, encoder's held-out error, summary
         def task_summary() -> dict:  # the final policy on fresh episodes: success rate, the encoder's error
@@ -290,11 +276,6 @@ def main(argv=None) -> dict:
             video=cfg.eval.video, title=f"PPO {cfg.model} on {cfg.env.task} reaching", build_env=build_env,
             summary=task_summary,
         )
-    finally:  # the collector and the envs' threads end with the run, however it ends
-        collector.shutdown()
-        env.close()
-        parts.eval_env.close()
-
 
 if __name__ == "__main__":
     sys.exit(exit_status(main()))

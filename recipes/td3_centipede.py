@@ -52,8 +52,6 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.data import LazyTensorStorage, TensorDictPrioritizedReplayBuffer, TensorDictReplayBuffer
 from torchrl.envs import StepCounter
 from torchrl.objectives import SoftUpdate
-from torchrl.checkpoint import StopOnSignal
-from tqdm import tqdm
 
 from gnnpolicy.losses import FirstCriticTD3Loss
 from gnnpolicy.modules.deterministic import make_td3_actor_critic, td3_exploration, td3_noise
@@ -64,7 +62,7 @@ from gnnpolicy.training.finish import finish_run
 from gnnpolicy.training.guard import check_finite
 from gnnpolicy.training.hooks import BestPolicy, Checkpointer, CollectorState, EnvState, EpisodeLog, Evaluation, FirstCritic, FrameRate, RNGState
 from gnnpolicy.training.logger import log_scalars, make_logger
-from gnnpolicy.training.run import RunStart, exit_status, start_run
+from gnnpolicy.training.run import RunStart, TrainingLoop, exit_status, start_run
 from gnnpolicy.training.td3 import TD3Parts, TD3Stepper
 from gnnpolicy.training.td3_config import TD3_RESUME_KEYS, prepare_td3_config, td3_agent_spec, td3_robot, td3_run_folder_name
 
@@ -231,41 +229,29 @@ def main(argv=None) -> dict:
 
     # --------------------------------------------------------------------- training
     updates_per_batch = round(cfg.collector.frames_per_batch * cfg.optim.updates_per_frame)
-    stop, progress = StopOnSignal(), tqdm(total=total_frames, initial=frames)
-    checkpointer.start(frames)
+    loop = TrainingLoop(collector, evaluation=evaluation, checkpointer=checkpointer, logger=logger, frames=frames,
+                        total_frames=total_frames, closing=(env, parts.eval_env))
     rate.begin(frames)
-    stopped = False
-    try:
-        with stop:
-            for batch in (collector if frames < total_frames else ()):  # a run resumed after its last batch: finish it
-                buffer.extend(batch.reshape(-1))  # as it came: truncated at the time limit, terminated at a fall
-                frames += batch.numel()
-                log_scalars(logger, episodes.log(batch, frames), frames)
-                # updates once the buffer holds init_random_frames transitions (a resumed run refills it first)
-                if len(buffer) >= cfg.collector.init_random_frames:
-                    losses = None
-                    for j in range(updates_per_batch):
-                        out = stepper.update(buffer.sample(), parts.loss, buffer)
-                        losses = out if losses is None else {key: losses[key] * j / (j + 1) + out[key] / (j + 1)
-                                                             for key in out.keys()}
-                    losses = {k: v.item() for k, v in losses.items()}
-                    check_finite(losses, frames=frames, parameters={"actor": actor, "loss": parts.loss})  # before any writing
-                    log_scalars(logger, {"optim_steps": stepper.critic_updates, **losses}, frames)
-                collector.update_policy_weights_()
-                evaluated = evaluation.maybe(frames)
-                log_scalars(logger, evaluated, frames)
-                stopped = stop.requested  # read once: the batch saved is the batch the loop stops after
-                checkpointer.save_if_due(frames, last=frames >= total_frames or stopped)
-                progress.update(batch.numel())
-                if evaluated:
-                    progress.set_description(f"eval/return_mean {evaluated['eval/return_mean']:.1f}")
-                if stopped:
-                    break
-        progress.close()
-        stopped = stopped or stop.requested  # a signal after the last batch's check: its checkpoint is written
+    with loop:
+        for batch in loop.batches():
+            buffer.extend(batch.reshape(-1))  # as it came: truncated at the time limit, terminated at a fall
+            frames += batch.numel()
+            log_scalars(logger, episodes.log(batch, frames), frames)
+            # updates once the buffer holds init_random_frames transitions (a resumed run refills it first)
+            if len(buffer) >= cfg.collector.init_random_frames:
+                losses = None
+                for j in range(updates_per_batch):
+                    out = stepper.update(buffer.sample(), parts.loss, buffer)
+                    losses = out if losses is None else {key: losses[key] * j / (j + 1) + out[key] / (j + 1)
+                                                         for key in out.keys()}
+                losses = {k: v.item() for k, v in losses.items()}
+                check_finite(losses, frames=frames, parameters={"actor": actor, "loss": parts.loss})  # before any writing
+                log_scalars(logger, {"optim_steps": stepper.critic_updates, **losses}, frames)
+            if loop.end_of_batch(frames):  # weights, evaluation, checkpoint; a signal stops after this batch
+                break
+        stopped = loop.stopped_summary(run.dir)  # a signal stopped it: the command that continues it
         if stopped:
-            print(f"stopped (received {stop.signal_name}) at {frames} frames; continue with resume={run.dir}", flush=True)
-            return {"frames": frames, "stopped": f"received {stop.signal_name}"}
+            return stopped
 
         # ---------------------------------------------- final evaluation, summary, figure
         return finish_run(
@@ -281,10 +267,6 @@ def main(argv=None) -> dict:
                      "robot": parts.robot, "env": env.env_id, "env_kwargs": parts.spec["env_kwargs"], "seed": cfg.seed,
                      "device": str(run.device)},
         )
-    finally:  # the collector's workers and the envs' threads end with the run, however it ends
-        collector.shutdown()
-        env.close()
-        parts.eval_env.close()
 
 
 if __name__ == "__main__":

@@ -6,20 +6,22 @@ the run folder and the device; and the exit status that tells a run stopped by a
 from __future__ import annotations
 
 import signal
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 from omegaconf import DictConfig, OmegaConf
+from torchrl.checkpoint import StopOnSignal
+from tqdm import tqdm
 
 from gnnpolicy.training.agent import check_resumable
 from gnnpolicy.training.checkpoint import load_checkpoint
 from gnnpolicy.training.config import parse_overrides
-from gnnpolicy.training.logger import check_video
+from gnnpolicy.training.logger import check_video, log_scalars
 from gnnpolicy.training.run_dir import check_logger, new_run_dir, resolve_device, resumed_run_dir
 
-__all__ = ["RunStart", "start_run", "exit_status"]
+__all__ = ["RunStart", "start_run", "TrainingLoop", "exit_status"]
 
 
 @dataclass
@@ -92,6 +94,65 @@ def _check_training_state(checkpoint: dict, path: str, algorithm: str, keys: Seq
     if missing:
         raise ValueError(f"{path} was written by an older version of this recipe (it has no {missing}) "
                          "and cannot be resumed; start a new run")
+
+
+class TrainingLoop:
+    """What every recipe's loop does around its algorithm, the same in each: inside ``with loop:``
+    SIGINT and SIGTERM request a stop (TorchRL's ``StopOnSignal``) instead of ending the process;
+    :meth:`batches` iterates the collector (nothing for a run resumed after its last batch);
+    :meth:`end_of_batch` after a batch's updates hands the collector the new weights, evaluates
+    when an interval has passed (``best.pt``), writes the checkpoint when one is due (always on the
+    last batch and on a stop request), moves the progress bar, and says whether to stop. Leaving
+    the block closes the progress bar, the collector and ``closing`` (the envs), however the run
+    ends; :attr:`stopped` and :meth:`stopped_summary` tell a stopped run from a finished one."""
+
+    def __init__(self, collector, *, evaluation, checkpointer, logger, frames: int, total_frames: int,
+                 closing: Iterable = ()) -> None:
+        self.collector, self.evaluation, self.checkpointer, self.logger = collector, evaluation, checkpointer, logger
+        self.frames, self.total_frames, self.closing = frames, total_frames, tuple(closing)
+        self.stop, self.stopped, self.progress = StopOnSignal(), False, None
+
+    def __enter__(self) -> "TrainingLoop":
+        self.progress = tqdm(total=self.total_frames, initial=self.frames)
+        self.checkpointer.start(self.frames)
+        self.stop.__enter__()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        try:
+            self.stop.__exit__(*exc)
+            self.progress.close()
+        finally:
+            self.collector.shutdown()
+            for env in self.closing:
+                env.close()
+
+    def batches(self):
+        """The collector's batches, or none when the run already has its frames (it only finishes)."""
+        return self.collector if self.frames < self.total_frames else ()
+
+    def end_of_batch(self, frames: int) -> bool:
+        """After a batch's updates, at ``frames``: weights, evaluation, checkpoint, progress; whether to stop."""
+        self.collector.update_policy_weights_()
+        evaluated = self.evaluation.maybe(frames)
+        log_scalars(self.logger, evaluated, frames)
+        self.stopped = self.stop.requested  # read once: the batch saved is the batch the loop stops after
+        self.checkpointer.save_if_due(frames, last=frames >= self.total_frames or self.stopped)
+        self.progress.update(frames - self.frames)
+        self.frames = frames
+        if evaluated:
+            self.progress.set_description(f"eval/return_mean {evaluated['eval/return_mean']:.1f}")
+        return self.stopped
+
+    def stopped_summary(self, run_dir) -> dict | None:
+        """``{"frames", "stopped"}`` (and the command that continues the run, printed) if a signal
+        stopped the run, its last batch checkpointed; ``None`` for a run that went to its end."""
+        self.stopped = self.stopped or self.stop.requested  # a signal after the last batch's check
+        if not self.stopped:
+            return None
+        reason = f"received {self.stop.signal_name}"
+        print(f"stopped ({reason}) at {self.frames} frames; continue with resume={run_dir}", flush=True)
+        return {"frames": self.frames, "stopped": reason}
 
 
 def exit_status(summary: dict) -> int:
