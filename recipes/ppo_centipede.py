@@ -161,11 +161,11 @@ def build(cfg, device: torch.device) -> PPOParts:
                                  max_grad_norm=cfg.optim.max_grad_norm, compile=compile, params=list(critic.parameters()),
                                  ) if cfg.optim.critic_warmup_frames else None
     return PPOParts(env, eval_env, actor, critic, loss_module,
-                 GAE(gamma=cfg.loss.gamma, lmbda=cfg.loss.gae_lambda, value_network=critic, average_gae=False),
-                 optimizer, update, critic_update,
-                 ReplayBuffer(storage=LazyTensorStorage(cfg.collector.frames_per_batch, device=device),
-                              sampler=SamplerWithoutReplacement(), batch_size=cfg.optim.minibatch_size),
-                 robot(cfg)[2], spec)
+                    GAE(gamma=cfg.loss.gamma, lmbda=cfg.loss.gae_lambda, value_network=critic, average_gae=False),
+                    optimizer, update, critic_update,
+                    ReplayBuffer(storage=LazyTensorStorage(cfg.collector.frames_per_batch, device=device),
+                                 sampler=SamplerWithoutReplacement(), batch_size=cfg.optim.minibatch_size),
+                    robot(cfg)[2], spec)
 
 
 def config(argv) -> DictConfig:
@@ -194,9 +194,9 @@ def main(argv=None) -> dict:
     exact = cfg.collector.workers == 1 and cfg.collector.backend == "local"
     if run.checkpoint is not None and not exact and env.normalizer is not None:  # before the workers start
         env.normalizer.load_state_dict(run.checkpoint["normalizer"])
-    collector = make_collector(
-        env, actor, frames_per_batch=cfg.collector.frames_per_batch, total_frames=max(total_frames - frames, cfg.collector.frames_per_batch),
-        workers=cfg.collector.workers, seed=cfg.seed + frames, spec=parts.spec, append=[StepCounter], device=run.device,
+    collector = make_collector(  # (a run resumed at its end only finishes: the collector is never iterated)
+        env, actor, frames_per_batch=cfg.collector.frames_per_batch,
+        total_frames=max(total_frames - frames, cfg.collector.frames_per_batch), workers=cfg.collector.workers, seed=cfg.seed + frames, spec=parts.spec, append=[StepCounter], device=run.device,
         backend=cfg.collector.backend, launcher=cfg.collector.launcher, ray_address=cfg.collector.ray_address or None,
         slurm_kwargs={"slurm_partition": cfg.collector.slurm_partition, "timeout_min": cfg.collector.slurm_timeout_min},
     )

@@ -190,7 +190,8 @@ def main(argv=None) -> dict:
     parts = build(cfg, run.device)
     env, actor, critic, optimizer, buffer = parts.env, parts.actor, parts.critic, parts.optimizer, parts.buffer
     collector = make_collector(env, parts.policy, frames_per_batch=cfg.collector.frames_per_batch,
-                               total_frames=max(total_frames - frames, cfg.collector.frames_per_batch), seed=cfg.seed + frames, device=run.device)
+                               total_frames=max(total_frames - frames, cfg.collector.frames_per_batch),
+                               seed=cfg.seed + frames, device=run.device)
     schedule = HeldLinearDecay(cfg.optim.lr, total_frames)  # lr_t = lr_0 min(1, 5/4 - t/T)
     encoder_training = None if parts.encoder is None else EncoderTraining(  # Algorithm 1: the encoder's own epochs
         parts.encoder_step, radius=target_radius(env), epochs=cfg.encoder.epochs, minibatch_size=cfg.encoder.minibatch_size)

@@ -203,8 +203,8 @@ def main(argv=None) -> dict:
     # A run resumed inside its random phase finishes it; after it, the restored policy refills the buffer.
     random_frames = max(0, cfg.collector.init_random_frames - frames)
     collector = make_collector(env, parts.exploration, frames_per_batch=cfg.collector.frames_per_batch,
-                               total_frames=max(total_frames - frames, cfg.collector.frames_per_batch), seed=cfg.seed + frames, device=run.device,
-                               init_random_frames=random_frames)
+                               total_frames=max(total_frames - frames, cfg.collector.frames_per_batch),
+                               seed=cfg.seed + frames, device=run.device, init_random_frames=random_frames)
 
     # --------------------------------------- logger, evaluation with best.pt, checkpoints
     logger = make_logger(cfg.logger.backend, run.dir, resumed_at=None if run.checkpoint is None else frames,

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import ConfigKeyError, OmegaConfBaseException
 
-__all__ = ["EvalConfig", "LoggerConfig", "parse_overrides", "flat_keys", "config_help", "field_docs"]
+__all__ = ["EvalConfig", "LoggerConfig", "check_all", "check_counts", "ppo_checks", "parse_overrides", "flat_keys", "config_help", "field_docs"]
 
 HELP_FLAGS = ("-h", "--help")
 
@@ -121,3 +121,38 @@ def config_help(defaults) -> str:
     for key in keys:
         lines.append(f"  {f'{key}={shown[key]}':<{width}}  {docs.get(key, '')}".rstrip())
     return "\n".join(lines)
+
+
+def check_counts(cfg: DictConfig, keys: Sequence[str]) -> None:
+    """Raise naming the first of ``keys`` (dotted) whose value is below 1."""
+    for key in keys:
+        value = OmegaConf.select(cfg, key)
+        if value < 1:
+            raise ValueError(f"{key}={value}: must be at least 1")
+
+
+def check_all(checks: Sequence[tuple[bool, str]]) -> None:
+    """Raise the message of the first check that failed (``(ok, message)`` pairs)."""
+    for ok, message in checks:
+        if not ok:
+            raise ValueError(message)
+
+
+def ppo_checks(cfg: DictConfig) -> list[tuple[bool, str]]:
+    """The checks every PPO recipe's config shares: whole batches of whole minibatches, a discount
+    and GAE lambda in range, positive scales and rates."""
+    batch = cfg.collector.frames_per_batch
+    return [
+        (cfg.collector.total_frames >= batch,
+         f"collector.total_frames={cfg.collector.total_frames}: must be at least one batch (collector.frames_per_batch={batch})"),
+        (batch % cfg.env.num_envs == 0,
+         f"collector.frames_per_batch ({batch}) must be a multiple of env.num_envs ({cfg.env.num_envs})"),
+        (batch % cfg.optim.minibatch_size == 0,
+         f"collector.frames_per_batch ({batch}) must be a multiple of optim.minibatch_size ({cfg.optim.minibatch_size})"),
+        (cfg.loss.reward_scale > 0, f"loss.reward_scale={cfg.loss.reward_scale}: must be positive"),
+        (0 < cfg.loss.gamma <= 1 and 0 <= cfg.loss.gae_lambda <= 1,
+         f"loss.gamma={cfg.loss.gamma} must be in (0, 1] and loss.gae_lambda={cfg.loss.gae_lambda} in [0, 1]"),
+        (cfg.loss.clip_epsilon > 0 and cfg.optim.lr > 0 and cfg.optim.max_grad_norm > 0,
+         f"loss.clip_epsilon={cfg.loss.clip_epsilon}, optim.lr={cfg.optim.lr} and optim.max_grad_norm="
+         f"{cfg.optim.max_grad_norm} must be positive"),
+    ]

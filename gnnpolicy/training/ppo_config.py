@@ -12,6 +12,7 @@ from gnnpolicy.modules.actor_critic import ACTION_DISTRIBUTIONS, MODELS
 from gnnpolicy.training.agent import CRITIC_RULES, centipede, centipede_mix
 from gnnpolicy.training.checkpoint import load_checkpoint
 from gnnpolicy.training.collectors import BACKENDS, LAUNCHERS
+from gnnpolicy.training.config import check_all, check_counts, ppo_checks
 from gnnpolicy.transforms import NORM_MODES
 
 __all__ = ["PPO_RESUME_KEYS", "several_robots", "robot", "ppo_agent_spec", "prepare_ppo_config", "source_networks",
@@ -84,34 +85,14 @@ def prepare_ppo_config(cfg: DictConfig, argv: list[str]) -> DictConfig:
     legs = list(cfg.env.legs) if several_robots(cfg) else [cfg.env.legs]
     if not all(isinstance(n, int) and n >= 4 for n in legs):
         raise ValueError(f"env.legs={cfg.env.legs!r}: a Centipede has 4 legs or more (a list for several robots)")
-    counts = {"env.num_envs": cfg.env.num_envs, "env.eval_envs": cfg.env.eval_envs,
-              "eval.final_episodes": cfg.eval.final_episodes, "collector.frames_per_batch": cfg.collector.frames_per_batch,
-              "optim.minibatch_size": cfg.optim.minibatch_size, "optim.epochs": cfg.optim.epochs,
-              "eval.interval": cfg.eval.interval, "logger.checkpoint_interval": cfg.logger.checkpoint_interval}
-    for key, value in counts.items():
-        if value < 1:
-            raise ValueError(f"{key}={value}: must be at least 1")
-    checks = [
-        (cfg.collector.total_frames >= cfg.collector.frames_per_batch,
-         f"collector.total_frames={cfg.collector.total_frames}: must be at least one batch "
-         f"(collector.frames_per_batch={cfg.collector.frames_per_batch})"),
+    check_counts(cfg, ("env.num_envs", "env.eval_envs", "eval.final_episodes", "collector.frames_per_batch",
+                       "optim.minibatch_size", "optim.epochs", "eval.interval", "logger.checkpoint_interval"))
+    check_all(ppo_checks(cfg) + [
         (cfg.env.normalize in (*NORM_MODES, "none"),
          f"env.normalize={cfg.env.normalize!r}; allowed: {', '.join(NORM_MODES)}, none"),
         (cfg.init_critic in CRITIC_RULES, f"init_critic={cfg.init_critic!r}; allowed: {', '.join(CRITIC_RULES)}"),
         (cfg.policy.distribution in ACTION_DISTRIBUTIONS,
          f"policy.distribution={cfg.policy.distribution!r}; allowed: {', '.join(ACTION_DISTRIBUTIONS)}"),
-        (cfg.collector.frames_per_batch % cfg.env.num_envs == 0,
-         f"collector.frames_per_batch ({cfg.collector.frames_per_batch}) must be a multiple of env.num_envs "
-         f"({cfg.env.num_envs})"),
-        (cfg.collector.frames_per_batch % cfg.optim.minibatch_size == 0,
-         f"collector.frames_per_batch ({cfg.collector.frames_per_batch}) must be a multiple of optim.minibatch_size "
-         f"({cfg.optim.minibatch_size})"),
-        (cfg.loss.reward_scale > 0, f"loss.reward_scale={cfg.loss.reward_scale}: must be positive"),
-        (0 < cfg.loss.gamma <= 1 and 0 <= cfg.loss.gae_lambda <= 1,
-         f"loss.gamma={cfg.loss.gamma} must be in (0, 1] and loss.gae_lambda={cfg.loss.gae_lambda} in [0, 1]"),
-        (cfg.loss.clip_epsilon > 0 and cfg.optim.lr > 0 and cfg.optim.max_grad_norm > 0,
-         f"loss.clip_epsilon={cfg.loss.clip_epsilon}, optim.lr={cfg.optim.lr} and optim.max_grad_norm="
-         f"{cfg.optim.max_grad_norm} must be positive"),
         (cfg.optim.critic_warmup_frames >= 0 and cfg.optim.critic_warmup_frames % cfg.collector.frames_per_batch == 0,
          f"optim.critic_warmup_frames={cfg.optim.critic_warmup_frames}: 0 (no warm-up) or a positive multiple of "
          f"collector.frames_per_batch ({cfg.collector.frames_per_batch}): the warm-up is whole batches"),
@@ -121,10 +102,7 @@ def prepare_ppo_config(cfg: DictConfig, argv: list[str]) -> DictConfig:
          f"collector.backend={cfg.collector.backend!r}; allowed: {', '.join(BACKENDS)}"),
         (cfg.collector.launcher in LAUNCHERS,
          f"collector.launcher={cfg.collector.launcher!r}; allowed: {', '.join(LAUNCHERS)}"),
-    ]
-    for ok, message in checks:
-        if not ok:
-            raise ValueError(message)
+    ])
     return cfg
 
 

@@ -10,6 +10,7 @@ from gnnpolicy.modules.actor_critic import MODELS
 from gnnpolicy.modules.deterministic import OUTPUT_STAGES
 from gnnpolicy.nn.ggnn import ACTIVATIONS
 from gnnpolicy.training.agent import centipede
+from gnnpolicy.training.config import check_all, check_counts
 
 __all__ = ["TD3_RESUME_KEYS", "td3_robot", "td3_agent_spec", "prepare_td3_config", "td3_run_folder_name"]
 
@@ -48,14 +49,9 @@ def prepare_td3_config(cfg: DictConfig, argv: list[str]) -> DictConfig:
     left ``null`` becomes the model's kind."""
     if cfg.critic is None:
         cfg.critic = cfg.model
-    counts = {"env.num_envs": cfg.env.num_envs, "env.eval_envs": cfg.env.eval_envs,
-              "eval.final_episodes": cfg.eval.final_episodes, "collector.frames_per_batch": cfg.collector.frames_per_batch,
-              "buffer.batch_size": cfg.buffer.batch_size, "eval.interval": cfg.eval.interval,
-              "logger.checkpoint_interval": cfg.logger.checkpoint_interval, "td3.policy_delay": cfg.td3.policy_delay}
-    for key, value in counts.items():
-        if value < 1:
-            raise ValueError(f"{key}={value}: must be at least 1")
-    checks = [
+    check_counts(cfg, ("env.num_envs", "env.eval_envs", "eval.final_episodes", "collector.frames_per_batch",
+                       "buffer.batch_size", "eval.interval", "logger.checkpoint_interval", "td3.policy_delay"))
+    check_all([
         (cfg.model in MODELS, f"model={cfg.model!r}; allowed: {', '.join(MODELS)}"),
         (cfg.critic in MODELS, f"critic={cfg.critic!r}; allowed: ggnn, mlp, null (as model)"),
         (cfg.model == "ggnn" or cfg.critic == "mlp",
@@ -90,8 +86,5 @@ def prepare_td3_config(cfg: DictConfig, argv: list[str]) -> DictConfig:
         (cfg.collector.init_random_frames >= cfg.buffer.batch_size,
          f"collector.init_random_frames ({cfg.collector.init_random_frames}) must be at least buffer.batch_size "
          f"({cfg.buffer.batch_size}): the first update samples that many transitions"),
-    ]
-    for ok, message in checks:
-        if not ok:
-            raise ValueError(message)
+    ])
     return cfg
