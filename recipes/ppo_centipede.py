@@ -196,7 +196,8 @@ def main(argv=None) -> dict:
         env.normalizer.load_state_dict(run.checkpoint["normalizer"])
     collector = make_collector(  # (a run resumed at its end only finishes: the collector is never iterated)
         env, actor, frames_per_batch=cfg.collector.frames_per_batch,
-        total_frames=max(total_frames - frames, cfg.collector.frames_per_batch), workers=cfg.collector.workers, seed=cfg.seed + frames, spec=parts.spec, append=[StepCounter], device=run.device,
+        total_frames=max(total_frames - frames, cfg.collector.frames_per_batch), workers=cfg.collector.workers,
+        seed=cfg.seed + frames, spec=parts.spec, append=[StepCounter], device=run.device,
         backend=cfg.collector.backend, launcher=cfg.collector.launcher, ray_address=cfg.collector.ray_address or None,
         slurm_kwargs={"slurm_partition": cfg.collector.slurm_partition, "timeout_min": cfg.collector.slurm_timeout_min},
     )

@@ -278,5 +278,6 @@ def main(argv=None) -> dict:
             summary=task_summary,
         )
 
+
 if __name__ == "__main__":
     sys.exit(exit_status(main()))

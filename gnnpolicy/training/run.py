@@ -146,8 +146,11 @@ class TrainingLoop:
 
     def stopped_summary(self, run_dir) -> dict | None:
         """``{"frames", "stopped"}`` (and the command that continues the run, printed) if a signal
-        stopped the run, its last batch checkpointed; ``None`` for a run that went to its end."""
+        stopped the run, its last batch checkpointed; ``None`` for a run that went to its end. Call it
+        once, after the loop: signals are no longer caught after it."""
         self.stopped = self.stopped or self.stop.requested  # a signal after the last batch's check
+        self.stop.__exit__(None, None, None)  # from here on (the final evaluation) a signal ends the process
+        self.progress.close()
         if not self.stopped:
             return None
         reason = f"received {self.stop.signal_name}"
