@@ -37,16 +37,33 @@ def test_same_actor_weights_on_centipede_4_6_8():
         e = env(n)
         td = actor(e.reset())
         assert td["action"].shape == (3, e.graph.num_actions)
-    # The output of each motor is the node of that joint: perturb one node, see its action move.
+    # Each motor's action is its own joint's node output: with outputs far from 0 (the output
+    # layer scaled up from its small initial gain), a change to one node's output moves that
+    # node's motor alone, and every motor reads the node of the joint it drives.
     e8 = env(8, num_envs=1, normalize=None)
     actor = actors[8].module[0].module  # GGNNPolicyNet
+    with torch.no_grad():
+        for p in actor.ggnn.output.parameters():
+            p.mul_(300.0)
+    model = e8.model
+    joints = [model.joint(model.actuator(a).trnid[0]).name for a in range(model.nu)]
+    assert [e8.graph.node_names[i] for i in e8.graph.actuator_nodes.tolist()] == joints
     obs = e8.reset()["node_obs"]
-    names = [e8.model.actuator(a).name for a in range(e8.model.nu)]
-    loc = actor(obs)[0]
-    node = e8.graph.node_names.index("ankle_7")
-    net = actor.ggnn
-    per_node = net(obs).squeeze(-1)
-    assert torch.allclose(loc[0, names.index("ankle_7")], per_node[0, node])
+    with torch.no_grad():
+        per_node = actor.ggnn(obs)
+        loc = actor(obs)[0]
+    assert per_node.abs().min() > 0.05 and per_node.std() > 0.05, "outputs that tell the nodes apart"
+    node, motor = e8.graph.node_names.index("ankle_7"), joints.index("ankle_7")
+    moved = per_node.clone()
+    moved[0, node] += 0.5
+    ggnn_forward = actor.ggnn.forward
+    actor.ggnn.forward = lambda x: moved  # the network's output with one node's changed
+    try:
+        with torch.no_grad():
+            loc_moved = actor(obs)[0]
+    finally:
+        actor.ggnn.forward = ggnn_forward
+    assert ((loc_moved - loc).abs() > 1e-4).nonzero()[:, -1].tolist() == [motor], "its own motor alone"
 
 
 def test_log_std_is_shared_by_node_type():

@@ -89,8 +89,13 @@ def test_ggnn_parameters_do_not_depend_on_the_robot():
     shapes = {n: {k: getattr(v, 'shape', v) for k, v in net.state_dict().items()} for n, net in nets.items()}
     assert shapes[4] == shapes[6] == shapes[8] == shapes[40]
     nets[8].load_state_dict(nets[6].state_dict())  # strict: same keys, same shapes
-    out6 = nets[6](torch.zeros(1, 17, 17))
-    assert torch.isfinite(out6).all()
+    # the same weights are the same function: the Centipede-6 network moved onto the 8-legged graph
+    # computes what the Centipede-8 network with its loaded weights computes
+    x8 = torch.randn(2, graph(8).num_nodes, 17)
+    out8 = nets[8](x8)
+    nets[6].set_graph(graph(8))
+    torch.testing.assert_close(nets[6](x8), out8, rtol=0, atol=0)
+    assert not torch.allclose(GGNN(graph(8), 17, 1)(x8), out8), "another network's weights compute another function"
 
 
 def test_ggnn_uses_the_graph():
