@@ -183,6 +183,8 @@ def test_help_lists_every_key_with_its_default_and_a_doc_line(capsys):
         assert len(line.split(None, 1)) == 2, f"--help gives {key} no doc line"
     assert "env.legs=6" in text and "collector.total_frames=1000000" in text
     assert "optim.compile=null" in text  # typed as it is given
+    # what the recipe is and reproduces comes first, before its keys
+    assert text.startswith("PPO with a gated graph network") and "Reproduces Rusinov's experiment 1" in text
 
 
 def test_help_runs_as_a_script():

@@ -298,7 +298,8 @@ def test_transfer_help_lists_every_key(capsys):
     for key in ("checkpoint=", "env.legs=8", "zero_shot.episodes=100", "finetune.frames=", "finetune.target_return=",
                 "finetune.critic='fresh'", "eval.interval=20000", "optim.lr=0.0001"):
         assert key in text
-    assert all("  " in line.strip() for line in text.splitlines()[2:] if line.strip())  # a doc on every key
+    keys = text.split("Keys, defaults and meaning:", 1)[1].splitlines()  # after the script's own docstring
+    assert all("  " in line.strip() for line in keys if line.strip())  # a doc on every key
 
 
 def test_the_transfer_study_runs_end_to_end_and_continues(tmp_path):

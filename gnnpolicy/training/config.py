@@ -52,8 +52,8 @@ def parse_overrides(defaults, argv: Sequence[str]) -> DictConfig:
 
     Values are typed by the dataclass: ``collector.total_frames=1e6`` is an error,
     ``collector.total_frames=1000000`` is not. Unknown keys and badly typed values raise a
-    ``ValueError`` that lists what is allowed. ``-h`` or ``--help`` prints
-    :func:`config_help` and exits.
+    ``ValueError`` that lists what is allowed. ``-h`` or ``--help`` prints the script's docstring
+    (up to its examples) and :func:`config_help`, and exits.
 
     Example:
         >>> from dataclasses import dataclass
@@ -65,6 +65,10 @@ def parse_overrides(defaults, argv: Sequence[str]) -> DictConfig:
         8
     """
     if any(arg in HELP_FLAGS for arg in argv):
+        doc = (sys.modules.get(getattr(defaults, "__module__", ""), None).__doc__ or "") if getattr(
+            defaults, "__module__", None) in sys.modules else ""
+        if doc.strip():  # what the script is and does: its docstring's first paragraphs, up to its examples
+            print(doc.strip().split("\n\n    python")[0].strip() + "\n")
         print(config_help(defaults))
         sys.exit(0)
     cfg = OmegaConf.structured(defaults)
