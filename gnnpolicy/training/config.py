@@ -65,8 +65,8 @@ def parse_overrides(defaults, argv: Sequence[str]) -> DictConfig:
         8
     """
     if any(arg in HELP_FLAGS for arg in argv):
-        doc = (sys.modules.get(getattr(defaults, "__module__", ""), None).__doc__ or "") if getattr(
-            defaults, "__module__", None) in sys.modules else ""
+        module = sys.modules.get(getattr(defaults, "__module__", None))
+        doc = (module.__doc__ or "") if module is not None else ""
         if doc.strip():  # what the script is and does: its docstring's first paragraphs, up to its examples
             print(doc.strip().split("\n\n    python")[0].strip() + "\n")
         print(config_help(defaults))
