@@ -26,18 +26,20 @@ set_process_defaults()  # before torch and MuJoCo load: OpenMP's thread waiting,
 
 import json
 import sys
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from gnnpolicy.training.study import keep_or_resume, last_frames_mean, mean_curve
+from gnnpolicy.training.launch import check_recipe, keep_or_resume
+from gnnpolicy.training.study import last_frames_mean, mean_curve
 from gnnpolicy.training.reach_config import TASKS
 from gnnpolicy.training.scalars import strict_json
-from gnnpolicy.training import import_recipe, parse_overrides, plot_reward_curves
+from gnnpolicy.training import parse_overrides, plot_reward_curves
 
-HERE = Path(__file__).resolve().parent
-reach = import_recipe(HERE / "ppo_reach.py")
+#: The recipe each run is, run as a child process.
+REACH_RECIPE = Path(__file__).resolve().with_name("ppo_reach.py")
 
 #: Table I of Oliva et al.: mean (std) over 5 runs of 1M steps, over the last 100k steps.
 PAPER = {
@@ -70,7 +72,9 @@ def check(cfg) -> None:
         raise ValueError("seeds=[]: give at least one seed")
     if cfg.frames < 1 or cfg.last_frames < 1:
         raise ValueError(f"frames={cfg.frames}, last_frames={cfg.last_frames}: both at least 1")
-    parse_overrides(reach.Config, list(cfg.extra))  # every override checked now, not after hours of runs
+    with tempfile.TemporaryDirectory() as empty:  # every override checked now, by the recipe, not after hours of runs
+        check_recipe(REACH_RECIPE, [f"model={cfg.models[0]}", f"env.task={cfg.tasks[0]}",
+                                    f"collector.total_frames={cfg.frames}", *cfg.extra, f"logger.dir={empty}"])
 
 
 def main(argv=None) -> dict:
@@ -86,7 +90,7 @@ def main(argv=None) -> dict:
             for seed in cfg.seeds:
                 run_dir = root / task / f"{model}-s{seed}"
                 if cfg.train:
-                    summaries.append(keep_or_resume(reach.main, run_dir, [
+                    summaries.append(keep_or_resume(REACH_RECIPE, run_dir, [
                         f"model={model}", f"env.task={task}", f"seed={seed}", f"collector.total_frames={cfg.frames}",
                         *cfg.extra]))
                 elif (run_dir / "summary.json").exists():

@@ -15,9 +15,11 @@ them with their defaults:
 First the zero-shot evaluation: `zero_shot.episodes` deterministic episodes (100, as NerveNet)
 on the target robot (with `zero_shot.source=true`, the same on the source's own robot, for the
 share that carries over). Then, unless `finetune.frames=0`, PPO fine-tuning on the target robot
-from the transferred networks (the PPO recipe with `init=`; its networks, normalisation and
-losses unless given now; an MLP critic moved by MLPAA or started fresh: `finetune.critic`), evaluating every
-`eval.interval` frames. From scratch on the target is the PPO recipe itself (`env.legs=8`).
+from the transferred networks: `recipes/ppo_centipede.py` with `init=`, run as a child process
+(`collector.*`, `loss.*` and `optim.*` are its keys, passed on, and it checks them before the
+zero-shot evaluation starts; the source's networks, normalisation and losses unless given now; an
+MLP critic moved by MLPAA or started fresh: `finetune.critic`), evaluating every `eval.interval`
+frames. From scratch on the target is the PPO recipe itself (`env.legs=8`).
 
 Writes into the run folder (logger.dir; default runs/transfer_centipede/<model>-<source>-to-<target>-s<seed>):
 zero_shot.json (each episode's return, length and whether it ended by termination, a fall), logs/
@@ -40,21 +42,25 @@ set_process_defaults()  # before torch and MuJoCo load: OpenMP's thread waiting,
 
 import json
 import shutil
+import signal
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional
+from typing import Any, Dict
 
 from omegaconf import OmegaConf
 
-from gnnpolicy.training.scalars import strict_json
 from gnnpolicy.training import CRITIC_RULES, centipede, load_run
+from gnnpolicy.training.config import EvalConfig as SharedEvalConfig, LoggerConfig as SharedLoggerConfig
+from gnnpolicy.training.run import exit_status
+from gnnpolicy.training.launch import STOPPED_STATUSES, RecipeFailed, check_recipe, run_recipe
 from gnnpolicy.training.logger import check_video, close_logger, make_logger
+from gnnpolicy.training.scalars import strict_json
 from gnnpolicy.training.zero_shot import frames_to_reach, robot_spec, zero_shot, zero_shot_video
-from gnnpolicy.training import (check_logger, import_recipe, new_run_dir, parse_overrides, plot_reward_curves,
-                             resumed_run_dir)
+from gnnpolicy.training import check_logger, new_run_dir, parse_overrides, plot_reward_curves, resumed_run_dir
 
-ppo = import_recipe(Path(__file__).with_name("ppo_centipede.py"))
+#: The fine-tuning is this recipe's run, started as a child process (``init=`` the source).
+PPO_RECIPE = Path(__file__).with_name("ppo_centipede.py")
 
 
 # ----------------------------------------------------------------------------- config
@@ -82,32 +88,13 @@ class FinetuneConfig:
 
 
 @dataclass
-class CollectorConfig:
-    frames_per_batch: int = 2048  # frames per PPO iteration
-    workers: int = 1  # collector processes (TorchRL MultiSyncCollector)
-    backend: str = "local"  # local | distributed | ray: recipes/ppo_centipede.py's collector.backend (docs/scaling.md)
-    launcher: str = "mp"  # backend=distributed: mp | submitit
-    ray_address: Optional[str] = None  # backend=ray: null starts Ray here; auto joins a cluster
-    slurm_partition: str = "train"  # launcher=submitit: the workers' SLURM partition
-    slurm_timeout_min: int = 240  # launcher=submitit: the workers' SLURM time limit, minutes
-
-
-@dataclass
-class EvalConfig:
+class EvalConfig(SharedEvalConfig):
     interval: int = 20_000  # frames between deterministic evaluations while fine-tuning (frames_to_target's resolution)
-    max_steps: int = 1000  # steps per evaluation episode
-    final_episodes: int = 20  # episodes of the evaluation at the end of the fine-tuning
     video: bool = False  # MP4s of one deterministic episode, zero-shot (logs/videos) and fine-tuned (finetune/logs/videos); needs the video extra
 
 
 @dataclass
-class OptimConfig(ppo.OptimConfig):
-    lr: float = 1e-4  # Adam learning rate of the fine-tuning (decayed linearly to 0 when anneal_lr); not the PPO recipe's 3e-4, at which policies that already walked fell back (docs/transfer.md)
-
-
-@dataclass
-class LoggerConfig:
-    backend: str = "csv"  # csv | tensorboard | wandb
+class LoggerConfig(SharedLoggerConfig):
     dir: str = ""  # the run folder; default: runs/transfer_centipede/<model>-<source>-to-<target>-s<seed>
     checkpoint_interval: int = 50_000  # frames between fine-tuning checkpoints (a kill loses at most this)
 
@@ -121,15 +108,15 @@ class Config:
     env: EnvConfig = field(default_factory=EnvConfig)
     zero_shot: ZeroShotConfig = field(default_factory=ZeroShotConfig)
     finetune: FinetuneConfig = field(default_factory=FinetuneConfig)
-    collector: CollectorConfig = field(default_factory=CollectorConfig)
-    loss: ppo.LossConfig = field(default_factory=ppo.LossConfig)
-    optim: OptimConfig = field(default_factory=OptimConfig)
+    collector: Dict[str, Any] = field(default_factory=dict)  # recipes/ppo_centipede.py's collector keys for the fine-tuning (its total_frames: finetune.frames)
+    loss: Dict[str, Any] = field(default_factory=dict)  # recipes/ppo_centipede.py's loss keys; those not given are the source's (its critic learnt that value scale)
+    optim: Dict[str, Any] = field(default_factory=lambda: {"lr": 1e-4})  # recipes/ppo_centipede.py's optim keys; lr 1e-4, not its 3e-4, at which policies that already walked fell back (docs/transfer.md)
     eval: EvalConfig = field(default_factory=EvalConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
 
 
 def load_config(argv):
-    """The config and the run folder; every check runs here, before anything is written."""
+    """The config and, for resume=RUN, the run folder; the recipe's own checks, before anything is written."""
     cfg = parse_overrides(Config, argv)
     if cfg.resume:
         run_dir = resumed_run_dir(cfg.resume)
@@ -146,6 +133,7 @@ def load_config(argv):
         (cfg.zero_shot.episodes >= 1, f"zero_shot.episodes={cfg.zero_shot.episodes}: at least 1"),
         (cfg.finetune.frames >= 0, f"finetune.frames={cfg.finetune.frames}: 0 or more"),
         (cfg.finetune.critic in CRITIC_RULES, f"finetune.critic={cfg.finetune.critic!r}; allowed: {', '.join(CRITIC_RULES)}"),
+        ("total_frames" not in cfg.collector, "collector.total_frames: the fine-tuning's frames are finetune.frames"),
     ]
     for ok, message in checks:
         if not ok:
@@ -172,12 +160,11 @@ def log_zero_shot(logger, result: dict) -> None:
 
 
 def finetune_overrides(cfg, run_dir: Path) -> list[str]:
-    """The PPO recipe's overrides for the fine-tuning run (``init=`` the source)."""
-    passed = {section: OmegaConf.to_container(cfg[section]) for section in ("loss", "optim", "eval")}
-    args = [f"{section}.{key}={'null' if value is None else value}" for section, values in passed.items()
-            for key, value in values.items()]
-    args += [f"collector.{key}={'null' if value is None else value}"
-             for key, value in OmegaConf.to_container(cfg.collector).items()]
+    """The PPO recipe's overrides for the fine-tuning run: ``init=`` the source, on the target
+    robot, with this run's sections passed on."""
+    sections = {"loss": cfg.loss, "optim": cfg.optim, "eval": cfg.eval, "collector": cfg.collector}
+    args = [f"{section}.{key}={'null' if value is None else value}" for section, values in sections.items()
+            for key, value in OmegaConf.to_container(values).items()]
     args += [f"env.{key}={cfg.env[key]}" for key in ("legs", "disabled", "num_envs", "eval_envs")]
     args += [f"env.normalize={cfg.env.normalize}"] if cfg.env.normalize else []
     return args + [f"init={cfg.checkpoint}", f"init_critic={cfg.finetune.critic}", f"seed={cfg.seed}",
@@ -190,16 +177,16 @@ def main(argv=None) -> dict:
     argv = sys.argv[1:] if argv is None else list(argv)
     cfg, resumed = load_config(argv)
 
-    # ------------------------------------------------------------ the zero-shot evaluation
+    # ---------------------- the source; the fine-tuning's overrides checked before anything is written
     if resumed is None:
         cfg.checkpoint = str(Path(cfg.checkpoint).resolve())  # a resume from another folder finds it
         source = load_run(cfg.checkpoint)
         spec = source.checkpoint["agent"]
-        # The fine-tuning's losses are the source's (its critic learnt that value scale), unless given now.
-        given = {arg.split("=")[0] for arg in argv}
-        for key, value in (source.config.get("loss") or {}).items():
-            if f"loss.{key}" not in given and key in cfg.loss:
-                cfg.loss[key] = value
+        if cfg.finetune.frames > 0 and spec.get("algorithm", "ppo") != "ppo":
+            raise ValueError(f"{cfg.checkpoint} is a {spec['algorithm'].upper()} run and the fine-tuning is PPO's: "
+                             "pass finetune.frames=0 for the zero-shot evaluation alone")
+        # the fine-tuning's losses are the source's (its critic learnt that value scale), unless given now
+        cfg.loss = {**(source.config.get("loss") or {}), **OmegaConf.to_container(cfg.loss)}
         env_id, env_kwargs, target = centipede(cfg.env.legs, cfg.env.disabled)
         if cfg.env.normalize and cfg.env.normalize != (spec["normalize"] or "none"):
             raise ValueError(f"{cfg.checkpoint} was trained with env.normalize={spec['normalize'] or 'none'}, and its "
@@ -207,10 +194,14 @@ def main(argv=None) -> dict:
         source_robot = source.env.robot_name  # CpCentipede-8, Centipede-4+6+8, ...
         source_robots = getattr(source.env.base_env, "names", [source_robot])  # several: each robot's name
         source.env.close()
-        print(f"zero-shot: {cfg.zero_shot.episodes} deterministic episodes of {spec['model']} from {source_robot} "
-              f"on {target}{' and on ' + source_robot if cfg.zero_shot.source else ''}", flush=True)
         run_dir = new_run_dir(cfg.logger.dir or
                               f"runs/transfer_centipede/{spec['model']}-{source_robot}-to-{target}-s{cfg.seed}")
+        if cfg.finetune.frames > 0:
+            check_recipe(PPO_RECIPE, finetune_overrides(cfg, run_dir))
+
+        # -------------------------------------------------------- the zero-shot evaluation
+        print(f"zero-shot: {cfg.zero_shot.episodes} deterministic episodes of {spec['model']} from {source_robot} "
+              f"on {target}{' and on ' + source_robot if cfg.zero_shot.source else ''}", flush=True)
         result = {"config": OmegaConf.to_container(cfg), "source": str(cfg.checkpoint), "source_robot": source_robot,
                   "robot": target, "model": spec["model"], "normalize": spec["normalize"] or "none",
                   "zero_shot": zero_shot(source, robot_spec(spec, env_id, env_kwargs), episodes=cfg.zero_shot.episodes,
@@ -238,21 +229,27 @@ def main(argv=None) -> dict:
         run_dir = resumed
         result = json.loads((run_dir / "zero_shot.json").read_text())
 
-    # ------------------------------------------------------------ fine-tuning on the target
-    finetuned = {}
-    if cfg.finetune.frames > 0:
+    # ------------------------------------ fine-tuning on the target: the PPO recipe with init=
+    finetuned, finetune_dir = {}, run_dir / "finetune"
+    finished = (finetune_dir / "summary.json").exists() and (
+        json.loads((finetune_dir / "summary.json").read_text())["frames"] >= cfg.finetune.frames)
+    if cfg.finetune.frames > 0 and not finished:  # (a run stopped between its end and this summary is finished)
         overrides = finetune_overrides(cfg, run_dir)
-        if (run_dir / "finetune" / "checkpoint.pt").exists():
+        if (finetune_dir / "checkpoint.pt").exists():
             # the PPO run goes on from its checkpoint; the shared keys given now go with it
             shared = ("loss.", "optim.", "eval.", "collector.", "logger.backend", "logger.checkpoint_interval")
-            overrides = [f"resume={run_dir / 'finetune'}", f"collector.total_frames={cfg.finetune.frames}",
+            overrides = [f"resume={finetune_dir}", f"collector.total_frames={cfg.finetune.frames}",
                          *[arg for arg in argv if arg.startswith(shared)]]
-        elif (run_dir / "finetune").exists():  # stopped before its first checkpoint: under one interval lost
-            shutil.rmtree(run_dir / "finetune")
-        finetuned = ppo.main(overrides)
-        if finetuned.get("stopped"):
+        elif finetune_dir.exists():  # stopped before its first checkpoint: under one interval lost
+            shutil.rmtree(finetune_dir)
+        status = run_recipe(PPO_RECIPE, overrides)
+        if status in STOPPED_STATUSES:
             print(f"continue with resume={run_dir}", flush=True)
-            return finetuned
+            return {"stopped": f"received {signal.Signals(status - 128).name}"}
+        if status != 0:
+            raise RecipeFailed(f"the fine-tuning ({PPO_RECIPE.name}) ended with exit status {status}")
+    if cfg.finetune.frames > 0:
+        finetuned = json.loads((finetune_dir / "summary.json").read_text())
     summary = {**{k: v for k, v in result.items() if k != "config"}, **finetuned,
                "finetune_frames": cfg.finetune.frames, "target_return": cfg.finetune.target_return,
                "frames_to_target": frames_to_reach(finetuned.get("curve", []), cfg.finetune.target_return,
@@ -275,4 +272,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(exit_status(main()))

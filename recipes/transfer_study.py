@@ -29,19 +29,21 @@ set_process_defaults()  # before torch and MuJoCo load: OpenMP's thread waiting,
 
 import json
 import sys
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from gnnpolicy.training.study import keep_or_resume, mean_curve
+from gnnpolicy.training.launch import check_recipe, keep_or_resume
+from gnnpolicy.training.study import mean_curve
 from gnnpolicy.training.zero_shot import frames_to_reach
 from gnnpolicy.training.scalars import strict_json
-from gnnpolicy.training import import_recipe, parse_overrides, plot_reward_curves
+from gnnpolicy.training import parse_overrides, plot_reward_curves
 
+#: The recipes each run is, run as child processes.
 HERE = Path(__file__).resolve().parent
-ppo = import_recipe(HERE / "ppo_centipede.py")
-transfer = import_recipe(HERE / "transfer_centipede.py")
+PPO_RECIPE, TRANSFER_RECIPE = HERE / "ppo_centipede.py", HERE / "transfer_centipede.py"
 
 EXPERIMENTS = {  # name: (source legs, target legs, target disabled)
     "6to8": (6, 8, False),
@@ -78,17 +80,20 @@ def check(cfg) -> None:
         raise ValueError("seeds=[]: give at least one seed")
     if cfg.source_frames < 1 or cfg.finetune_frames < 1:
         raise ValueError(f"source_frames={cfg.source_frames}, finetune_frames={cfg.finetune_frames}: both at least 1")
-    # every override is checked now, not after hours of runs: against both recipes' keys
-    parse_overrides(ppo.Config, list(cfg.extra))
-    parse_overrides(transfer.Config, transfer_extra(cfg))
+    # every override is checked now, not after hours of runs, by the PPO recipe (the transfer
+    # recipe passes its share of them on to it)
+    with tempfile.TemporaryDirectory() as empty:
+        check_recipe(PPO_RECIPE, [*ppo_args(cfg, 6, False, cfg.normalize[0], cfg.seeds[0], cfg.source_frames),
+                                  f"logger.dir={empty}"])
 
 
-def run(cfg, main, run_dir: Path, args: list[str]) -> dict | None:
+def run(cfg, script: Path, run_dir: Path, args: list[str]) -> dict | None:
     """One run, kept when finished and resumed when stopped part way (a transfer run once its
     zero-shot evaluation is written); with ``train=false`` its summary if it finished, else None."""
     if not cfg.train:
         return json.loads((run_dir / "summary.json").read_text()) if (run_dir / "summary.json").exists() else None
-    return keep_or_resume(main, run_dir, args, resume_file="zero_shot.json" if main is transfer.main else "checkpoint.pt")
+    return keep_or_resume(script, run_dir, args,
+                          resume_file="zero_shot.json" if script == TRANSFER_RECIPE else "checkpoint.pt")
 
 
 def ppo_args(cfg, legs: int, disabled: bool, normalize: str, seed: int, frames: int) -> list[str]:
@@ -117,14 +122,14 @@ def main(argv=None) -> dict:
             finetuned, scratch, seeds = [], [], []
             for seed in cfg.seeds:
                 source_dir = root / "sources" / f"{cfg.model}-Centipede-{source_legs}-{normalize}-s{seed}"
-                run(cfg, ppo.main, source_dir, ppo_args(cfg, source_legs, False, normalize, seed, cfg.source_frames))
-                from_scratch = run(cfg, ppo.main, root / "scratch" / f"{cfg.model}-{target}-{normalize}-s{seed}",
+                run(cfg, PPO_RECIPE, source_dir, ppo_args(cfg, source_legs, False, normalize, seed, cfg.source_frames))
+                from_scratch = run(cfg, PPO_RECIPE, root / "scratch" / f"{cfg.model}-{target}-{normalize}-s{seed}",
                                    ppo_args(cfg, legs, disabled, normalize, seed, cfg.finetune_frames))
                 moved = [f"checkpoint={source_dir}", f"env.legs={legs}", f"env.disabled={disabled}", f"seed={seed}",
                          f"finetune.frames={cfg.finetune_frames}", f"finetune.target_return={cfg.target_return}",
                          f"zero_shot.episodes={cfg.zero_shot_episodes}", "zero_shot.source=true",
                          f"eval.interval={cfg.eval_interval}", *transfer_extra(cfg)]
-                transferred = run(cfg, transfer.main, root / "transfer" / f"{cfg.model}-{name}-{normalize}-s{seed}", moved)
+                transferred = run(cfg, TRANSFER_RECIPE, root / "transfer" / f"{cfg.model}-{name}-{normalize}-s{seed}", moved)
                 if from_scratch is None or transferred is None:  # train=false, not finished
                     continue
                 scratch.append(from_scratch)

@@ -67,3 +67,31 @@ def killed_after_checkpoint():
             hooks.save_checkpoint = save
 
     return killed
+
+
+@pytest.fixture
+def sigkilled_after_checkpoint(tmp_path):
+    """``sigkilled_after_checkpoint(script, frames)``: the path of a script that runs the recipe
+    ``script`` in its own process and SIGKILLs that process right after it writes the checkpoint
+    at ``frames``, for a recipe run as a child process (``gnnpolicy.training.launch``)."""
+
+    def wrapper(script, frames: int) -> Path:
+        path = tmp_path / f"sigkilled_{Path(script).stem}_{frames}.py"
+        path.write_text(
+            "import os, runpy, signal, sys\n"
+            "from pathlib import Path\n"
+            "from gnnpolicy.process import set_process_defaults\n"
+            "set_process_defaults()\n"
+            "from gnnpolicy.training import hooks\n"
+            "save = hooks.save_checkpoint\n"
+            "def save_then_die(state, path):\n"
+            "    save(state, path)\n"
+            f"    if Path(path).name == 'checkpoint.pt' and state['frames'] == {frames}:\n"
+            "        os.kill(os.getpid(), signal.SIGKILL)\n"
+            "hooks.save_checkpoint = save_then_die\n"
+            f"sys.argv[0] = {str(script)!r}\n"
+            f"runpy.run_path({str(script)!r}, run_name='__main__')\n")
+        return path
+
+    return wrapper
+

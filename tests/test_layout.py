@@ -64,3 +64,25 @@ def test_no_two_files_share_a_name_and_no_grab_bag_or_output_like_folder():
     names = Counter(p.name for p in PACKAGE.rglob("*.py") if p.name != "__init__.py")
     assert not [name for name, count in names.items() if count > 1]
     assert not (PACKAGE / "utils").exists() and not (PACKAGE / "runs").exists()
+
+
+def test_no_recipe_imports_another():
+    """A recipe runs another as a child process (``gnnpolicy.training.launch``), never as a module:
+    each stays a script that reads as its algorithm with its own config."""
+    recipes = sorted((ROOT / "recipes").glob("*.py"))
+    names = {path.stem for path in recipes}
+    found = []
+    for path in recipes:
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Name) and node.id in ("import_recipe", "run_path", "import_module"):
+                found.append(f"{path.name} calls {node.id}")
+            elif isinstance(node, ast.Attribute) and node.attr in ("import_recipe", "run_path", "import_module"):
+                found.append(f"{path.name} calls {node.attr}")
+            elif isinstance(node, ast.ImportFrom) and node.names and any(
+                    alias.name == "import_recipe" for alias in node.names):
+                found.append(f"{path.name} imports import_recipe")
+            elif isinstance(node, (ast.Import, ast.ImportFrom)):
+                modules = [a.name for a in node.names] if isinstance(node, ast.Import) else [node.module or ""]
+                found += [f"{path.name} imports {m}" for m in modules if m.split(".")[0] in names]
+    assert recipes and not found, found

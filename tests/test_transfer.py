@@ -11,6 +11,7 @@ from gnnpolicy.modules.weight_transfer import graph_net, load_transferred, mlpaa
 from gnnpolicy.training import centipede, load_run, transfer_critic, transfer_policy
 from gnnpolicy.training.zero_shot import frames_to_reach
 from gnnpolicy.training import import_recipe
+from gnnpolicy.training.launch import RecipeFailed
 from test_td3_recipe import CANNOT_RECORD
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -206,14 +207,18 @@ def test_transfer_recipe_zero_shot_then_finetune_then_resume(sources, tmp_path):
     assert resumed["frames"] == 512 and resumed["zero_shot"] == saved["zero_shot"]
 
 
-def test_a_transfer_run_killed_while_fine_tuning_resumes_as_if_never_stopped(sources, tmp_path, killed_after_checkpoint):
+def test_a_transfer_run_killed_while_fine_tuning_resumes_as_if_never_stopped(sources, tmp_path, monkeypatch,
+                                                                            sigkilled_after_checkpoint):
     args = ("finetune.frames=384", "optim.anneal_lr=false")
     transfer(sources / "ggnn", tmp_path / "whole", *args)
-    with killed_after_checkpoint(256):
-        transfer(sources / "ggnn", tmp_path / "killed", *args)
+    recipe = import_recipe(ROOT / "recipes" / "transfer_centipede.py")
+    with monkeypatch.context() as patch:  # the fine-tuning's process is SIGKILLed after its checkpoint at 256
+        patch.setattr(recipe, "PPO_RECIPE", sigkilled_after_checkpoint(recipe.PPO_RECIPE, 256))
+        with pytest.raises(RecipeFailed, match="exit status 137"):
+            transfer(sources / "ggnn", tmp_path / "killed", *args)
+    assert not (tmp_path / "killed" / "summary.json").exists()
     logs = lambda run, name: run / "finetune" / "logs" / "scalars" / "train" / f"{name}.csv"  # noqa: E731
     logs(tmp_path / "killed", "loss_objective").write_text("")  # a restart from frame 0 would log 128 and 256 again
-    recipe = import_recipe(ROOT / "recipes" / "transfer_centipede.py")
     resumed = recipe.main([f"resume={tmp_path / 'killed'}"])
     whole = json.loads((tmp_path / "whole" / "summary.json").read_text())
     assert resumed["frames"] == 384 and resumed["curve"] == whole["curve"]
@@ -287,6 +292,12 @@ def test_transfer_errors_name_what_differs(sources, tmp_path):
         transfer(sources / "ggnn", tmp_path / "e3", "finetune.critic=copy")
     with pytest.raises(ValueError, match="holds no zero_shot.json"):
         transfer(sources / "ggnn", tmp_path / "e4", f"resume={sources / 'ggnn'}")
+    # the fine-tuning's keys are the PPO recipe's, and it refuses a wrong one before the zero-shot starts
+    with pytest.raises(ValueError, match="ppo_centipede.py refuses .*unknown override key 'optim.epoch'"):
+        transfer(sources / "ggnn", tmp_path / "e5", "optim.epoch=2", "finetune.frames=256")
+    with pytest.raises(ValueError, match="collector.total_frames: the fine-tuning's frames are finetune.frames"):
+        transfer(sources / "ggnn", tmp_path / "e6", "collector.total_frames=256")
+    assert not any((tmp_path / f"e{i}").exists() for i in range(7))
 
 
 def test_transfer_help_lists_every_key(capsys):

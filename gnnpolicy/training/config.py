@@ -16,6 +16,8 @@ from omegaconf.errors import ConfigKeyError, OmegaConfBaseException
 __all__ = ["EvalConfig", "LoggerConfig", "check_all", "check_counts", "ppo_checks", "parse_overrides", "flat_keys", "config_help", "field_docs"]
 
 HELP_FLAGS = ("-h", "--help")
+#: Run every check of the overrides, print the config that would run, write nothing, exit 0.
+CHECK_FLAG = "--check"
 
 
 @dataclass
@@ -38,12 +40,27 @@ class LoggerConfig:
 
 
 
-def flat_keys(cfg: DictConfig, prefix: str = "") -> list[str]:
-    """All dotted leaf keys of a config: ``["env.legs", "env.num_envs", ...]``."""
+def open_sections(cfg: DictConfig) -> list[DictConfig]:
+    """The sections of a structured config typed as a plain ``dict`` (any key allowed)."""
+    found = []
+    for key in cfg.keys():
+        node = cfg._get_node(key)
+        if isinstance(node, DictConfig):
+            found += [node] if node._metadata.object_type in (dict, None) else open_sections(node)
+    return found
+
+
+def flat_keys(cfg: DictConfig, prefix: str = "", *, wildcards: bool = False) -> list[str]:
+    """All dotted leaf keys of a config: ``["env.legs", "env.num_envs", ...]``; with ``wildcards``,
+    ``"optim.*"`` after the keys of a section that takes any key."""
     keys = []
-    for key, value in cfg.items():
-        name = f"{prefix}{key}"
-        keys += flat_keys(value, f"{name}.") if isinstance(value, DictConfig) else [name]
+    for key in cfg.keys():
+        name, node = f"{prefix}{key}", cfg._get_node(key)
+        if isinstance(node, DictConfig):
+            keys += flat_keys(node, f"{name}.", wildcards=wildcards)
+            keys += [f"{name}.*"] if wildcards and node._metadata.object_type in (dict, None) else []
+        else:
+            keys.append(name)
     return keys
 
 
@@ -53,7 +70,9 @@ def parse_overrides(defaults, argv: Sequence[str]) -> DictConfig:
     Values are typed by the dataclass: ``collector.total_frames=1e6`` is an error,
     ``collector.total_frames=1000000`` is not. Unknown keys and badly typed values raise a
     ``ValueError`` that lists what is allowed. ``-h`` or ``--help`` prints the script's docstring
-    (up to its examples) and :func:`config_help`, and exits.
+    (up to its examples) and :func:`config_help`, and exits. ``--check`` is left to the caller
+    (``start_run`` acts on it); a field typed ``dict`` takes any key (a section passed on to
+    another recipe, which checks it).
 
     Example:
         >>> from dataclasses import dataclass
@@ -71,8 +90,11 @@ def parse_overrides(defaults, argv: Sequence[str]) -> DictConfig:
             print(doc.strip().split("\n\n    python")[0].strip() + "\n")
         print(config_help(defaults))
         sys.exit(0)
+    argv = [arg for arg in argv if arg != CHECK_FLAG]
     cfg = OmegaConf.structured(defaults)
     OmegaConf.set_struct(cfg, True)
+    for section in open_sections(cfg):
+        OmegaConf.set_struct(section, False)
     for arg in argv:
         if "=" not in arg or arg.startswith("="):
             raise ValueError(f"overrides are key=value, got {arg!r}; keys: {', '.join(flat_keys(cfg))}")
@@ -80,7 +102,7 @@ def parse_overrides(defaults, argv: Sequence[str]) -> DictConfig:
         return OmegaConf.merge(cfg, OmegaConf.from_dotlist(list(argv)))
     except ConfigKeyError as err:
         raise ValueError(
-            f"unknown override key {err.full_key!r}; allowed keys: {', '.join(flat_keys(cfg))}"
+            f"unknown override key {err.full_key!r}; allowed keys: {', '.join(flat_keys(cfg, wildcards=True))}"
         ) from None
     except OmegaConfBaseException as err:
         raise ValueError(f"bad override value for {err.full_key!r}: {err.msg}") from None
@@ -118,12 +140,17 @@ def config_help(defaults) -> str:
     cfg = OmegaConf.structured(defaults)
     docs = field_docs(defaults)
     lines = ["Overrides are key=value (for example env.legs=8). Keys, defaults and meaning:", ""]
-    keys = flat_keys(cfg)
-    # As one would type it: null, not Python's None.
-    shown = {key: "null" if (value := OmegaConf.select(cfg, key)) is None else repr(value) for key in keys}
-    width = max(len(f"{key}={shown[key]}") for key in keys)
+    keys = flat_keys(cfg, wildcards=True)
+    # As one would type it: null, not Python's None; a section that takes any key as section.*
+    shown = {key: key if key.endswith(".*") else
+             f"{key}={'null' if (value := OmegaConf.select(cfg, key)) is None else repr(value)}" for key in keys}
+    width = max(len(text) for text in shown.values())
+    open_prefixes = [key.removesuffix("*") for key in keys if key.endswith(".*")]
     for key in keys:
-        lines.append(f"  {f'{key}={shown[key]}':<{width}}  {docs.get(key, '')}".rstrip())
+        doc = docs.get(key.removesuffix(".*"), "")
+        if not doc and any(key.startswith(prefix) for prefix in open_prefixes):  # a default of a pass-on section
+            doc = f"see {next(p for p in open_prefixes if key.startswith(p))}*"
+        lines.append(f"  {shown[key]:<{width}}  {doc}".rstrip())
     return "\n".join(lines)
 
 

@@ -6,6 +6,7 @@ the run folder and the device; and the exit status that tells a run stopped by a
 from __future__ import annotations
 
 import signal
+import sys
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,7 +18,7 @@ from tqdm import tqdm
 
 from gnnpolicy.training.agent import check_resumable
 from gnnpolicy.training.checkpoint import load_checkpoint
-from gnnpolicy.training.config import parse_overrides
+from gnnpolicy.training.config import CHECK_FLAG, parse_overrides
 from gnnpolicy.training.logger import check_video, log_scalars
 from gnnpolicy.training.run_dir import check_logger, new_run_dir, resolve_device, resumed_run_dir
 
@@ -53,9 +54,11 @@ def start_run(config: type, argv: Sequence[str], *, algorithm: str, resume_keys:
     and its robot and networks (``agent(cfg)``) must not change. ``prepare(cfg, argv)`` is the
     recipe's own checks, returning the config to run (it may fill in defaults that depend on
     other keys); ``check_checkpoint(cfg, checkpoint)`` its checks of a checkpoint to resume. A new
-    run's folder is ``logger.dir`` or ``run_dir(cfg)`` and must be empty.
+    run's folder is ``logger.dir`` or ``run_dir(cfg)`` and must be empty. With ``--check`` in
+    ``argv`` it prints the config that would run and exits with 0 once every check has passed.
     """
-    argv = list(argv)
+    check_only = CHECK_FLAG in argv
+    argv = [arg for arg in argv if arg != CHECK_FLAG]
     cfg = parse_overrides(config, argv)
     checkpoint = None
     if cfg.resume:
@@ -79,6 +82,10 @@ def start_run(config: type, argv: Sequence[str], *, algorithm: str, resume_keys:
         check_resumable(checkpoint, agent(cfg), trained, finished=(folder / "summary.json").exists())
     else:
         folder = new_run_dir(cfg.logger.dir or run_dir(cfg))
+    if check_only:  # --check: every check passed; the config that would run, and nothing written
+        print(OmegaConf.to_yaml(cfg) + f"# checked: would {'resume' if checkpoint is not None else 'start'} {folder}",
+              flush=True)
+        sys.exit(0)
     return RunStart(cfg, folder, checkpoint, device)
 
 

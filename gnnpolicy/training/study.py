@@ -1,34 +1,12 @@
-"""What a study command (many runs of one recipe, then figures and a table) needs: a run kept
-when finished and resumed when stopped, and the mean curve over seeds."""
+"""What a study command (many runs of a recipe, then figures and a table) computes from the runs:
+the mean curve over seeds and a run's return over its last frames (the runs themselves:
+``gnnpolicy.training.launch``)."""
 
 from __future__ import annotations
 
-import json
-import shutil
-from collections.abc import Callable, Sequence
-from pathlib import Path
-
 import numpy as np
 
-__all__ = ["keep_or_resume", "mean_curve", "last_frames_mean"]
-
-
-def keep_or_resume(main: Callable[[list[str]], dict], run_dir: Path, args: Sequence[str], *,
-                   resume_file: str = "checkpoint.pt") -> dict:
-    """One run of a recipe's ``main``: its summary when it finished (``summary.json``), resumed
-    when stopped part way (``resume_file`` exists), started again when stopped before its first
-    checkpoint (less than one checkpoint interval lost). A run stopped by a signal ends the study
-    with a message saying how to go on."""
-    run_dir = Path(run_dir)
-    if (run_dir / "summary.json").exists():
-        return json.loads((run_dir / "summary.json").read_text())
-    resumable = (run_dir / resume_file).exists()
-    if not resumable and run_dir.exists():
-        shutil.rmtree(run_dir)
-    summary = main([f"resume={run_dir}"] if resumable else [*args, f"logger.dir={run_dir}"])
-    if summary.get("stopped"):
-        raise SystemExit(f"stopped in {run_dir}; run the same command again to go on")
-    return summary
+__all__ = ["mean_curve", "last_frames_mean"]
 
 
 def mean_curve(curves: list[list]) -> list[tuple[float, float, float]]:

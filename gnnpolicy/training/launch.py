@@ -1,0 +1,75 @@
+"""Running a recipe as a child process: how a study or the transfer recipe runs another recipe
+without importing it (each recipe stays a script that reads as its algorithm, with its own
+config), as a sweep launcher would."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from gnnpolicy.training.config import CHECK_FLAG
+
+__all__ = ["RecipeFailed", "check_recipe", "run_recipe", "keep_or_resume"]
+
+#: Exit statuses of a run stopped by a signal after its checkpoint (``exit_status``).
+STOPPED_STATUSES = (128 + signal.SIGINT, 128 + signal.SIGTERM)
+
+
+class RecipeFailed(RuntimeError):
+    """A recipe run as a child process ended with an error (its own message is in its output above)."""
+
+
+def check_recipe(script: str | os.PathLike, overrides: Sequence[str]) -> None:
+    """Run ``script``'s checks of ``overrides`` (its ``--check``: nothing is written) and raise a
+    ``ValueError`` with the recipe's own message when it refuses them."""
+    done = subprocess.run([sys.executable, str(script), *overrides, CHECK_FLAG], capture_output=True, text=True)
+    if done.returncode != 0:
+        lines = [line for line in done.stderr.strip().splitlines() if line.strip()]
+        errors = [line for line in lines if line.startswith(("ValueError:", "FileNotFoundError:", "KeyError:"))]
+        message = (errors or lines or [f"exit status {done.returncode}"])[-1]
+        raise ValueError(f"{Path(script).name} refuses {' '.join(overrides)}: {message}")
+
+
+def run_recipe(script: str | os.PathLike, overrides: Sequence[str]) -> int:
+    """Run ``script`` with ``overrides`` in a child process and return its exit status (128 + the
+    signal when killed by one). SIGINT and SIGTERM that reach this process are passed on to the
+    child, which checkpoints and stops (130 or 143), instead of ending this process first."""
+    child = subprocess.Popen([sys.executable, str(script), *overrides], start_new_session=True)
+
+    def forward(signum, _frame):
+        child.send_signal(signum)
+
+    previous = {sig: signal.signal(sig, forward) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        status = child.wait()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return 128 - status if status < 0 else status
+
+
+def keep_or_resume(script: str | os.PathLike, run_dir: str | os.PathLike, args: Sequence[str], *,
+                   resume_file: str = "checkpoint.pt") -> dict:
+    """One run of a recipe: its summary when it finished (``summary.json``), resumed when stopped
+    part way (``resume_file`` exists), started again when stopped before its first checkpoint
+    (less than one checkpoint interval lost). A run stopped by a signal ends the study with the
+    run's status and a message saying how to go on; a failed run raises :class:`RecipeFailed`."""
+    run_dir = Path(run_dir)
+    if (run_dir / "summary.json").exists():
+        return json.loads((run_dir / "summary.json").read_text())
+    resumable = (run_dir / resume_file).exists()
+    if not resumable and run_dir.exists():
+        shutil.rmtree(run_dir)
+    status = run_recipe(script, [f"resume={run_dir}"] if resumable else [*args, f"logger.dir={run_dir}"])
+    if status in STOPPED_STATUSES:
+        print(f"stopped in {run_dir}; run the same command again to go on", flush=True)
+        raise SystemExit(status)
+    if status != 0 or not (run_dir / "summary.json").exists():
+        raise RecipeFailed(f"{Path(script).name} ended with exit status {status} in {run_dir} (its output above)")
+    return json.loads((run_dir / "summary.json").read_text())
