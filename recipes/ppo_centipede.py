@@ -44,7 +44,7 @@ from torchrl.objectives.value import GAE
 from gnnpolicy.losses import clip_ppo_loss
 from gnnpolicy.training import agent_spec, build_agent, build_env, load_source_weights
 from gnnpolicy.training.collectors import make_collector
-from gnnpolicy.training.config import EvalConfig, LoggerConfig, parse_overrides
+from gnnpolicy.training.config import EvalConfig, LoggerConfig, PPOLossConfig, parse_overrides
 from gnnpolicy.training.finish import finish_run
 from gnnpolicy.training.guard import check_finite
 from gnnpolicy.training.gradient_step import GradientStep
@@ -96,12 +96,7 @@ class CollectorConfig:
 
 
 @dataclass
-class LossConfig:
-    gamma: float = 0.99  # discount
-    gae_lambda: float = 0.95  # GAE lambda
-    clip_epsilon: float = 0.2  # PPO clip range
-    critic_coeff: float = 0.5  # weight of the value loss
-    entropy_coeff: float = 0.0  # weight of the entropy bonus
+class LossConfig(PPOLossConfig):  # gamma, gae_lambda, clip_epsilon, critic_coeff, entropy_coeff
     reward_scale: float = 0.1  # rewards times this for the critic and GAE, logged returns unscaled (0.1 vs 1: docs/results.md)
 
 

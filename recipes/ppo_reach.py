@@ -45,7 +45,7 @@ from gnnpolicy.modules import reach_encoder, without_encoder
 from gnnpolicy.nn import TargetHead
 from gnnpolicy.training import GradientStep, agent_spec, build_agent, build_env
 from gnnpolicy.training.collectors import make_collector
-from gnnpolicy.training.config import EvalConfig as SharedEvalConfig, LoggerConfig as SharedLoggerConfig, parse_overrides
+from gnnpolicy.training.config import EvalConfig as SharedEvalConfig, LoggerConfig as SharedLoggerConfig, PPOLossConfig, parse_overrides
 from gnnpolicy.training.finish import finish_run
 from gnnpolicy.training.guard import check_finite
 from gnnpolicy.training.hooks import BestPolicy, Checkpointer, CollectorState, EnvState, EpisodeLog, Evaluation, FrameRate, RNGState
@@ -93,12 +93,7 @@ class CollectorConfig:
 
 
 @dataclass
-class LossConfig:
-    gamma: float = 0.99  # discount
-    gae_lambda: float = 0.95  # GAE lambda
-    clip_epsilon: float = 0.2  # PPO clip range
-    critic_coeff: float = 0.5  # weight of the value loss
-    entropy_coeff: float = 0.0  # weight of the entropy bonus
+class LossConfig(PPOLossConfig):  # gamma, gae_lambda, clip_epsilon, critic_coeff, entropy_coeff
     reward_scale: float = 0.01  # rewards times this for the critic and GAE, logged returns unscaled (0.01 vs 1: docs/results.md)
 
 

@@ -30,6 +30,8 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from omegaconf import DictConfig
+
 import numpy as np
 
 from gnnpolicy.training.launch import check_recipe, keep_or_resume
@@ -63,7 +65,9 @@ class Config:
     dir: str = "runs/reach_study"  # where the runs, figures and table go
 
 
-def check(cfg) -> None:
+def config(argv) -> DictConfig:
+    """The study's config, every override checked (each run's by its recipe) before a run starts."""
+    cfg = parse_overrides(Config, argv)
     for name, values, allowed in (("tasks", cfg.tasks, TASKS), ("models", cfg.models, PAPER["planar"])):
         wrong = [v for v in values if v not in allowed]
         if wrong or not values:
@@ -75,14 +79,12 @@ def check(cfg) -> None:
     with tempfile.TemporaryDirectory() as empty:  # every override checked now, by the recipe, not after hours of runs
         check_recipe(REACH_RECIPE, [f"model={cfg.models[0]}", f"env.task={cfg.tasks[0]}",
                                     f"collector.total_frames={cfg.frames}", *cfg.extra, f"logger.dir={empty}"])
+    return cfg
 
 
 def main(argv=None) -> dict:
-    argv = sys.argv[1:] if argv is None else list(argv)
-    cfg = parse_overrides(Config, argv)
-    check(cfg)
-    root = Path(cfg.dir)
-    rows, figures = [], []
+    cfg = config(sys.argv[1:] if argv is None else list(argv))
+    root, rows, figures = Path(cfg.dir), [], []
     for task in cfg.tasks:
         curves = {}
         for model in cfg.models:

@@ -33,6 +33,8 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from omegaconf import DictConfig
+
 import numpy as np
 
 from gnnpolicy.training.launch import check_recipe, keep_or_resume
@@ -69,7 +71,9 @@ class Config:
     train: bool = True  # false: no training; the table and figures of the seeds whose runs finished
 
 
-def check(cfg) -> None:
+def config(argv) -> DictConfig:
+    """The study's config, every override checked (each run's by its recipe) before a run starts."""
+    cfg = parse_overrides(Config, argv)
     for name, values, allowed in (("experiments", cfg.experiments, EXPERIMENTS), ("normalize", cfg.normalize, NORMALIZATIONS)):
         wrong = [v for v in values if v not in allowed]
         if wrong or not values:
@@ -85,6 +89,7 @@ def check(cfg) -> None:
     with tempfile.TemporaryDirectory() as empty:
         check_recipe(PPO_RECIPE, [*ppo_args(cfg, 6, False, cfg.normalize[0], cfg.seeds[0], cfg.source_frames),
                                   f"logger.dir={empty}"])
+    return cfg
 
 
 def run(cfg, script: Path, run_dir: Path, args: list[str]) -> dict | None:
@@ -109,11 +114,8 @@ def transfer_extra(cfg) -> list[str]:
 
 
 def main(argv=None) -> dict:
-    argv = sys.argv[1:] if argv is None else list(argv)
-    cfg = parse_overrides(Config, argv)
-    check(cfg)
-    root = Path(cfg.dir)
-    rows, figures = [], []
+    cfg = config(sys.argv[1:] if argv is None else list(argv))
+    root, rows, figures = Path(cfg.dir), [], []
     for name in cfg.experiments:
         source_legs, legs, disabled = EXPERIMENTS[name]
         target = f"{'Cp' if disabled else ''}Centipede-{legs}"

@@ -1,92 +1,11 @@
 """Actor and critic builders for TorchRL's losses: PPO's (stochastic actor, state value) and TD3's
-(deterministic actor, Q value), and the reaching tasks' CNN-GN and its baselines."""
+(deterministic actor, Q value), and the reaching tasks' CNN-GN and its baselines. Each module's
+``__all__`` is exported here."""
 
-from gnnpolicy.modules.actor_critic import (
-    ACTION_DISTRIBUTIONS,
-    GRAPH_KEYS,
-    MODELS,
-    ActionHead,
-    FlatNodeFeatures,
-    GGNNPolicyNet,
-    GGNNValueNet,
-    GraphInputCheck,
-    MLPPolicyNet,
-    MLPValueNet,
-    action_bounds,
-    make_actor_critic,
-    make_ggnn_actor,
-    make_ggnn_critic,
-    make_mlp_actor,
-    make_mlp_critic,
-)
-from gnnpolicy.modules.mixed_ggnn import (
-    MixedGGNNPolicyNet,
-    MixedGGNNValueNet,
-    make_mixed_actor_critic,
-    make_mixed_ggnn_actor,
-    make_mixed_ggnn_critic,
-)
-from gnnpolicy.modules.cnn_gn import (
-    IMAGE_MODELS,
-    OUTPUT_MODELS,
-    REACH_MODELS,
-    ReachPolicyNet,
-    ReachValueNet,
-    joint_adjacency,
-    make_reach_actor_critic,
-    reach_encoder,
-    without_encoder,
-)
-from gnnpolicy.modules.deterministic import (
-    OUTPUT_STAGES,
-    BoundedOutput,
-    GGNNDeterministicNet,
-    GGNNQNet,
-    MLPDeterministicNet,
-    MLPQNet,
-    make_td3_actor_critic,
-    td3_exploration,
-    td3_noise,
-)
+from gnnpolicy.modules import actor_critic, cnn_gn, deterministic, mixed_ggnn
+from gnnpolicy.modules.actor_critic import *  # noqa: F401,F403
+from gnnpolicy.modules.cnn_gn import *  # noqa: F401,F403
+from gnnpolicy.modules.deterministic import *  # noqa: F401,F403
+from gnnpolicy.modules.mixed_ggnn import *  # noqa: F401,F403
 
-__all__ = [
-    "ACTION_DISTRIBUTIONS",
-    "GRAPH_KEYS",
-    "MODELS",
-    "ActionHead",
-    "FlatNodeFeatures",
-    "GGNNPolicyNet",
-    "GGNNValueNet",
-    "GraphInputCheck",
-    "MLPPolicyNet",
-    "MLPValueNet",
-    "action_bounds",
-    "make_actor_critic",
-    "make_ggnn_actor",
-    "make_ggnn_critic",
-    "make_mlp_actor",
-    "make_mlp_critic",
-    "MixedGGNNPolicyNet",
-    "MixedGGNNValueNet",
-    "make_mixed_actor_critic",
-    "make_mixed_ggnn_actor",
-    "make_mixed_ggnn_critic",
-    "IMAGE_MODELS",
-    "OUTPUT_MODELS",
-    "REACH_MODELS",
-    "ReachPolicyNet",
-    "ReachValueNet",
-    "joint_adjacency",
-    "make_reach_actor_critic",
-    "reach_encoder",
-    "without_encoder",
-    "OUTPUT_STAGES",
-    "BoundedOutput",
-    "GGNNDeterministicNet",
-    "GGNNQNet",
-    "MLPDeterministicNet",
-    "MLPQNet",
-    "make_td3_actor_critic",
-    "td3_exploration",
-    "td3_noise",
-]
+__all__ = [*actor_critic.__all__, *mixed_ggnn.__all__, *cnn_gn.__all__, *deterministic.__all__]

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import TypedDict, Unpack
 
 import torch
 from tensordict.nn import InteractionType, TensorDictModule
@@ -32,6 +33,8 @@ __all__ = [
     "MODELS",
     "ActionHead",
     "FlatNodeFeatures",
+    "GGNN_SIZES",
+    "GGNNSizes",
     "GGNNPolicyNet",
     "GGNNValueNet",
     "GraphInputCheck",
@@ -43,6 +46,7 @@ __all__ = [
     "make_ggnn_critic",
     "make_mlp_actor",
     "make_mlp_critic",
+    "ggnn_sizes",
 ]
 
 MODELS = ("ggnn", "mlp")
@@ -337,17 +341,38 @@ def _actor(net: nn.Module, in_keys, action_spec, distribution: str, low, high) -
     )
 
 
+class GGNNSizes(TypedDict, total=False):
+    """The :class:`~gnnpolicy.nn.GGNN`'s sizes, keywords of every GGNN actor and critic builder
+    (defaults in :data:`GGNN_SIZES`)."""
+
+    hidden_size: int
+    num_steps: int
+    obs_embedding: int
+    type_embedding: int
+    output_hidden_sizes: Sequence[int]
+
+
+#: The GGNN builders' default sizes (NerveNet's: 64 hidden units, 4 propagation steps).
+GGNN_SIZES: dict = dict(hidden_size=64, num_steps=4, obs_embedding=32, type_embedding=32, output_hidden_sizes=(64, 64))
+
+
+def ggnn_sizes(builder: str, given: dict) -> dict:
+    """``given`` sizes over :data:`GGNN_SIZES`; a keyword that is not a size raises, naming them."""
+    unknown = sorted(set(given) - set(GGNN_SIZES))
+    if unknown:
+        raise TypeError(f"{builder}() got an unexpected keyword argument {unknown[0]!r}; besides its own arguments "
+                        f"it takes the GGNN sizes {', '.join(GGNN_SIZES)}")
+    sizes = {**GGNN_SIZES, **given}
+    return dict(sizes, output_hidden_sizes=tuple(sizes["output_hidden_sizes"]))
+
+
 def make_ggnn_actor(
     env,
     *,
-    hidden_size: int = 64,
-    num_steps: int = 4,
-    obs_embedding: int = 32,
-    type_embedding: int = 32,
-    output_hidden_sizes: Sequence[int] = (64, 64),
     distribution: str = "normal",
     init_log_std: float = 0.0,
     in_keys: Sequence[str] = GRAPH_KEYS,
+    **sizes: Unpack[GGNNSizes],
 ) -> ProbabilisticActor:
     """A stochastic GGNN actor for a :func:`gnnpolicy.make_env` env: one output per actuated
     node, in the env's action order.
@@ -359,8 +384,8 @@ def make_ggnn_actor(
 
     Args:
         env: the env (its graph, observation map and action bounds).
-        hidden_size, num_steps, obs_embedding, type_embedding, output_hidden_sizes: the
-            :class:`~gnnpolicy.nn.GGNN`'s sizes.
+        sizes: the :class:`~gnnpolicy.nn.GGNN`'s sizes (:class:`GGNNSizes`; defaults
+            :data:`GGNN_SIZES`).
         distribution: ``"normal"`` or ``"tanh_normal"``.
         init_log_std: initial log-std, one per node type.
         in_keys: the node feature key, or the three keys of the node features, the node types
@@ -377,8 +402,7 @@ def make_ggnn_actor(
     obs_map = _graph_env(env, "make_ggnn_actor")
     low, high = action_bounds(env.action_spec)
     keys = _keys(in_keys)
-    sizes = dict(hidden_size=hidden_size, num_steps=num_steps, obs_embedding=obs_embedding,
-                 type_embedding=type_embedding, output_hidden_sizes=tuple(output_hidden_sizes))
+    sizes = ggnn_sizes("make_ggnn_actor", sizes)
     net = GGNNPolicyNet(obs_map, low, high, distribution=distribution, init_log_std=init_log_std, keys=keys, **sizes)
     actor = _actor(net, keys, env.action_spec, distribution, low, high)
     return _record(actor, "ggnn", dict(sizes, distribution=distribution, init_log_std=init_log_std, in_keys=keys))
@@ -387,13 +411,9 @@ def make_ggnn_actor(
 def make_ggnn_critic(
     env,
     *,
-    hidden_size: int = 64,
-    num_steps: int = 4,
-    obs_embedding: int = 32,
-    type_embedding: int = 32,
-    output_hidden_sizes: Sequence[int] = (64, 64),
     in_keys: Sequence[str] = GRAPH_KEYS,
     out_key: str = "state_value",
+    **sizes: Unpack[GGNNSizes],
 ) -> ValueOperator:
     """A GGNN state-value critic (:class:`GGNNValueNet`) for a :func:`gnnpolicy.make_env` env.
 
@@ -402,8 +422,7 @@ def make_ggnn_critic(
     """
     obs_map = _graph_env(env, "make_ggnn_critic")
     keys = _keys(in_keys)
-    sizes = dict(hidden_size=hidden_size, num_steps=num_steps, obs_embedding=obs_embedding,
-                 type_embedding=type_embedding, output_hidden_sizes=tuple(output_hidden_sizes))
+    sizes = ggnn_sizes("make_ggnn_critic", sizes)
     critic = ValueOperator(GGNNValueNet(obs_map, keys=keys, **sizes), in_keys=list(keys), out_keys=[out_key])
     return _record(critic, "ggnn", dict(sizes, in_keys=keys, out_key=out_key))
 

@@ -9,18 +9,20 @@ actions its own graph would give them alone.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from typing import Unpack
 
 import torch
 from torch import nn
 
 from gnnpolicy.modules.actor_critic import (
+    GGNNSizes,
     GGNNPolicyNet,
     GGNNValueNet,
     GraphInputCheck,
     _actor,
     _record,
     action_bounds,
+    ggnn_sizes,
 )
 from gnnpolicy.nn.ggnn import PaddedGraphs
 from torchrl.modules import ValueOperator
@@ -109,13 +111,9 @@ def _mixed_env(env, builder: str):
 def make_mixed_ggnn_actor(
     env,
     *,
-    hidden_size: int = 64,
-    num_steps: int = 4,
-    obs_embedding: int = 32,
-    type_embedding: int = 32,
-    output_hidden_sizes: Sequence[int] = (64, 64),
     distribution: str = "normal",
     init_log_std: float = 0.0,
+    **sizes: Unpack[GGNNSizes],
 ) -> nn.Module:
     """A stochastic GGNN actor for a :func:`gnnpolicy.make_mixed_env` env (the arguments of
     :func:`make_ggnn_actor`). Reads the mixed batch's graph keys, writes ``loc``, ``scale``,
@@ -131,8 +129,7 @@ def make_mixed_ggnn_actor(
     """
     _mixed_env(env, "make_mixed_ggnn_actor")
     low, high = action_bounds(env.action_spec)
-    sizes = dict(hidden_size=hidden_size, num_steps=num_steps, obs_embedding=obs_embedding,
-                 type_embedding=type_embedding, output_hidden_sizes=tuple(output_hidden_sizes))
+    sizes = ggnn_sizes("make_mixed_ggnn_actor", sizes)
     net = MixedGGNNPolicyNet(env, low, high, distribution=distribution, init_log_std=init_log_std, **sizes)
     actor = _actor(net, ACTOR_KEYS, env.action_spec, distribution, low, high)
     # recorded as a GGNN actor: its weights are one, and gnnpolicy.transfer_policy builds one for a robot
@@ -142,18 +139,13 @@ def make_mixed_ggnn_actor(
 def make_mixed_ggnn_critic(
     env,
     *,
-    hidden_size: int = 64,
-    num_steps: int = 4,
-    obs_embedding: int = 32,
-    type_embedding: int = 32,
-    output_hidden_sizes: Sequence[int] = (64, 64),
     out_key: str = "state_value",
+    **sizes: Unpack[GGNNSizes],
 ) -> ValueOperator:
     """A GGNN state-value critic for a :func:`gnnpolicy.make_mixed_env` env (the arguments of
     :func:`make_ggnn_critic`)."""
     _mixed_env(env, "make_mixed_ggnn_critic")
-    sizes = dict(hidden_size=hidden_size, num_steps=num_steps, obs_embedding=obs_embedding,
-                 type_embedding=type_embedding, output_hidden_sizes=tuple(output_hidden_sizes))
+    sizes = ggnn_sizes("make_mixed_ggnn_critic", sizes)
     critic = ValueOperator(MixedGGNNValueNet(env, **sizes), in_keys=list(CRITIC_KEYS), out_keys=[out_key])
     return _record(critic, "ggnn", dict(sizes, out_key=out_key))
 

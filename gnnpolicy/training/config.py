@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import ConfigKeyError, OmegaConfBaseException
 
-__all__ = ["EvalConfig", "LoggerConfig", "check_all", "check_counts", "ppo_checks", "parse_overrides", "flat_keys", "config_help", "field_docs"]
+__all__ = ["EvalConfig", "LoggerConfig", "PPOLossConfig", "check_all", "check_counts", "ppo_checks", "parse_overrides", "flat_keys", "config_help", "field_docs"]
 
 HELP_FLAGS = ("-h", "--help")
 #: Run every check of the overrides, print the config that would run, write nothing, exit 0.
@@ -38,6 +38,18 @@ class LoggerConfig:
     dir: str = ""  # the run folder; default: runs/<recipe>/<model>-...-s<seed> (the recipe's docstring names it)
     checkpoint_interval: int = 50_000  # frames between checkpoints (a kill loses at most this)
 
+
+
+@dataclass
+class PPOLossConfig:
+    """The ``loss`` section of the PPO recipes (each gives ``reward_scale`` its own default)."""
+
+    gamma: float = 0.99  # discount
+    gae_lambda: float = 0.95  # GAE lambda
+    clip_epsilon: float = 0.2  # PPO clip range
+    critic_coeff: float = 0.5  # weight of the value loss
+    entropy_coeff: float = 0.0  # weight of the entropy bonus
+    reward_scale: float = 1.0  # rewards times this for the critic and GAE, logged returns unscaled
 
 
 def open_sections(cfg: DictConfig) -> list[DictConfig]:
