@@ -31,7 +31,8 @@ PROCESS_DEFAULTS = {
 }
 
 _OPENMP_KEYS = ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT", "OMP_NUM_THREADS")
-_seen_by_torch: dict[str, str | None] | None = None
+_seen_by_torch: dict[str, str | None] | None = None  # the OpenMP variables when torch had loaded before the first call
+_called = False
 
 
 def set_process_defaults() -> dict[str, str]:
@@ -49,7 +50,7 @@ def set_process_defaults() -> dict[str, str]:
         >>> os.environ["OMP_WAIT_POLICY"] in ("PASSIVE", "ACTIVE")
         True
     """
-    global _seen_by_torch
+    global _seen_by_torch, _called
     wanted = dict(PROCESS_DEFAULTS)
     if "OMP_WAIT_POLICY" in os.environ or "GOMP_SPINCOUNT" in os.environ:
         del wanted["OMP_WAIT_POLICY"], wanted["GOMP_SPINCOUNT"]
@@ -58,7 +59,8 @@ def set_process_defaults() -> dict[str, str]:
     changed = {key: value for key, value in wanted.items() if key not in os.environ}
     late = [name for name, keys in (("torch", ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")), ("mujoco", ("MUJOCO_GL",)))
             if name in sys.modules and any(key in changed for key in keys)]
-    if _seen_by_torch is None:
+    if not _called:  # only the first call can tell what torch read: a later one may follow its own first call
+        _called = True
         _seen_by_torch = {key: os.environ.get(key) for key in _OPENMP_KEYS} if "torch" in sys.modules else None
     os.environ.update(changed)
     if late:

@@ -155,8 +155,9 @@ def openmp_as_torch_saw_it(code: str, **env) -> tuple[str, str]:
     return " ".join(read), out.stdout.strip()
 
 
+# called again once torch has loaded, as a recipe's own call does when a benchmark imports it
 SET_FIRST = ("from gnnpolicy.process import process_settings, set_process_defaults; set_process_defaults(); "
-             "import torch; print(process_settings())")
+             "import torch; set_process_defaults(); print(process_settings())")
 
 
 def test_the_process_defaults_set_before_torch_give_a_short_openmp_spin_that_torch_reads():
