@@ -1,4 +1,4 @@
-"""Where a PPO iteration of the recipe spends its time: collection, GAE and the update.
+"""Where a PPO iteration of the recipe spends its time: collection, GAE, the update and the non-finite guard.
 
     python benchmarks/ppo_phases.py                                  # the recipe's defaults
     python benchmarks/ppo_phases.py critic=ggnn env.num_envs=16      # any recipe override
@@ -31,6 +31,7 @@ import torch
 from torchrl.collectors import Collector
 
 from gnnpolicy.nn import DenseGatedGraphConv
+from gnnpolicy.training.guard import check_finite
 from gnnpolicy.training.ppo import minibatch_entries
 from gnnpolicy.training import import_recipe
 
@@ -62,7 +63,7 @@ def main() -> None:
     collector = Collector(run.env, actor, frames_per_batch=frames_per_batch,
                           total_frames=frames_per_batch * (args.iterations + 1),
                           auto_register_policy_transforms=False, compile_policy=args.compile_policy or None)
-    times = {key: [] for key in ("collect", "gae", "loss forward", "backward", "optimiser step", "recipe step")}
+    times = {key: [] for key in ("collect", "gae", "loss forward", "backward", "optimiser step", "recipe step", "guard")}
     first_step = None
     start = time.perf_counter()
     for data in collector:
@@ -95,6 +96,10 @@ def main() -> None:
             if first_step is None:  # the process's first call holds the compile
                 first_step = time.perf_counter() - tick
         times["recipe step"].append(time.perf_counter() - tick)
+        tick = time.perf_counter()  # the recipe's non-finite guard, once per iteration: its scalars and every parameter
+        check_finite({"train/loss_objective": 0.0, "train/loss_critic": 0.0}, frames=0,
+                     parameters={"actor": actor, "critic": critic})
+        times["guard"].append(time.perf_counter() - tick)
         start = time.perf_counter()
     collector.shutdown()
     run.eval_env.close()
@@ -115,6 +120,9 @@ def main() -> None:
     print(f"| one epoch, the recipe's gradient step ({'compiled' if run.update.compiled else 'eager'}) | "
           f"{medians['recipe step']:.2f} ({medians['recipe step'] / minibatches * 1e3:.1f} ms per minibatch) |")
     print(f"| the recipe's first gradient step (with the compile, if compiled) | {first_step:.1f} |")
+    iteration = medians["collect"] + medians["gae"] + medians["recipe step"] * cfg.optim.epochs
+    print(f"| the non-finite guard (once per iteration) | {medians['guard'] * 1e3:.2f} ms "
+          f"({medians['guard'] / iteration:.2%} of an iteration of {cfg.optim.epochs} epochs) |")
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ import torch
 import gnnpolicy  # noqa: F401 (load_run, load_policy)
 from gnnpolicy.training import hooks
 from gnnpolicy.training import import_recipe, load_checkpoint
+from gnnpolicy.training.checkpoint import save_checkpoint
 from gnnpolicy.training.ppo_config import PPO_RESUME_KEYS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -489,7 +490,7 @@ def test_a_run_whose_numbers_go_non_finite_stops_and_keeps_its_last_good_checkpo
     checkpoint = load_checkpoint(tmp_path)
     name = next(k for k, v in checkpoint["actor"].items() if torch.is_floating_point(v) and v.numel() > 1)
     checkpoint["actor"][name].view(-1)[0] = float("nan")
-    torch.save(checkpoint, tmp_path / "checkpoint.pt")
+    save_checkpoint(checkpoint, tmp_path / "checkpoint.pt")  # a NaN that training made: its checksum holds
     before = {f: (tmp_path / f).read_bytes() for f in ("checkpoint.pt", "summary.json")}
     best = load_checkpoint(tmp_path / "best.pt")["actor"]
     with pytest.raises(NonFiniteError, match=r"(train/\w+ is nan|parameter actor\.\S+ has non-finite entries) at 256 frames"):

@@ -94,6 +94,17 @@ def test_an_actor_reading_the_flat_observation_names_the_key():
         make_ggnn_actor(env, in_keys=["node_obs", "node_type"])
 
 
+def test_another_robots_node_features_get_no_flat_observation_hint():
+    """A Walker2d actor (17 observations) on Centipede-6's node features (17 per node) is told the
+    shapes, not that it reads a flat observation."""
+    walker = make_ggnn_actor(gnnpolicy.make_env("Walker2d-v5", num_envs=2))
+    node_obs = centipede().reset()["node_obs"]
+    with pytest.raises(ValueError, match=r"has shape \(2, 17, 17\)") as refused:
+        walker(TensorDict({"node_obs": node_obs, "node_type": torch.zeros(2, 17, dtype=torch.long),
+                           "node_actuated": torch.zeros(2, 17, dtype=torch.bool)}, batch_size=[2]))
+    assert "flat observation" not in str(refused.value)
+
+
 def test_builder_arguments_fail_clearly():
     env = centipede()
     with pytest.raises(TypeError, match="unexpected keyword argument 'readout'"):

@@ -137,7 +137,8 @@ class GraphInputCheck(nn.Module):
         n, f = self.graph.num_nodes, self.in_features
         if node_obs.dim() < 2 or tuple(node_obs.shape[-2:]) != (n, f):
             hint = ""
-            if node_obs.dim() >= 1 and node_obs.shape[-1] == self.obs_size:
+            # [B, obs_size] or [obs_size]: a batch of node features has a node dimension besides
+            if 1 <= node_obs.dim() <= 2 and node_obs.shape[-1] == self.obs_size:
                 hint = " It looks like the flat observation: the graph env writes node features to 'node_obs'."
             raise ValueError(
                 f"{self.keys[0]!r} has shape {tuple(node_obs.shape)}, but this network reads the node "

@@ -279,14 +279,25 @@ def _remote_collector(env: GraphEnv, policy, *, backend: str, launcher: str, ray
     return collector
 
 
-def _free_port() -> int:
-    """A TCP port free now, with the next two (torch.distributed's store, TorchRL's weight store) below 65536."""
-    while True:
+def _free_port(tries: int = 100) -> int:
+    """A TCP port free now whose next two (torch.distributed's store, TorchRL's weight store) are
+    free too, all three below 65536: each is bound once to check it."""
+    for _ in range(tries):
         with socket.socket() as probe:
             probe.bind(("localhost", 0))
             port = probe.getsockname()[1]
-        if port + 2 < 65536:
+        if port + 2 < 65536 and all(_port_is_free(p) for p in (port, port + 1, port + 2)):
             return port
+    raise RuntimeError(f"found no three free consecutive TCP ports on localhost in {tries} tries")
+
+
+def _port_is_free(port: int) -> bool:
+    with socket.socket() as probe:
+        try:
+            probe.bind(("localhost", port))
+        except OSError:
+            return False
+    return True
 
 
 def _shutdown_quietly(collector_ref) -> None:

@@ -90,7 +90,12 @@ def make_logger(backend: str, run_dir: str | os.PathLike, *, resumed_at: int | N
     if backend == "csv":
         if resumed_at is not None:
             drop_scalars_after(run_dir / "logs", resumed_at)
-        return CSVLogger("logs", log_dir=str(run_dir), video_format="mp4" if video else "pt")
+        logger = CSVLogger("logs", log_dir=str(run_dir), video_format="mp4" if video else "pt")
+        for name in ("videos", "texts"):  # made empty up front; a video or text makes its folder when written
+            folder = run_dir / "logs" / name
+            if folder.is_dir() and not any(folder.iterdir()):
+                folder.rmdir()
+        return logger
     return get_logger(backend, logger_name=str(run_dir), experiment_name="logs")
 
 

@@ -22,7 +22,7 @@ from gnnpolicy.training.config import CHECK_FLAG, parse_overrides
 from gnnpolicy.training.logger import check_video, log_scalars
 from gnnpolicy.training.run_dir import check_logger, new_run_dir, resolve_device, resumed_run_dir
 
-__all__ = ["RunStart", "start_run", "TrainingLoop", "exit_status"]
+__all__ = ["CollectorFailed", "RunStart", "start_run", "TrainingLoop", "exit_status"]
 
 
 @dataclass
@@ -103,6 +103,10 @@ def _check_training_state(checkpoint: dict, path: str, algorithm: str, keys: Seq
                          "and cannot be resumed; start a new run")
 
 
+class CollectorFailed(RuntimeError):
+    """The collector (one of its worker processes, a remote worker) failed during a run."""
+
+
 class TrainingLoop:
     """What every recipe's loop does around its algorithm, the same in each: inside ``with loop:``
     SIGINT and SIGTERM request a stop (TorchRL's ``StopOnSignal``) instead of ending the process;
@@ -135,8 +139,18 @@ class TrainingLoop:
                 env.close()
 
     def batches(self):
-        """The collector's batches, or none when the run already has its frames (it only finishes)."""
-        return self.collector if self.frames < self.total_frames else ()
+        """The collector's batches, or none when the run already has its frames (it only finishes).
+        A collector that fails (a worker that died: TorchRL's collectors notice within seconds)
+        raises :class:`CollectorFailed`, saying that the last checkpoint is intact."""
+        if self.frames >= self.total_frames:
+            return
+        try:
+            yield from self.collector
+        except Exception as err:  # noqa: BLE001 - re-raised with what the user can do about it
+            raise CollectorFailed(
+                f"collecting failed after {self.frames} frames: {err}. Nothing was written after the last "
+                f"checkpoint ({self.checkpointer.path}), which is intact: continue with "
+                f"resume={self.checkpointer.path.parent}") from err
 
     def end_of_batch(self, frames: int) -> bool:
         """After a batch's updates, at ``frames``: weights, evaluation, checkpoint, progress; whether to stop."""

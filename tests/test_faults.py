@@ -1,0 +1,212 @@
+"""Fault injection, as a user meets each fault: the recipe's command in a subprocess, then its exit
+status, its message, and that nothing was written or harmed (docs/faults.md lists the cases)."""
+
+import json
+import os
+import random
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from gnnpolicy.training import import_recipe, load_checkpoint, load_run
+from gnnpolicy.training.checkpoint import DamagedCheckpoint, save_checkpoint
+
+ROOT = Path(__file__).resolve().parents[1]
+PPO = ROOT / "recipes" / "ppo_centipede.py"
+TD3 = ROOT / "recipes" / "td3_centipede.py"
+TRANSFER = ROOT / "recipes" / "transfer_centipede.py"
+PPO_TINY = ["env.legs=4", "collector.frames_per_batch=128", "env.num_envs=2", "optim.minibatch_size=64", "optim.epochs=1",
+            "eval.interval=128", "env.eval_envs=2", "eval.max_steps=20", "eval.final_episodes=2",
+            "logger.checkpoint_interval=128", "optim.compile=false"]
+TD3_TINY = ["env.legs=4", "collector.frames_per_batch=128", "collector.init_random_frames=128", "env.num_envs=2",
+            "buffer.batch_size=32", "optim.updates_per_frame=0.0625", "eval.interval=256", "env.eval_envs=1",
+            "eval.max_steps=10", "eval.final_episodes=1", "logger.checkpoint_interval=128", "model=mlp",
+            "mlp.hidden_sizes=[16,16]", "optim.compile=false", "collector.total_frames=256"]
+
+
+def command(script, *args, timeout=300):
+    """The recipe's command as a user runs it: exit status and everything it printed."""
+    done = subprocess.run([sys.executable, str(script), *map(str, args)], cwd=ROOT, capture_output=True, text=True,
+                          timeout=timeout)
+    return done.returncode, done.stdout + done.stderr
+
+
+def tree(folder: Path) -> dict:
+    """Every file under ``folder`` with its bytes and modification time: what a fault must not touch."""
+    return {str(p.relative_to(folder)): (p.read_bytes(), p.stat().st_mtime_ns) for p in sorted(folder.rglob("*"))
+            if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """A finished tiny PPO run (Centipede-4) and a finished tiny TD3 run, made in this process."""
+    root = tmp_path_factory.mktemp("runs")
+    import_recipe(PPO).main([*PPO_TINY, "collector.total_frames=256", f"logger.dir={root / 'ppo'}"])
+    import_recipe(TD3).main([*TD3_TINY, f"logger.dir={root / 'td3'}"])
+    return root
+
+
+def damaged_copy(run: Path, where: Path, how: str) -> Path:
+    """A copy of ``run``'s folder whose checkpoint.pt has 2,000 bytes changed in its middle, or is cut to half."""
+    where.mkdir()
+    for path in run.rglob("*"):
+        if path.is_file():
+            target = where / path.relative_to(run)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            target.write_bytes(path.read_bytes())
+    data = bytearray((where / "checkpoint.pt").read_bytes())
+    middle = len(data) // 2
+    if how == "changed":
+        data[middle:middle + 2000] = bytes((b + 1) % 256 for b in data[middle:middle + 2000])
+    else:
+        data = data[:middle]
+    (where / "checkpoint.pt").write_bytes(bytes(data))
+    return where
+
+
+@pytest.mark.parametrize("how, message", [
+    ("changed", "is damaged: its bytes do not match the checksum written with it"),
+    ("cut", "cannot be read as a torch checkpoint \\(cut short, or not one\\)"),
+])
+def test_a_damaged_checkpoint_is_refused_everywhere_and_nothing_is_written(runs, tmp_path, how, message):
+    run = damaged_copy(runs / "ppo", tmp_path / "damaged", how)
+    before = tree(run)
+    status, out = command(PPO, f"resume={run}", "collector.total_frames=512")
+    assert status == 1 and f"{run / 'checkpoint.pt'}" in out and "DamagedCheckpoint" in out
+    assert re.search(message, out)
+    status, out = command(PPO, *PPO_TINY, "env.legs=6", f"init={run}", f"logger.dir={tmp_path / 'init'}")
+    assert status == 1 and "DamagedCheckpoint" in out and not (tmp_path / "init").exists()
+    status, out = command(TRANSFER, f"checkpoint={run}", "finetune.frames=0", f"logger.dir={tmp_path / 'zs'}")
+    assert status == 1 and "DamagedCheckpoint" in out and not (tmp_path / "zs").exists()
+    with pytest.raises(DamagedCheckpoint, match=message):
+        load_run(run)
+    assert tree(run) == before
+
+
+def test_a_checkpoint_with_a_nan_weight_stops_the_resumed_run_and_keeps_the_files(runs, tmp_path):
+    run = damaged_copy(runs / "ppo", tmp_path / "nan", "changed")
+    checkpoint = load_checkpoint(runs / "ppo")
+    name = next(k for k, v in checkpoint["actor"].items() if torch.is_floating_point(v) and v.numel() > 1)
+    checkpoint["actor"][name].view(-1)[0] = float("nan")
+    save_checkpoint(checkpoint, run / "checkpoint.pt")  # a NaN that training made: its checksum holds
+    before = tree(run)
+    status, out = command(PPO, f"resume={run}", "collector.total_frames=384", "optim.lr=0.0001")
+    assert status == 1 and "NonFiniteError" in out and "at 384 frames" in out
+    after = tree(run)
+    assert all(after[name] == before[name] for name in ("checkpoint.pt", "summary.json", "reward_curve.png"))
+    # the logs hold the episodes of the batch it stopped at, rows that a resume from the checkpoint replaces
+    assert all(after[name][0].startswith(before[name][0]) for name in before if name.startswith("logs/"))
+
+
+BAD_INPUT = [
+    (PPO, ["collector.total_frames=-2048"], "collector.total_frames=-2048: must be at least one batch"),
+    (PPO, ["env.num_envs=0"], "env.num_envs=0: must be at least 1"),
+    (PPO, ["optim.minibatch_size=0"], "optim.minibatch_size=0: must be at least 1"),
+    (PPO, ["collector.frames_per_batch=0"], "collector.frames_per_batch=0: must be at least 1"),
+    (PPO, ["optim.epoch=2"], "unknown override key 'optim.epoch'"),
+    (TD3, ["collector.total_frames=2048"], "collector.init_random_frames"),
+    (TD3, ["buffer.batch_size=0"], "buffer.batch_size=0: must be at least 1"),
+]
+
+
+def test_bad_counts_and_keys_are_refused_before_anything_is_written(tmp_path):
+    # as a user meets it, once per recipe: the command's exit status and its last line
+    for script, args, message in (BAD_INPUT[0], BAD_INPUT[5]):
+        status, out = command(script, *args, f"logger.dir={tmp_path / 'run'}")
+        assert status == 1 and message in out.strip().splitlines()[-1] and not (tmp_path / "run").exists()
+        assert out.strip().splitlines()[-1].startswith("ValueError: ")
+    # every case, through the recipes' own start (what the command runs first)
+    for script, args, message in BAD_INPUT:
+        with pytest.raises(ValueError, match=re.escape(message)):
+            import_recipe(script).start([*args, f"logger.dir={tmp_path / 'run'}"])
+        assert not (tmp_path / "run").exists()
+
+
+def test_a_run_of_the_other_algorithm_is_named_as_such(runs, tmp_path):
+    before = tree(runs / "td3")
+    status, out = command(PPO, f"resume={runs / 'td3'}")
+    assert status == 1 and "is a TD3 run; this recipe trains PPO and resumes PPO runs only" in out
+    status, out = command(TRANSFER, f"checkpoint={runs / 'td3'}", "finetune.frames=2048", f"logger.dir={tmp_path / 't'}")
+    assert status == 1 and "is a TD3 run and the fine-tuning is PPO's" in out and not (tmp_path / "t").exists()
+    assert tree(runs / "td3") == before
+
+
+def test_a_dead_collector_worker_ends_the_run_with_its_checkpoint_intact_and_resume_continues(tmp_path):
+    run = tmp_path / "run"
+    args = [*PPO_TINY, "env.num_envs=4", "collector.frames_per_batch=256", "collector.workers=2",
+            "collector.total_frames=2560000", "eval.interval=2560000", "logger.checkpoint_interval=256",
+            f"logger.dir={run}"]
+    proc = subprocess.Popen([sys.executable, str(PPO), *args], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 180
+    while not (run / "checkpoint.pt").exists():
+        assert proc.poll() is None and time.monotonic() < deadline
+        time.sleep(0.2)
+    workers = subprocess.run(["pgrep", "-P", str(proc.pid), "-f", "multiprocessing.spawn"], capture_output=True,
+                             text=True).stdout.split()
+    assert len(workers) == 2
+    os.kill(int(workers[1]), signal.SIGKILL)
+    killed = time.monotonic()
+    out, _ = proc.communicate(timeout=60)  # ended within a bounded time
+    assert time.monotonic() - killed < 60
+    assert proc.returncode == 1 and "CollectorFailed" in out and "worker" in out and f"resume={run}" in out
+    frames = load_checkpoint(run)["frames"]
+    assert frames >= 256
+    status, out = command(PPO, f"resume={run}", f"collector.total_frames={frames + 512}")
+    assert status == 0 and json.loads((run / "summary.json").read_text())["frames"] == frames + 512
+
+
+def test_a_run_sigkilled_at_random_points_resumes_each_time_to_the_result_of_a_run_never_killed(tmp_path):
+    args = [*PPO_TINY, "collector.total_frames=1280", "eval.interval=256", "optim.anneal_lr=false"]
+    status, _ = command(PPO, *args, f"logger.dir={tmp_path / 'whole'}")
+    assert status == 0
+    run, rng, kills = tmp_path / "killed", random.Random(0), 0
+    start = [*args, f"logger.dir={run}"]
+    for _ in range(3):
+        proc = subprocess.Popen([sys.executable, str(PPO), *start], cwd=ROOT, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
+        deadline = time.monotonic() + 180
+        while not (run / "checkpoint.pt").exists():  # the first checkpoint: the run has a state to go back to
+            assert proc.poll() is None and time.monotonic() < deadline
+            time.sleep(0.05)
+        time.sleep(rng.uniform(0.0, 2.0))  # then somewhere in a batch, an evaluation or a checkpoint's writing
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGKILL)
+            kills += 1
+        proc.wait()
+        load_checkpoint(run)  # whole, whatever the moment
+        if (run / "summary.json").exists():
+            break
+        start = [f"resume={run}"]
+    assert kills >= 1
+    if not (run / "summary.json").exists():
+        status, _ = command(PPO, f"resume={run}")
+        assert status == 0
+    whole, killed = (json.loads((tmp_path / name / "summary.json").read_text()) for name in ("whole", "killed"))
+    assert killed["frames"] == whole["frames"] == 1280
+    assert killed["curve"] == whole["curve"] and killed["eval_return_mean"] == whole["eval_return_mean"]
+    losses = lambda name: (tmp_path / name / "logs" / "scalars" / "train" / "loss_critic.csv").read_text()  # noqa: E731
+    assert losses("killed") == losses("whole")
+
+
+def test_the_distributed_port_choice_checks_every_port_it_will_use():
+    import socket
+
+    from gnnpolicy.training.collectors import _free_port, _port_is_free
+
+    port = _free_port()
+    assert all(_port_is_free(p) for p in (port, port + 1, port + 2))
+    with socket.socket() as held:
+        held.bind(("localhost", port + 1))
+        assert not _port_is_free(port + 1) and _port_is_free(port)
+
+
+def test_a_run_without_video_leaves_no_empty_folders(runs):
+    assert sorted(p.name for p in (runs / "ppo" / "logs").iterdir()) == ["scalars"]
+
