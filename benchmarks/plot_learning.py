@@ -1,8 +1,8 @@
 """One figure of the evaluation curves of several recipe runs (their summary.json files).
 
     python benchmarks/plot_learning.py runs/learning/ggnn-s0 runs/learning/mlp-s0 \
-        --out docs/learning_centipede6.png --title "PPO on Centipede-6"
-    python benchmarks/plot_learning.py docs/learning/*.summary.json --out /tmp/curves.png
+        --out curves.png --title "PPO on Centipede-6"
+    python benchmarks/plot_learning.py results/data/ppo_centipede6/*.json --out curves.png
 
 Runs are labelled by model, critic and folder; the table printed below the
 figure is the text version of it.

@@ -8,7 +8,10 @@ where TorchRL 0.15 and torch 2.x keep it and otherwise raises :class:`Incompatib
 naming it; ``tests/test_compat.py`` pins each one against the installed versions, so an upgrade
 fails there, with that message, rather than somewhere in a run.
 
-Nothing outside this module touches a private attribute of torch or TorchRL.
+Nothing outside this module touches a private attribute of torch or TorchRL, with one
+exception: ``GraphObservationNorm`` overrides ``nn.Module._apply`` (the one method that every
+``.to()``, ``.cuda()`` and ``.double()`` goes through) to keep its statistics CPU float64
+tensors; ``tests/test_compat.py`` pins that method too.
 """
 
 from __future__ import annotations
@@ -86,8 +89,14 @@ def is_vmapped(tensor: torch.Tensor) -> bool:
 def loss_mask_keys(loss) -> tuple:
     """The mask entries a TorchRL loss reads when a batch has them (e.g. ``("collector", "mask")``);
     empty for a loss without them."""
+    from torchrl.objectives import LossModule
+
     masks = getattr(loss, "_loss_mask_keys", None)
-    return tuple(masks()) if callable(masks) else ()
+    if not callable(masks):
+        if isinstance(loss, LossModule):  # every TorchRL 0.15 loss has it: it moved
+            raise IncompatibleVersion(f"torchrl's LossModule has no '_loss_mask_keys' ({_versions()})")
+        return ()
+    return tuple(masks())
 
 
 def inductor_config() -> ModuleType:

@@ -1,8 +1,8 @@
 """PPO with a gated graph network (GGNN) or MLP policy on NerveNet's Centipede-N.
 
 Reproduces Rusinov's experiment 1 (GGNN and MLP policies on Centipede-6; docs/results.md, "PPO on
-Centipede-6") and trains the sources of the transfer experiments (any size, disabled legs, or
-several robots at once: docs/transfer.md). Every key of `Config` is a `key=value` override;
+Centipede-6: GGNN and MLP") and trains the sources of the transfer experiments (any size, disabled
+legs, or several robots at once; docs/results.md, "Transfer to other Centipedes"). Every key of `Config` is a `key=value` override;
 `--help` lists them with their defaults:
 
     python recipes/ppo_centipede.py                          # GGNN (MLP critic, as NerveNet), Centipede-6, 1M frames
@@ -52,6 +52,7 @@ from gnnpolicy.training.hooks import BestPolicy, Checkpointer, CollectorState, E
 from gnnpolicy.training.logger import log_scalars, make_logger
 from gnnpolicy.training.ppo import first_losses, LinearSchedule, PPOIteration, PPOParts, explained_variance, minibatch_entries
 from gnnpolicy.training.ppo_config import PPO_RESUME_KEYS, ppo_agent_spec, prepare_ppo_config, robot, run_folder_name
+from gnnpolicy.training import seeds
 from gnnpolicy.training.run import RunStart, TrainingLoop, exit_status, start_run
 
 
@@ -60,7 +61,7 @@ from gnnpolicy.training.run import RunStart, TrainingLoop, exit_status, start_ru
 class EnvConfig:
     legs: Any = 6  # number of legs, any integer >= 4; or a list ([4,6,8]): one GGNN policy on all of them at once
     disabled: Any = False  # CpCentipede: the two back legs' motors removed (with a list of legs: a bool, or one per robot)
-    num_envs: int = 32  # robots stepped together; 64 steps each per batch (docs/results.md)
+    num_envs: int = 32  # robots stepped together; 64 steps each per batch
     normalize: Optional[str] = None  # observation normalisation: element | node_type | none | null (null: element for one robot, node_type for several)
     eval_envs: int = 5  # episodes of each evaluation during training (one deterministic episode per env)
 
@@ -97,7 +98,7 @@ class CollectorConfig:
 
 @dataclass
 class LossConfig(PPOLossConfig):  # gamma, gae_lambda, clip_epsilon, critic_coeff, entropy_coeff
-    reward_scale: float = 0.1  # rewards times this for the critic and GAE, logged returns unscaled (0.1 vs 1: docs/results.md)
+    reward_scale: float = 0.1  # rewards times this for the critic and GAE, logged returns unscaled
 
 
 @dataclass
@@ -105,11 +106,11 @@ class OptimConfig:
     lr: float = 3e-4  # Adam learning rate (decayed linearly to 0 when anneal_lr)
     anneal_lr: bool = True  # linear decay of the learning rate over collector.total_frames
     max_grad_norm: float = 5.0  # gradient norm clip
-    epochs: int = 4  # epochs per iteration (NerveNet: 10; 4 learns as well in less time: docs/results.md)
+    epochs: int = 4  # epochs per iteration (NerveNet: 10)
     minibatch_size: int = 64  # samples per gradient step
     target_kl: float = 0.01  # stop an iteration's epochs when the approx. KL passes it; 0: off
     critic_warmup_frames: int = 0  # frames at the start whose updates train the critic alone (the actor held), whole batches (a multiple of collector.frames_per_batch): fine-tuning a transferred policy with a fresh critic (init=)
-    compile: Optional[bool] = None  # torch.compile the loss forward and backward: true | false | null (null: when the actor or critic is a GGNN; docs/results.md)
+    compile: Optional[bool] = None  # torch.compile the loss forward and backward: true | false | null (null: when the actor or critic is a GGNN; docs/scaling.md)
 
 
 @dataclass
@@ -120,7 +121,7 @@ class Config:
     device: str = "auto"  # where the networks run: auto (cuda when present) | cpu | cuda
     resume: str = ""  # a run folder (or checkpoint file) to continue
     init: str = ""  # start from a trained PPO run (folder: its checkpoint.pt; or a file, e.g. best.pt), moved to env's robot: transfer fine-tuning
-    init_critic: str = "fresh"  # with init, an MLP critic for another robot: fresh (untrained; fine-tuned better, docs/results.md) | mlpaa (NerveNet's rule)
+    init_critic: str = "fresh"  # with init, an MLP critic for another robot: fresh (untrained; fine-tuned better, docs/transfer.md) | mlpaa (NerveNet's rule)
     env: EnvConfig = field(default_factory=EnvConfig)
     ggnn: GGNNConfig = field(default_factory=GGNNConfig)
     mlp: MLPConfig = field(default_factory=MLPConfig)
@@ -138,7 +139,7 @@ def build(cfg, device: torch.device) -> PPOParts:
     spec = ppo_agent_spec(cfg)
     env, actor, critic = build_agent(spec, num_envs=cfg.env.num_envs, seed=cfg.seed)
     env.append_transform(StepCounter())  # episode lengths for the logs
-    eval_env = build_env(spec, num_envs=cfg.env.eval_envs, seed=cfg.seed + 10_000)
+    eval_env = build_env(spec, num_envs=cfg.env.eval_envs, seed=cfg.seed + seeds.EVAL)
     if eval_env.normalizer is not None:
         eval_env.normalizer.freeze()
     if cfg.init and not cfg.resume:  # transfer fine-tuning: the trained networks, moved to this robot

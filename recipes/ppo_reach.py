@@ -2,7 +2,8 @@
 
 The image encoder trains on its own after each PPO update, on that batch's images, to predict
 the target's normalised coordinates (their Algorithm 1); the policy and value networks read its
-features without gradient, computed once per frame when the env steps. Every key of `Config`
+features without gradient, computed once per frame when the env steps. Its runs make Table I
+(docs/results.md, "Table I: reaching with camera images"). Every key of `Config`
 below is a `key=value` override; `--help` lists them with their defaults:
 
     python recipes/ppo_reach.py                                  # CNN-GN, the planar 2-DoF arm, 1M frames
@@ -55,6 +56,7 @@ from gnnpolicy.training.reach_config import (REACH_RESUME_KEYS, check_reach_chec
                                             reach_agent_spec, reach_run_folder_name)
 from gnnpolicy.training.reach_encoder import (EncoderStep, EncoderTraining, HeldLinearDecay, ReachParts, reach_evaluation,
                                               target_radius)
+from gnnpolicy.training import seeds
 from gnnpolicy.training.run import RunStart, TrainingLoop, exit_status, start_run
 from gnnpolicy.transforms import ImageFeatures
 
@@ -94,7 +96,7 @@ class CollectorConfig:
 
 @dataclass
 class LossConfig(PPOLossConfig):  # gamma, gae_lambda, clip_epsilon, critic_coeff, entropy_coeff
-    reward_scale: float = 0.01  # rewards times this for the critic and GAE, logged returns unscaled (0.01 vs 1: docs/results.md)
+    reward_scale: float = 0.01  # rewards times this for the critic and GAE, logged returns unscaled
 
 
 @dataclass
@@ -145,7 +147,7 @@ def build(cfg, device: torch.device) -> ReachParts:
         env.append_transform(ImageFeatures(encoder))  # features once per frame, for the policy, GAE and the loss
     env.append_transform(StepCounter())  # episode lengths for the logs
     # The evaluation envs have no ImageFeatures: the whole actor encodes their images itself.
-    eval_env = build_env(spec, num_envs=cfg.env.eval_envs, seed=cfg.seed + 10_000, num_threads=cfg.env.threads or None)
+    eval_env = build_env(spec, num_envs=cfg.env.eval_envs, seed=cfg.seed + seeds.EVAL, num_threads=cfg.env.threads or None)
     actor, critic = actor.to(device), critic.to(device)
     policy, value = without_encoder(actor), without_encoder(critic)
     loss_module = clip_ppo_loss(policy, value, clip_epsilon=cfg.loss.clip_epsilon, entropy_coeff=cfg.loss.entropy_coeff,
@@ -256,7 +258,7 @@ def main(argv=None) -> dict:
 
         # ------------------------- final evaluation, success rate, encoder's held-out error, summary
         def task_summary() -> dict:  # the final policy on fresh episodes: success rate, the encoder's error
-            held_out = build_env(parts.spec, num_envs=cfg.eval.final_episodes, seed=cfg.seed + 40_000)
+            held_out = build_env(parts.spec, num_envs=cfg.eval.final_episodes, seed=cfg.seed + seeds.HELD_OUT)
             try:
                 reach = reach_evaluation(held_out, actor, encoder=parts.encoder, head=parts.head,
                                          radius=target_radius(env), max_steps=cfg.eval.max_steps)

@@ -1,4 +1,5 @@
-"""Oliva et al.'s Table I end to end: five models on the two reaching tasks, several seeds each.
+"""Oliva et al.'s Table I end to end: five models on the two reaching tasks, several seeds each
+(docs/results.md, "Table I: reaching with camera images").
 
 Trains every (task, model, seed) with `recipes/ppo_reach.py`, then writes one figure per task
 (the mean evaluation curve over seeds per model with the spread between seeds, like the paper's
@@ -30,10 +31,11 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 import numpy as np
 
+from gnnpolicy.training.config import CHECK_FLAG
 from gnnpolicy.training.launch import check_recipe, keep_or_resume
 from gnnpolicy.training.study import last_frames_mean, mean_curve
 from gnnpolicy.training.reach_config import TASKS
@@ -83,7 +85,11 @@ def config(argv) -> DictConfig:
 
 
 def main(argv=None) -> dict:
-    cfg = config(sys.argv[1:] if argv is None else list(argv))
+    argv = sys.argv[1:] if argv is None else list(argv)
+    cfg = config(argv)
+    if CHECK_FLAG in argv:  # every check passed: the study that would run, nothing written
+        print(OmegaConf.to_yaml(cfg) + f"# checked: would run the study in {cfg.dir}", flush=True)
+        sys.exit(0)
     root, rows, figures = Path(cfg.dir), [], []
     for task in cfg.tasks:
         curves = {}

@@ -4,7 +4,8 @@ Rusinov's experiment 4 ("Generalization performance of GNNs for Reinforcement Le
 Robotics"): the first off-policy training of a recurrent GNN policy, after three changes: the
 time limit is a truncation (targets bootstrap through it; TorchRL's TD3Loss stops only at
 `terminated`), Adam at 3e-4, and an output stage of tanh times the motor bounds (`td3.output_stage`;
-`td3.activation=relu` broke training in the report). Every key of `Config` below is a
+`td3.activation=relu` broke training in the report; docs/results.md, "TD3 on Centipede-6 and
+Rusinov's ablation"). Every key of `Config` below is a
 `key=value` override; `--help` lists them with their defaults:
 
     python recipes/td3_centipede.py                                      # GGNN, Centipede-6, 200k frames
@@ -62,6 +63,7 @@ from gnnpolicy.training.finish import finish_run
 from gnnpolicy.training.guard import check_finite
 from gnnpolicy.training.hooks import BestPolicy, Checkpointer, CollectorState, EnvState, EpisodeLog, Evaluation, FirstCritic, FrameRate, RNGState
 from gnnpolicy.training.logger import log_scalars, make_logger
+from gnnpolicy.training import seeds
 from gnnpolicy.training.run import RunStart, TrainingLoop, exit_status, start_run
 from gnnpolicy.training.td3 import TD3Parts, TD3Stepper
 from gnnpolicy.training.td3_config import TD3_RESUME_KEYS, prepare_td3_config, td3_agent_spec, td3_robot, td3_run_folder_name
@@ -118,7 +120,7 @@ class BufferConfig:
 class OptimConfig:
     lr: float = 3e-4  # Adam learning rate of the actor and the Q networks (Rusinov: 3e-4 for the GGNN)
     updates_per_frame: float = 1.0  # updates per collected frame (Fujimoto: 1)
-    compile: Optional[bool] = None  # torch.compile each loss's forward and backward: true | false | null (null: for the GGNN; docs/results.md)
+    compile: Optional[bool] = None  # torch.compile each loss's forward and backward: true | false | null (null: for the GGNN; docs/scaling.md)
 
 
 @dataclass
@@ -155,7 +157,7 @@ def build(cfg, device: torch.device) -> TD3Parts:
     spec = td3_agent_spec(cfg)
     env = build_env(spec, num_envs=cfg.env.num_envs, seed=cfg.seed)
     env.append_transform(StepCounter())  # episode lengths for the logs
-    eval_env = build_env(spec, num_envs=cfg.env.eval_envs, seed=cfg.seed + 10_000)
+    eval_env = build_env(spec, num_envs=cfg.env.eval_envs, seed=cfg.seed + seeds.EVAL)
     actor, qvalue = make_td3_actor_critic(cfg.model, env, **spec["actor_kwargs"])
     actor, qvalue = actor.to(device), qvalue.to(device)
     action_spec = env.action_spec_unbatched.to(device)

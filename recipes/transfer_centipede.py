@@ -4,7 +4,8 @@ Rusinov's experiments 2 and 3 and NerveNet's Figure 4a: a policy of `recipes/ppo
 moves without weight surgery to another size or to disabled legs (a GGNN's weights are per node
 type; an MLP moves by NerveNet's MLPAA rule: the weights of inputs and outputs the source lacked
 start at zero; the normaliser's statistics carry over by node name, a new node taking its type's
-mean; docs/transfer.md). Every key of `Config` below is a `key=value` override; `--help` lists
+mean; docs/transfer.md; its results: docs/results.md, "Zero-shot from Centipede-6"). Every key of
+`Config` below is a `key=value` override; `--help` lists
 them with their defaults:
 
     python recipes/transfer_centipede.py checkpoint=runs/ppo_centipede/ggnn-mlp-critic-Centipede-6-s0 env.legs=8
@@ -51,7 +52,8 @@ from typing import Any, Dict
 from omegaconf import OmegaConf
 
 from gnnpolicy.training import CRITIC_RULES, centipede, load_run
-from gnnpolicy.training.config import EvalConfig as SharedEvalConfig, LoggerConfig as SharedLoggerConfig
+from gnnpolicy.training.config import CHECK_FLAG, check_counts, EvalConfig as SharedEvalConfig, LoggerConfig as SharedLoggerConfig
+from gnnpolicy.training import seeds
 from gnnpolicy.training.run import exit_status
 from gnnpolicy.training.launch import STOPPED_STATUSES, RecipeFailed, check_recipe, run_recipe
 from gnnpolicy.training.logger import check_video, close_logger, make_logger
@@ -84,7 +86,7 @@ class ZeroShotConfig:
 class FinetuneConfig:
     frames: int = 1_000_000  # PPO frames of fine-tuning on the target (0: the zero-shot evaluation only)
     target_return: float = 2000.0  # frames_to_target: the frames until an evaluation reaches this return
-    critic: str = "fresh"  # an MLP critic for the target: fresh (untrained; fine-tuned better, docs/results.md) | mlpaa (NerveNet's rule)
+    critic: str = "fresh"  # an MLP critic for the target: fresh (untrained; fine-tuned better, docs/transfer.md) | mlpaa (NerveNet's rule)
 
 
 @dataclass
@@ -124,13 +126,15 @@ def load_config(argv):
             raise ValueError(f"{run_dir} holds no zero_shot.json: it is not a transfer run (or it stopped before its "
                              "zero-shot evaluation ended); start it again")
         saved = json.loads((run_dir / "zero_shot.json").read_text())["config"]
-        cfg = OmegaConf.merge(parse_overrides(Config, []), saved, OmegaConf.from_dotlist(list(argv)))
+        cfg = OmegaConf.merge(parse_overrides(Config, []), saved,
+                              OmegaConf.from_dotlist([arg for arg in argv if arg != CHECK_FLAG]))
     else:
         run_dir = None
         if not cfg.checkpoint:
             raise ValueError("checkpoint=RUN is required: the run folder (or checkpoint file) of the policy to transfer")
+    check_counts(cfg, ("zero_shot.episodes", "zero_shot.max_steps", "env.num_envs", "env.eval_envs", "eval.interval",
+                       "eval.max_steps", "eval.final_episodes", "logger.checkpoint_interval"))
     checks = [
-        (cfg.zero_shot.episodes >= 1, f"zero_shot.episodes={cfg.zero_shot.episodes}: at least 1"),
         (cfg.finetune.frames >= 0, f"finetune.frames={cfg.finetune.frames}: 0 or more"),
         (cfg.finetune.critic in CRITIC_RULES, f"finetune.critic={cfg.finetune.critic!r}; allowed: {', '.join(CRITIC_RULES)}"),
         ("total_frames" not in cfg.collector, "collector.total_frames: the fine-tuning's frames are finetune.frames"),
@@ -198,6 +202,9 @@ def main(argv=None) -> dict:
                               f"runs/transfer_centipede/{spec['model']}-{source_robot}-to-{target}-s{cfg.seed}")
         if cfg.finetune.frames > 0:
             check_recipe(PPO_RECIPE, finetune_overrides(cfg, run_dir))
+        if CHECK_FLAG in argv:  # every check passed: what would run, nothing written
+            print(OmegaConf.to_yaml(cfg) + f"# checked: would start {run_dir}", flush=True)
+            sys.exit(0)
 
         # -------------------------------------------------------- the zero-shot evaluation
         print(f"zero-shot: {cfg.zero_shot.episodes} deterministic episodes of {spec['model']} from {source_robot} "
@@ -205,13 +212,13 @@ def main(argv=None) -> dict:
         result = {"config": OmegaConf.to_container(cfg), "source": str(cfg.checkpoint), "source_robot": source_robot,
                   "robot": target, "model": spec["model"], "normalize": spec["normalize"] or "none",
                   "zero_shot": zero_shot(source, robot_spec(spec, env_id, env_kwargs), episodes=cfg.zero_shot.episodes,
-                                         max_steps=cfg.zero_shot.max_steps, seed=cfg.seed + 40_000,
+                                         max_steps=cfg.zero_shot.max_steps, seed=cfg.seed + seeds.HELD_OUT,
                                          progress=f"zero-shot on {target}")}
         if cfg.zero_shot.source:  # a source of several robots: on each of them
             sources = {source_robot: spec} if not spec.get("bodies") else {
                 name: robot_spec(spec, spec["env_id"], body) for name, body in zip(source_robots, spec["bodies"])}
             evaluations = {name: zero_shot(source, own, episodes=cfg.zero_shot.episodes,
-                                           max_steps=cfg.zero_shot.max_steps, seed=cfg.seed + 40_000,
+                                           max_steps=cfg.zero_shot.max_steps, seed=cfg.seed + seeds.HELD_OUT,
                                            progress=f"zero-shot on {name}")
                            for name, own in sources.items()}
             result["source_zero_shot"] = evaluations[source_robot] if not spec.get("bodies") else evaluations
@@ -219,7 +226,7 @@ def main(argv=None) -> dict:
         log_zero_shot(logger, result)
         if cfg.eval.video:  # the policy as it arrives on the target; the fine-tuned one's is finetune/'s
             video = zero_shot_video(source, robot_spec(spec, env_id, env_kwargs), logger,
-                                    max_steps=cfg.zero_shot.max_steps, seed=cfg.seed + 40_000)
+                                    max_steps=cfg.zero_shot.max_steps, seed=cfg.seed + seeds.HELD_OUT)
             result["zero_shot_video"] = None if video is None else str(video)
         close_logger(logger)  # the fine-tuning opens its own (a W&B run of its own)
         (run_dir / "zero_shot.json").write_text(strict_json(result, indent=2))
@@ -228,6 +235,9 @@ def main(argv=None) -> dict:
     else:
         run_dir = resumed
         result = json.loads((run_dir / "zero_shot.json").read_text())
+        if CHECK_FLAG in argv:
+            print(OmegaConf.to_yaml(cfg) + f"# checked: would resume {run_dir}", flush=True)
+            sys.exit(0)
 
     # ------------------------------------ fine-tuning on the target: the PPO recipe with init=
     finetuned, finetune_dir = {}, run_dir / "finetune"

@@ -1,4 +1,5 @@
-"""Rusinov's transfer study end to end: size and disability transfer under three observation normalisations.
+"""Rusinov's transfer study end to end: size and disability transfer under three observation normalisations
+(docs/results.md, "Fine-tuned against from scratch").
 
 For each experiment (6to8: Centipede-6 to -8, 8to6, 6toCp8: to CpCentipede-8), each
 normalisation (element, node_type, none) and each seed, it trains the source with
@@ -33,10 +34,11 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 import numpy as np
 
+from gnnpolicy.training.config import CHECK_FLAG
 from gnnpolicy.training.launch import check_recipe, keep_or_resume
 from gnnpolicy.training.study import mean_curve
 from gnnpolicy.training.zero_shot import frames_to_reach
@@ -114,7 +116,11 @@ def transfer_extra(cfg) -> list[str]:
 
 
 def main(argv=None) -> dict:
-    cfg = config(sys.argv[1:] if argv is None else list(argv))
+    argv = sys.argv[1:] if argv is None else list(argv)
+    cfg = config(argv)
+    if CHECK_FLAG in argv:  # every check passed: the study that would run, nothing written
+        print(OmegaConf.to_yaml(cfg) + f"# checked: would run the study in {cfg.dir}", flush=True)
+        sys.exit(0)
     root, rows, figures = Path(cfg.dir), [], []
     for name in cfg.experiments:
         source_legs, legs, disabled = EXPERIMENTS[name]

@@ -82,3 +82,22 @@ def test_a_losss_mask_keys_and_inductors_switches(env):
 def test_a_missing_attribute_names_itself_and_the_versions():
     with pytest.raises(compat.IncompatibleVersion, match=r"has no '_stop_training' .*TorchRL 0\.15.*gnnpolicy/compat\.py"):
         compat.trainer_stop_reason(object())
+
+
+def test_the_normaliser_keeps_its_statistics_through_nn_module_apply():
+    """``GraphObservationNorm`` overrides ``nn.Module._apply`` (its one private torch use outside
+    gnnpolicy.compat): every move and cast of a module must still go through it."""
+    import inspect
+
+    import gnnpolicy
+    from gnnpolicy.transforms import GraphObservationNorm
+
+    assert list(inspect.signature(torch.nn.Module._apply).parameters)[:3] == ["self", "fn", "recurse"], (
+        "torch.nn.Module._apply changed: gnnpolicy.transforms.normalization.GraphObservationNorm._apply must follow")
+    env = gnnpolicy.make_env("gnnpolicy/Centipede-4-v0", num_envs=1)
+    norm = next(t for t in env.transform if isinstance(t, GraphObservationNorm))
+    norm.float()
+    state = norm.state_dict()
+    assert all(state[name].dtype == torch.float64 and state[name].device.type == "cpu" for name in ("count", "mean", "m2"))
+    env.close()
+

@@ -95,13 +95,10 @@ def test_a_checkpoint_with_a_nan_weight_stops_the_resumed_run_and_keeps_the_file
     name = next(k for k, v in checkpoint["actor"].items() if torch.is_floating_point(v) and v.numel() > 1)
     checkpoint["actor"][name].view(-1)[0] = float("nan")
     save_checkpoint(checkpoint, run / "checkpoint.pt")  # a NaN that training made: its checksum holds
-    before = tree(run)
+    before = tree(run)  # refused before anything loads: best.pt included, nothing is written
     status, out = command(PPO, f"resume={run}", "collector.total_frames=384", "optim.lr=0.0001")
-    assert status == 1 and "NonFiniteError" in out and "at 384 frames" in out
-    after = tree(run)
-    assert all(after[name] == before[name] for name in ("checkpoint.pt", "summary.json", "reward_curve.png"))
-    # the logs hold the episodes of the batch it stopped at, rows that a resume from the checkpoint replaces
-    assert all(after[name][0].startswith(before[name][0]) for name in before if name.startswith("logs/"))
+    assert status == 1 and "NonFiniteError: the checkpoint's actor." in out and "cannot go on from it" in out
+    assert all(tree(run)[name] == before[name] for name in ("checkpoint.pt", "best.pt", "summary.json", "reward_curve.png"))
 
 
 BAD_INPUT = [
@@ -110,8 +107,11 @@ BAD_INPUT = [
     (PPO, ["optim.minibatch_size=0"], "optim.minibatch_size=0: must be at least 1"),
     (PPO, ["collector.frames_per_batch=0"], "collector.frames_per_batch=0: must be at least 1"),
     (PPO, ["optim.epoch=2"], "unknown override key 'optim.epoch'"),
-    (TD3, ["collector.total_frames=2048"], "collector.init_random_frames"),
+    (TD3, ["collector.total_frames=2048"], "collector.total_frames=2048 is below collector.init_random_frames (10000)"),
     (TD3, ["buffer.batch_size=0"], "buffer.batch_size=0: must be at least 1"),
+    (PPO, ["eval.max_steps=0"], "eval.max_steps=0: must be at least 1"),
+    (TD3, ["eval.max_steps=-5"], "eval.max_steps=-5: must be at least 1"),
+    (PPO, ["optim.lr=-1"], "optim.lr=-1.0: must be positive"),
 ]
 
 
@@ -155,7 +155,9 @@ def test_a_dead_collector_worker_ends_the_run_with_its_checkpoint_intact_and_res
     killed = time.monotonic()
     out, _ = proc.communicate(timeout=60)  # ended within a bounded time
     assert time.monotonic() - killed < 60
-    assert proc.returncode == 1 and "CollectorFailed" in out and "worker" in out and f"resume={run}" in out
+    last = out.strip().splitlines()[-1]
+    assert proc.returncode == 1 and last.startswith("gnnpolicy.training.run.CollectorFailed: collecting failed after")
+    assert "(a collector worker may have died)" in last and f"is intact: continue with resume={run}" in last
     frames = load_checkpoint(run)["frames"]
     assert frames >= 256
     status, out = command(PPO, f"resume={run}", f"collector.total_frames={frames + 512}")
@@ -209,4 +211,26 @@ def test_the_distributed_port_choice_checks_every_port_it_will_use():
 
 def test_a_run_without_video_leaves_no_empty_folders(runs):
     assert sorted(p.name for p in (runs / "ppo" / "logs").iterdir()) == ["scalars"]
+
+
+def test_the_gymnasium_centipede_refuses_a_non_finite_action():
+    import gymnasium as gym
+    import numpy as np
+
+    env = gym.make("gnnpolicy/Centipede-4-v0")
+    env.reset(seed=0)
+    action = np.zeros(env.action_space.shape)
+    action[3] = np.nan
+    with pytest.raises(ValueError, match=r"the action has non-finite entries at indices \[3\]"):
+        env.step(action)
+    env.close()
+
+
+def test_a_run_killed_before_its_first_checkpoint_says_what_to_do(tmp_path):
+    run = tmp_path / "run"
+    (run / "logs" / "scalars").mkdir(parents=True)  # what such a run leaves
+    with pytest.raises(ValueError, match="holds only the logs of a run stopped before its first checkpoint"):
+        import_recipe(PPO).start([f"logger.dir={run}"])
+    with pytest.raises(FileNotFoundError, match="the run stopped before its first checkpoint .*delete"):
+        import_recipe(PPO).start([f"resume={run}"])
 

@@ -55,3 +55,17 @@ def test_a_failed_run_is_reported_and_a_finished_one_kept(tmp_path):
     (tmp_path / "done").mkdir()
     (tmp_path / "done" / "summary.json").write_text('{"frames": 7}')
     assert keep_or_resume(failing, tmp_path / "done", []) == {"frames": 7}  # finished: not run again
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("mine")
+    with pytest.raises(ValueError, match=r"holds \['notes.txt'\] but no checkpoint.pt"):
+        keep_or_resume(failing, tmp_path / "other", [])
+    assert (tmp_path / "other" / "notes.txt").read_text() == "mine"
+
+
+@pytest.mark.parametrize("script", ["transfer_study.py", "reach_study.py"])
+def test_a_study_checks_its_command_with_check(script, tmp_path):
+    done = subprocess.run([sys.executable, str(ROOT / "recipes" / script), f"dir={tmp_path / 'study'}", "--check"],
+                          capture_output=True, text=True)
+    assert done.returncode == 0 and "# checked: would run the study in" in done.stdout, done.stderr[-2000:]
+    assert not (tmp_path / "study").exists()
+

@@ -480,6 +480,25 @@ def test_summary_json_is_strict_and_one_episodes_std_is_0(tmp_path):
     assert summary["eval_return_std"] == 0.0 and all(std == 0.0 for _, _, std in summary["curve"])
 
 
+def test_a_loss_that_goes_non_finite_stops_the_run_before_its_checkpoint(tmp_path, monkeypatch):
+    """The guard after each batch's updates: a NaN loss at the second batch stops the run there,
+    naming the entry and the frames; the checkpoint is the first batch's."""
+    from gnnpolicy.training import ppo
+    from gnnpolicy.training.guard import NonFiniteError
+
+    scalars, calls = ppo.PPOIteration.scalars, []
+
+    def poisoned(self):
+        out = scalars(self)
+        calls.append(1)
+        return {**out, "train/loss_critic": float("nan")} if len(calls) == 2 else out
+
+    monkeypatch.setattr(ppo.PPOIteration, "scalars", poisoned)
+    with pytest.raises(NonFiniteError, match=r"train/loss_critic is nan at 256 frames"):
+        recipe().main(tiny(tmp_path, 384))
+    assert load_checkpoint(tmp_path)["frames"] == 128 and not (tmp_path / "summary.json").exists()
+
+
 def test_a_run_whose_numbers_go_non_finite_stops_and_keeps_its_last_good_checkpoint(tmp_path):
     """A checkpoint whose weights hold a NaN resumes into NaN losses: the run stops at that batch,
     naming the entry and the frames, and writes nothing over its checkpoint, best.pt or summary."""
@@ -493,7 +512,7 @@ def test_a_run_whose_numbers_go_non_finite_stops_and_keeps_its_last_good_checkpo
     save_checkpoint(checkpoint, tmp_path / "checkpoint.pt")  # a NaN that training made: its checksum holds
     before = {f: (tmp_path / f).read_bytes() for f in ("checkpoint.pt", "summary.json")}
     best = load_checkpoint(tmp_path / "best.pt")["actor"]
-    with pytest.raises(NonFiniteError, match=r"(train/\w+ is nan|parameter actor\.\S+ has non-finite entries) at 256 frames"):
+    with pytest.raises(NonFiniteError, match=r"the checkpoint's actor\.\S+ has non-finite entries: the run cannot go on"):
         r.main([f"resume={tmp_path}", "collector.total_frames=256", "optim.lr=0.0001"])
     assert {f: (tmp_path / f).read_bytes() for f in before} == before
     # best.pt is written again on resume (from the checkpoint's best policy), never with the poisoned weights

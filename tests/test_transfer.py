@@ -297,7 +297,10 @@ def test_transfer_errors_name_what_differs(sources, tmp_path):
         transfer(sources / "ggnn", tmp_path / "e5", "optim.epoch=2", "finetune.frames=256")
     with pytest.raises(ValueError, match="collector.total_frames: the fine-tuning's frames are finetune.frames"):
         transfer(sources / "ggnn", tmp_path / "e6", "collector.total_frames=256")
-    assert not any((tmp_path / f"e{i}").exists() for i in range(7))
+    with pytest.raises(SystemExit) as checked:  # --check: every check, the fine-tuning's included, and nothing written
+        transfer(sources / "ggnn", tmp_path / "e7", "finetune.frames=256", "--check")
+    assert checked.value.code == 0
+    assert not any((tmp_path / f"e{i}").exists() for i in range(8))
 
 
 def test_transfer_help_lists_every_key(capsys):

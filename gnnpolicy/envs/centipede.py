@@ -161,6 +161,9 @@ class CentipedeEnv(MujocoEnv):
 
     def step(self, action):
         action = np.asarray(action, dtype=np.float64)
+        if not np.isfinite(action).all():  # MuJoCo would reset the physics silently and the robot jump to its start
+            raise ValueError(f"the action has non-finite entries at indices {np.flatnonzero(~np.isfinite(action)).tolist()}: "
+                             "a policy's NaN or infinite output")
         x_before = self.data.xipos[self._front_torso, 0]
         self.do_simulation(action, self.frame_skip)
         d = self.data

@@ -162,6 +162,8 @@ class ReachEnv(MujocoEnv):
     PLANAR = True
 
     def step(self, action):
+        if not np.isfinite(np.asarray(action, dtype=np.float64)).all():  # MuJoCo would reset the physics silently
+            raise ValueError(f"the action has non-finite entries: {np.asarray(action).tolist()}")
         self._advance(action)
         distance = self.distance()
         reached = distance <= self.THRESHOLD

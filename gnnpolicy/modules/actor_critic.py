@@ -29,6 +29,8 @@ from gnnpolicy.nn.ggnn import GGNN, mlp
 
 __all__ = [
     "ACTION_DISTRIBUTIONS",
+    "OUTPUT_STAGES",
+    "BoundedOutput",
     "GRAPH_KEYS",
     "MODELS",
     "ActionHead",
@@ -82,6 +84,30 @@ def action_bounds(action_spec: TensorSpec) -> tuple[torch.Tensor, torch.Tensor]:
     return low[0].clone(), high[0].clone()
 
 
+#: ``"tanh"``: ``mid + half_range * tanh(raw)``, inside the bounds; ``"linear"``: ``raw``, clipped by the env.
+OUTPUT_STAGES = ("tanh", "linear")
+
+
+class BoundedOutput(nn.Module):
+    """Raw per-motor outputs ``[*B, nu]`` to actions: ``"tanh"`` maps them onto ``[low, high]``
+    (any bounds, asymmetric ones too), ``"linear"`` passes them on unbounded."""
+
+    def __init__(self, low: torch.Tensor, high: torch.Tensor, stage: str = "tanh"):
+        super().__init__()
+        if stage not in OUTPUT_STAGES:
+            raise ValueError(f"unknown output stage {stage!r}; allowed: {OUTPUT_STAGES}")
+        self.stage = stage
+        self.register_buffer("mid", ((high + low) / 2).float(), persistent=False)
+        self.register_buffer("half_range", ((high - low) / 2).float(), persistent=False)
+
+    def forward(self, raw: torch.Tensor) -> torch.Tensor:
+        return self.mid + self.half_range * torch.tanh(raw) if self.stage == "tanh" else raw
+
+    def relative(self, action: torch.Tensor) -> torch.Tensor:
+        """``action`` relative to the bounds: -1 at ``low``, 1 at ``high``."""
+        return (action - self.mid) / self.half_range
+
+
 class ActionHead(nn.Module):
     """Per-action raw outputs and log-stds -> the ``loc`` and ``scale`` of the action distribution.
 
@@ -103,12 +129,11 @@ class ActionHead(nn.Module):
         if distribution not in ACTION_DISTRIBUTIONS:
             raise ValueError(f"unknown action distribution {distribution!r}; allowed: {ACTION_DISTRIBUTIONS}")
         self.distribution = distribution
-        self.register_buffer("mid", (high + low) / 2, persistent=False)
-        self.register_buffer("half_range", (high - low) / 2, persistent=False)
+        self.bounds = BoundedOutput(low, high)
 
     def forward(self, raw: torch.Tensor, log_std: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if self.distribution == "normal":
-            return self.mid + self.half_range * torch.tanh(raw), self.half_range * log_std.exp()
+            return self.bounds(raw), self.bounds.half_range * log_std.exp()
         return raw, log_std.exp()
 
 

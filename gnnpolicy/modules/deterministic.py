@@ -27,37 +27,15 @@ from gnnpolicy.modules.actor_critic import (
     _graph_env,
     _keys,
     _record,
+    OUTPUT_STAGES,
+    BoundedOutput,
     action_bounds,
     orthogonal_init,
 )
 from gnnpolicy.nn.ggnn import ACTIVATIONS, GGNN, mlp
 
-__all__ = ["OUTPUT_STAGES", "BoundedOutput", "td3_noise", "td3_exploration", "GGNNDeterministicNet", "GGNNQNet", "MLPDeterministicNet",
+__all__ = ["td3_noise", "td3_exploration", "GGNNDeterministicNet", "GGNNQNet", "MLPDeterministicNet",
            "MLPQNet", "make_td3_actor_critic"]
-
-#: ``"tanh"``: ``mid + half_range * tanh(raw)``, inside the bounds; ``"linear"``: ``raw``, clipped by the env.
-OUTPUT_STAGES = ("tanh", "linear")
-
-
-class BoundedOutput(nn.Module):
-    """Raw per-motor outputs ``[*B, nu]`` to actions: ``"tanh"`` maps them onto ``[low, high]``
-    (any bounds, asymmetric ones too), ``"linear"`` passes them on unbounded."""
-
-    def __init__(self, low: torch.Tensor, high: torch.Tensor, stage: str = "tanh"):
-        super().__init__()
-        if stage not in OUTPUT_STAGES:
-            raise ValueError(f"unknown output stage {stage!r}; allowed: {OUTPUT_STAGES}")
-        self.stage = stage
-        self.register_buffer("mid", ((high + low) / 2).float(), persistent=False)
-        self.register_buffer("half_range", ((high - low) / 2).float(), persistent=False)
-
-    def forward(self, raw: torch.Tensor) -> torch.Tensor:
-        return self.mid + self.half_range * torch.tanh(raw) if self.stage == "tanh" else raw
-
-    def relative(self, action: torch.Tensor) -> torch.Tensor:
-        """``action`` relative to the bounds: -1 at ``low``, 1 at ``high``."""
-        return (action - self.mid) / self.half_range
-
 
 class GGNNDeterministicNet(nn.Module):
     """A deterministic action from a :class:`~gnnpolicy.nn.GGNN`: one output per actuated node

@@ -280,7 +280,7 @@ def transfer_critic(critic: nn.Module, env: GraphEnv, *, mlp: str = "fresh") -> 
     """A trained PPO ``critic`` (state value) for the robot of ``env``, to fine-tune with.
 
     A GGNN critic moves as the GGNN actor does. An MLP critic is tied to its robot's observation
-    size: ``mlp="fresh"`` (the default: it fine-tuned better in docs/results.md, "Transfer")
+    size: ``mlp="fresh"`` (the default: it fine-tuned better, docs/transfer.md)
     starts a new, untrained one for ``env``, ``mlp="mlpaa"`` moves it by NerveNet's MLPAA rule (on the same robot the weights are kept either way). The
     normaliser's statistics move with :func:`transfer_policy`.
     """

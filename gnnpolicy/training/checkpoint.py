@@ -88,8 +88,8 @@ def verify_checkpoint(path: str | os.PathLike) -> bool:
         f.seek(0)
         if _sha256(f, size - _TRAILER) != trailer[len(CHECKSUM_MARK):]:
             raise DamagedCheckpoint(f"{path} is damaged: its bytes do not match the checksum written with it (the file "
-                                    "changed after it was written); it is not loaded. Use another checkpoint (best.pt, "
-                                    "a copy) or start the run again")
+                                    "changed after it was written); it is not loaded. Start the run again, or use a copy of "
+                                    "the file that is whole")
     return True
 
 
@@ -101,7 +101,11 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
     if path.is_dir():
         path = path / "checkpoint.pt"
     if not path.exists():
-        raise FileNotFoundError(f"no checkpoint at {path}")
+        stopped_early = path.name == "checkpoint.pt" and path.parent.is_dir() and (path.parent / "logs").is_dir() and \
+            {p.name for p in path.parent.iterdir()} <= {"logs", "best.pt"}
+        raise FileNotFoundError(f"no checkpoint at {path}" + (
+            ": the run stopped before its first checkpoint (there is nothing to resume); delete "
+            f"{path.parent} and start it again" if stopped_early else ""))
     verified = verify_checkpoint(path)
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)

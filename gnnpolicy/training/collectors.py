@@ -27,6 +27,7 @@ from torchrl.weight_update import SharedMemWeightSyncScheme
 
 from gnnpolicy.factories.graph_env import GraphEnv
 from gnnpolicy.training import build_env
+from gnnpolicy.training.seeds import worker_seed
 from gnnpolicy.transforms import GraphObservationNorm
 
 __all__ = ["BACKENDS", "LAUNCHERS", "LearnerNormalization", "NormalizedPolicy", "WorkerEnv", "make_collector"]
@@ -144,7 +145,7 @@ def make_collector(env: GraphEnv, policy, *, frames_per_batch: int, total_frames
 
     ``workers=1``: TorchRL's ``Collector`` steps ``env`` in this process. ``workers=K``:
     ``MultiSyncCollector`` runs K processes, each stepping ``env.batch_size[0] / K`` robots of
-    its own (built from ``spec``, seeded ``seed + 100_003 * (k + 1)``, with the ``append``
+    its own (built from ``spec``, seeded ``seeds.worker_seed(seed, k)``, with the ``append``
     transforms that ``env`` has too), and concatenates their batches along the env dimension;
     ``env`` itself is not stepped, but its normaliser's statistics move into memory-mapped files
     (``GraphObservationNorm.share_statistics``, under ``/dev/shm``) and every worker's
@@ -215,10 +216,6 @@ def make_collector(env: GraphEnv, policy, *, frames_per_batch: int, total_frames
     return collector
 
 
-def worker_seed(seed: int, k: int) -> int:
-    """Worker ``k``'s seed; the stride keeps worker seeds clear of the recipe's evaluation seeds
-    (``seed + 10_000``, ``+ 20_000``)."""
-    return seed + 100_003 * (k + 1)
 
 
 def _cores_per_worker(workers: int) -> int:
@@ -256,7 +253,7 @@ def _remote_collector(env: GraphEnv, policy, *, backend: str, launcher: str, ray
         # A free port here for local workers; TorchRL's (10003, or $TCP_PORT) for SLURM jobs.
         collector = DistributedCollector(factories, collection_policy, launcher=launcher, slurm_kwargs=slurm_kwargs,
                                          tcp_port=_free_port() if workers_on_this_machine else None, **options)
-        collector.init_random_frames = init_random_frames  # TorchRL's Trainer reads it; this class does not set it
+        collector.init_random_frames = init_random_frames  # a Trainer in a script of one's own reads it; this class does not set it
     else:
         try:
             from torchrl.collectors.distributed import RayCollector

@@ -151,8 +151,10 @@ def config_help(defaults) -> str:
     """Every key of a dataclass config with its default and its doc line, for ``--help``."""
     cfg = OmegaConf.structured(defaults)
     docs = field_docs(defaults)
-    lines = ["Overrides are key=value (for example env.legs=8). Keys, defaults and meaning:", ""]
     keys = flat_keys(cfg, wildcards=True)
+    example = next((key for key in keys if "." in key and not key.endswith(".*")), keys[0] if keys else "seed")
+    lines = [f"Overrides are key=value (for example {example}={'null' if (v := OmegaConf.select(cfg, example)) is None else v}); "
+             "--check runs every check and writes nothing. Keys, defaults and meaning:", ""]
     # As one would type it: null, not Python's None; a section that takes any key as section.*
     shown = {key: key if key.endswith(".*") else
              f"{key}={'null' if (value := OmegaConf.select(cfg, key)) is None else repr(value)}" for key in keys}
@@ -195,7 +197,6 @@ def ppo_checks(cfg: DictConfig) -> list[tuple[bool, str]]:
         (cfg.loss.reward_scale > 0, f"loss.reward_scale={cfg.loss.reward_scale}: must be positive"),
         (0 < cfg.loss.gamma <= 1 and 0 <= cfg.loss.gae_lambda <= 1,
          f"loss.gamma={cfg.loss.gamma} must be in (0, 1] and loss.gae_lambda={cfg.loss.gae_lambda} in [0, 1]"),
-        (cfg.loss.clip_epsilon > 0 and cfg.optim.lr > 0 and cfg.optim.max_grad_norm > 0,
-         f"loss.clip_epsilon={cfg.loss.clip_epsilon}, optim.lr={cfg.optim.lr} and optim.max_grad_norm="
-         f"{cfg.optim.max_grad_norm} must be positive"),
+        *((OmegaConf.select(cfg, key) > 0, f"{key}={OmegaConf.select(cfg, key)}: must be positive")
+          for key in ("loss.clip_epsilon", "optim.lr", "optim.max_grad_norm")),
     ]

@@ -8,6 +8,7 @@ from collections.abc import Mapping
 from collections.abc import Callable
 from pathlib import Path
 
+from gnnpolicy.training import seeds
 from gnnpolicy.training.hooks import BestPolicy, Evaluation
 from gnnpolicy.training.scalars import strict_json
 from gnnpolicy.training.plotting import plot_reward_curves
@@ -105,17 +106,17 @@ def finish_run(*, run_dir: str | os.PathLike, spec: dict, evaluation: Evaluation
                checkpointer, logger, frames: int, fps: float, seed: int, final_episodes: int, video: bool, title: str,
                summary: Mapping | Callable[[], Mapping], build_env: Callable) -> dict:
     """What every run does after its last batch: the final and the best policy on the same
-    ``final_episodes`` episodes (seeded ``seed + 20_000``), the checkpoint again with that
-    evaluation, the video (``video``: one episode seeded ``seed + 30_000``), ``summary.json``
+    ``final_episodes`` episodes (seeded ``seed + seeds.FINAL``), the checkpoint again with that
+    evaluation, the video (``video``: one episode seeded ``seed + seeds.VIDEO``), ``summary.json``
     (``summary``, or what ``summary()`` gives after the video, with the evaluations, frames, fps and
     video; for a policy of several robots,
     ``eval_by_robot``: each robot alone, :func:`robot_evaluations`) and the figure. Returns the summary."""
-    final = final_evaluation(evaluation, best, lambda: build_env(spec, num_envs=final_episodes, seed=seed + 20_000),
-                             frames=frames, seed=seed + 20_000, logger=logger)
+    final = final_evaluation(evaluation, best, lambda: build_env(spec, num_envs=final_episodes, seed=seed + seeds.FINAL),
+                             frames=frames, seed=seed + seeds.FINAL, logger=logger)
     checkpointer.save()  # with the final evaluation in its curve
-    path = final_video(evaluation, lambda: build_env(spec, num_envs=1, seed=seed + 30_000), logger,
+    path = final_video(evaluation, lambda: build_env(spec, num_envs=1, seed=seed + seeds.VIDEO), logger,
                        frames=frames) if video else None
-    by_robot = {"eval_by_robot": robot_evaluations(evaluation, spec, episodes=final_episodes, seed=seed + 20_000)
+    by_robot = {"eval_by_robot": robot_evaluations(evaluation, spec, episodes=final_episodes, seed=seed + seeds.FINAL)
                 } if spec.get("bodies") else {}
     summary = summary() if callable(summary) else summary
     out = write_summary(run_dir, {**final, **summary, **by_robot, "frames": frames, "fps": fps,

@@ -20,6 +20,7 @@ checkpointer saves.
 from __future__ import annotations
 
 import copy
+import math
 import os
 import time
 from collections.abc import Callable, Mapping
@@ -27,12 +28,14 @@ from pathlib import Path
 from typing import Any
 
 from torch import nn
-from torchrl.trainers import Trainer, TrainerHookBase
+import torch
+from torchrl.trainers import ReplayBufferTrainer, Trainer, TrainerHookBase
 
 from gnnpolicy.compat import trainer_stop_reason
 from gnnpolicy.training.agent import collector_state, env_state, load_collector_state, load_env_state
 from gnnpolicy.training.checkpoint import rng_state, save_checkpoint, set_rng_state
 from gnnpolicy.training.evaluation import evaluate
+from gnnpolicy.training.guard import NonFiniteError
 
 __all__ = [
     "EpisodeLog",
@@ -108,7 +111,7 @@ class BestPolicy:
 
     def offer(self, frames: int, mean: float, std: float, normalizer: dict | None = None) -> bool:
         """Keep the current networks if ``mean`` beats the best so far; ``True`` if it did."""
-        if self.best and mean <= self.best["return_mean"]:
+        if not math.isfinite(mean) or (self.best and mean <= self.best["return_mean"]):  # a NaN is never best
             return False
         self.keep(frames, mean, std, normalizer)
         return True
@@ -247,6 +250,11 @@ class Checkpointer(TrainerHookBase):
         missing = [name for name in self.components if name not in checkpoint and name not in optional]
         if missing:
             raise ValueError(f"the checkpoint has no {missing}: it was not written by this recipe, or by an older version")
+        for name in self.components:  # before anything loads (best.pt is rewritten on load): no run from NaN state
+            bad = _first_non_finite(checkpoint.get(name))
+            if bad is not None:
+                raise NonFiniteError(f"the checkpoint's {name}.{bad} has non-finite entries: the run cannot go on from "
+                                     "it; start it again (or from a copy of an earlier checkpoint)")
         for name, component in sorted(self.components.items(), key=lambda item: item[0] == "rng"):
             if checkpoint.get(name) is not None:
                 component.load_state_dict(checkpoint[name])
@@ -297,9 +305,13 @@ class Checkpointer(TrainerHookBase):
     def __call__(self, batch=None) -> None:
         self.maybe_save()
 
-    def register(self, trainer: Trainer, name: str = "checkpointer") -> None:
-        """After the hooks registered before it at ``post_steps_log`` (the evaluation): a run
-        resumed from the checkpoint neither repeats nor skips that batch's evaluation."""
+    def register(self, trainer: Trainer, name: str = "checkpointer", *, after: Evaluation | None = None) -> None:
+        """At ``post_steps_log``, after the evaluation ``after`` (which must be registered on
+        ``trainer`` already, or this raises): a run resumed from the checkpoint neither repeats
+        nor skips that batch's evaluation."""
+        if after is not None and after._trainer is not trainer:
+            raise ValueError("register the Evaluation on this trainer before the Checkpointer that follows it: the "
+                             "checkpoint of a batch must hold that batch's evaluation")
         self._trainer = trainer
         if self.frames is None:
             self.frames = lambda: trainer.collected_frames
@@ -335,10 +347,12 @@ class ReplayFill(TrainerHookBase):
 
 
 class ReplayWarmup(TrainerHookBase):
-    """Hold the updates back until ``buffer`` holds ``frames`` transitions. Register it before
-    the replay buffer's sampler: it ends a batch's optimisation loop (``StopIteration``, the
-    Trainer's way) while the buffer is short. A fresh run needs it only with no random frames
-    at the start; a resumed run whose buffer was not saved refills it with the restored policy."""
+    """Hold the updates back until ``buffer`` holds ``frames`` transitions, and sample the
+    minibatches from it: :meth:`register` adds the gate and then TorchRL's
+    ``ReplayBufferTrainer(buffer).sample`` at ``process_optim_batch``, in that order (the gate
+    ends a batch's optimisation loop with ``StopIteration``, the Trainer's way, while the buffer
+    is short). A fresh run needs the gate only with no random frames at the start; a resumed run
+    whose buffer was not saved refills it with the restored policy."""
 
     def __init__(self, buffer, frames: int) -> None:
         self.buffer, self.frames = buffer, frames
@@ -356,6 +370,7 @@ class ReplayWarmup(TrainerHookBase):
 
     def register(self, trainer: Trainer, name: str = "replay_warmup") -> None:
         trainer.register_op("process_optim_batch", self)
+        trainer.register_op("process_optim_batch", ReplayBufferTrainer(self.buffer).sample)
 
 
 class FrameRate(TrainerHookBase):
@@ -457,4 +472,16 @@ class RNGState:
 def stop_reason(trainer: Trainer) -> str | None:
     """Why ``trainer.train()`` returned early (a signal under ``trainer.stop_on_signal()``), or ``None``."""
     return trainer_stop_reason(trainer)
+
+
+def _first_non_finite(state, prefix: str = "") -> str | None:
+    """The key of the first floating-point tensor in a (nested) state dict with a NaN or infinite entry."""
+    if isinstance(state, torch.Tensor):
+        return prefix or "(tensor)" if state.is_floating_point() and not torch.isfinite(state).all() else None
+    items = state.items() if isinstance(state, Mapping) else enumerate(state) if isinstance(state, (list, tuple)) else ()
+    for key, value in items:
+        found = _first_non_finite(value, f"{prefix}.{key}" if prefix else str(key))
+        if found is not None:
+            return found
+    return None
 

@@ -65,6 +65,12 @@ def keep_or_resume(script: str | os.PathLike, run_dir: str | os.PathLike, args: 
         return json.loads((run_dir / "summary.json").read_text())
     resumable = (run_dir / resume_file).exists()
     if not resumable and run_dir.exists():
+        # what a run writes before its first checkpoint: its logs and temporary files; anything
+        # else is not a stopped run of this study, and is left alone
+        others = [p.name for p in run_dir.iterdir() if p.name != "logs" and not p.name.startswith(".")]
+        if others:
+            raise ValueError(f"{run_dir} holds {sorted(others)} but no {resume_file}: it is not a run this study "
+                             "stopped before its first checkpoint; move it away or pass another dir")
         shutil.rmtree(run_dir)
     status = run_recipe(script, [f"resume={run_dir}"] if resumable else [*args, f"logger.dir={run_dir}"])
     if status in STOPPED_STATUSES:

@@ -85,7 +85,7 @@ def prepare_ppo_config(cfg: DictConfig, argv: list[str]) -> DictConfig:
     legs = list(cfg.env.legs) if several_robots(cfg) else [cfg.env.legs]
     if not all(isinstance(n, int) and n >= 4 for n in legs):
         raise ValueError(f"env.legs={cfg.env.legs!r}: a Centipede has 4 legs or more (a list for several robots)")
-    check_counts(cfg, ("env.num_envs", "env.eval_envs", "eval.final_episodes", "collector.frames_per_batch",
+    check_counts(cfg, ("env.num_envs", "env.eval_envs", "eval.final_episodes", "eval.max_steps", "collector.frames_per_batch",
                        "optim.minibatch_size", "optim.epochs", "eval.interval", "logger.checkpoint_interval"))
     check_all(ppo_checks(cfg) + [
         (cfg.env.normalize in (*NORM_MODES, "none"),

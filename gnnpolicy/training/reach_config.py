@@ -44,7 +44,7 @@ def check_reach_checkpoint(cfg: DictConfig, checkpoint: dict) -> None:
 
 def prepare_reach_config(cfg: DictConfig, argv: list[str]) -> DictConfig:
     """Every check of the reaching recipe's config, before anything is written."""
-    check_counts(cfg, ("env.num_envs", "env.eval_envs", "eval.final_episodes", "collector.frames_per_batch",
+    check_counts(cfg, ("env.num_envs", "env.eval_envs", "eval.final_episodes", "eval.max_steps", "collector.frames_per_batch",
                        "optim.minibatch_size", "optim.epochs", "encoder.minibatch_size", "eval.interval",
                        "logger.checkpoint_interval"))
     check_all(ppo_checks(cfg) + [

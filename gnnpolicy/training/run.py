@@ -146,11 +146,13 @@ class TrainingLoop:
             return
         try:
             yield from self.collector
-        except Exception as err:  # noqa: BLE001 - re-raised with what the user can do about it
+        except RuntimeError as err:  # a worker process or a remote worker failed (an env's own error passes as it is)
+            saved = self.checkpointer.path.exists()
             raise CollectorFailed(
-                f"collecting failed after {self.frames} frames: {err}. Nothing was written after the last "
-                f"checkpoint ({self.checkpointer.path}), which is intact: continue with "
-                f"resume={self.checkpointer.path.parent}") from err
+                f"collecting failed after {self.frames} frames (a collector worker may have died): {err}. " + (
+                    f"The last checkpoint ({self.checkpointer.path}) is intact: continue with "
+                    f"resume={self.checkpointer.path.parent}" if saved else
+                    "The run stopped before its first checkpoint: start it again")) from err
 
     def end_of_batch(self, frames: int) -> bool:
         """After a batch's updates, at ``frames``: weights, evaluation, checkpoint, progress; whether to stop."""

@@ -40,6 +40,10 @@ def new_run_dir(path: str | os.PathLike) -> Path:
     and TorchRL's CSV logger would append to the old rows). Creates nothing."""
     path = Path(path)
     if path.exists() and any(path.iterdir()):
+        if not (path / "checkpoint.pt").exists() and {p.name for p in path.iterdir()} <= {"logs"}:
+            raise ValueError(f"the run folder {path} holds only the logs of a run stopped before its first checkpoint "
+                             "(there is nothing to resume): delete it to start that run again, or pass logger.dir=... "
+                             "for a new one")
         raise ValueError(f"the run folder {path} is not empty: pass resume={path} to continue that run, "
                          "or logger.dir=... for a new one")
     return path

@@ -49,7 +49,7 @@ def prepare_td3_config(cfg: DictConfig, argv: list[str]) -> DictConfig:
     left ``null`` becomes the model's kind."""
     if cfg.critic is None:
         cfg.critic = cfg.model
-    check_counts(cfg, ("env.num_envs", "env.eval_envs", "eval.final_episodes", "collector.frames_per_batch",
+    check_counts(cfg, ("env.num_envs", "env.eval_envs", "eval.final_episodes", "eval.max_steps", "collector.frames_per_batch",
                        "buffer.batch_size", "eval.interval", "logger.checkpoint_interval", "td3.policy_delay"))
     check_all([
         (cfg.model in MODELS, f"model={cfg.model!r}; allowed: {', '.join(MODELS)}"),

@@ -77,6 +77,8 @@ class GraphObservationNorm(Transform):
         self.register_buffer("count", torch.zeros(num_groups, 1, dtype=torch.float64))
         self.register_buffer("mean", torch.zeros(num_groups, width, dtype=torch.float64))
         self.register_buffer("m2", torch.zeros(num_groups, width, dtype=torch.float64))
+        self.register_state_dict_post_hook(_plain_statistics)
+        self.register_load_state_dict_post_hook(_forget_cache)
         self._cache = None
         self._lock = None
         self._group_np = group.numpy().copy()
@@ -102,14 +104,14 @@ class GraphObservationNorm(Transform):
         shared = {}
         for name in self._STATISTICS:
             path = os.path.join(os.fspath(directory), f"{name}.memmap")
-            shared[name] = MemoryMappedTensor.from_tensor(self._buffers[name], filename=path)
-            self._buffers[name] = shared[name]
+            shared[name] = MemoryMappedTensor.from_tensor(getattr(self, name), filename=path)
+            setattr(self, name, shared[name])
         self._cache = None
         return shared
 
     def statistics(self) -> dict[str, torch.Tensor]:
         """The statistics tensors themselves (not copies): ``count``, ``mean``, ``m2``."""
-        return {name: self._buffers[name] for name in self._STATISTICS}
+        return {name: getattr(self, name) for name in self._STATISTICS}
 
     def use_statistics(self, statistics: dict[str, torch.Tensor], lock=None) -> GraphObservationNorm:
         """Read and update ``statistics`` (another normaliser's :meth:`statistics`, e.g. in
@@ -117,14 +119,14 @@ class GraphObservationNorm(Transform):
         ``multiprocessing.Lock`` shared by the processes) makes each update one step."""
         for name in self._STATISTICS:
             tensor = statistics[name]
-            own = self._buffers[name]
+            own = getattr(self, name)
             if tensor.shape != own.shape or tensor.dtype != own.dtype or tensor.device.type != "cpu":
                 raise ValueError(
                     f"statistics {name!r} of shape {tuple(tensor.shape)} ({tensor.dtype}, {tensor.device}) do not "
                     f"fit this normaliser's {tuple(own.shape)} ({own.dtype}, cpu): use the statistics of the "
                     "same robot and mode"
                 )
-            self._buffers[name] = tensor
+            setattr(self, name, tensor)
         self._lock = lock
         self._cache = None
         return self
@@ -216,25 +218,17 @@ class GraphObservationNorm(Transform):
         return ((node_obs - loc) * inv_scale).clamp(-self.clip, self.clip)
 
     def _apply(self, fn, recurse=True):
+        # nn.Module's one hook for .to()/.cuda()/.double() alike (pinned in tests/test_compat.py):
         # TorchRL moves transforms to the env's device; the statistics stay CPU float64 tensors,
         # since update() works on numpy views of them.
-        stats = {name: self._buffers[name] for name in self._STATISTICS if name in self._buffers}
+        stats = {name: getattr(self, name) for name in self._STATISTICS}
         out = super()._apply(fn, recurse)
-        self._buffers.update(stats)
+        for name, tensor in stats.items():
+            setattr(self, name, tensor)
         self._cache = None
         return out
 
     _STATISTICS = ("count", "mean", "m2")
-
-    def _save_to_state_dict(self, destination, prefix, keep_vars):
-        super()._save_to_state_dict(destination, prefix, keep_vars)
-        for name in self._STATISTICS:  # plain tensors: checkpoints load with weights_only=True
-            if isinstance(destination.get(prefix + name), MemoryMappedTensor):
-                destination[prefix + name] = destination[prefix + name].as_subclass(torch.Tensor)
-
-    def _load_from_state_dict(self, *args, **kwargs):
-        self._cache = None
-        return super()._load_from_state_dict(*args, **kwargs)
 
     def mark_weight_update(self) -> None:
         """Forget the cached ``(mean, 1 / std)``: TorchRL's weight synchronisation calls this on every
@@ -312,3 +306,15 @@ class GraphObservationNorm(Transform):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(mode={self.mode!r}, groups={self.mean.shape[0]}, frozen={self.frozen})"
+
+
+def _plain_statistics(module, state_dict, prefix, local_metadata) -> None:
+    """Shared (memory-mapped) statistics saved as plain tensors: checkpoints load with ``weights_only=True``."""
+    for name in GraphObservationNorm._STATISTICS:
+        if isinstance(state_dict.get(prefix + name), MemoryMappedTensor):
+            state_dict[prefix + name] = state_dict[prefix + name].as_subclass(torch.Tensor)
+
+
+def _forget_cache(module, incompatible_keys) -> None:
+    module._cache = None
+
