@@ -31,11 +31,11 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 import numpy as np
 
-from gnnpolicy.training.config import CHECK_FLAG
+from gnnpolicy.training.config import exit_if_checked
 from gnnpolicy.training.launch import check_recipe, keep_or_resume
 from gnnpolicy.training.study import last_frames_mean, mean_curve
 from gnnpolicy.training.reach_config import TASKS
@@ -81,15 +81,12 @@ def config(argv) -> DictConfig:
     with tempfile.TemporaryDirectory() as empty:  # every override checked now, by the recipe, not after hours of runs
         check_recipe(REACH_RECIPE, [f"model={cfg.models[0]}", f"env.task={cfg.tasks[0]}",
                                     f"collector.total_frames={cfg.frames}", *cfg.extra, f"logger.dir={empty}"])
+    exit_if_checked(argv, cfg, f"run the study in {cfg.dir}")  # --check: every check passed, nothing written
     return cfg
 
 
 def main(argv=None) -> dict:
-    argv = sys.argv[1:] if argv is None else list(argv)
-    cfg = config(argv)
-    if CHECK_FLAG in argv:  # every check passed: the study that would run, nothing written
-        print(OmegaConf.to_yaml(cfg) + f"# checked: would run the study in {cfg.dir}", flush=True)
-        sys.exit(0)
+    cfg = config(sys.argv[1:] if argv is None else list(argv))
     root, rows, figures = Path(cfg.dir), [], []
     for task in cfg.tasks:
         curves = {}

@@ -52,7 +52,7 @@ from typing import Any, Dict
 from omegaconf import OmegaConf
 
 from gnnpolicy.training import CRITIC_RULES, centipede, load_run
-from gnnpolicy.training.config import CHECK_FLAG, check_counts, EvalConfig as SharedEvalConfig, LoggerConfig as SharedLoggerConfig
+from gnnpolicy.training.config import CHECK_FLAG, check_counts, exit_if_checked, EvalConfig as SharedEvalConfig, LoggerConfig as SharedLoggerConfig
 from gnnpolicy.training import seeds
 from gnnpolicy.training.run import exit_status
 from gnnpolicy.training.launch import STOPPED_STATUSES, RecipeFailed, check_recipe, run_recipe
@@ -202,9 +202,7 @@ def main(argv=None) -> dict:
                               f"runs/transfer_centipede/{spec['model']}-{source_robot}-to-{target}-s{cfg.seed}")
         if cfg.finetune.frames > 0:
             check_recipe(PPO_RECIPE, finetune_overrides(cfg, run_dir))
-        if CHECK_FLAG in argv:  # every check passed: what would run, nothing written
-            print(OmegaConf.to_yaml(cfg) + f"# checked: would start {run_dir}", flush=True)
-            sys.exit(0)
+        exit_if_checked(argv, cfg, f"start {run_dir}")  # --check: every check passed, nothing written
 
         # -------------------------------------------------------- the zero-shot evaluation
         print(f"zero-shot: {cfg.zero_shot.episodes} deterministic episodes of {spec['model']} from {source_robot} "
@@ -235,9 +233,7 @@ def main(argv=None) -> dict:
     else:
         run_dir = resumed
         result = json.loads((run_dir / "zero_shot.json").read_text())
-        if CHECK_FLAG in argv:
-            print(OmegaConf.to_yaml(cfg) + f"# checked: would resume {run_dir}", flush=True)
-            sys.exit(0)
+        exit_if_checked(argv, cfg, f"resume {run_dir}")
 
     # ------------------------------------ fine-tuning on the target: the PPO recipe with init=
     finetuned, finetune_dir = {}, run_dir / "finetune"

@@ -34,11 +34,11 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 import numpy as np
 
-from gnnpolicy.training.config import CHECK_FLAG
+from gnnpolicy.training.config import exit_if_checked
 from gnnpolicy.training.launch import check_recipe, keep_or_resume
 from gnnpolicy.training.study import mean_curve
 from gnnpolicy.training.zero_shot import frames_to_reach
@@ -91,6 +91,7 @@ def config(argv) -> DictConfig:
     with tempfile.TemporaryDirectory() as empty:
         check_recipe(PPO_RECIPE, [*ppo_args(cfg, 6, False, cfg.normalize[0], cfg.seeds[0], cfg.source_frames),
                                   f"logger.dir={empty}"])
+    exit_if_checked(argv, cfg, f"run the study in {cfg.dir}")  # --check: every check passed, nothing written
     return cfg
 
 
@@ -116,11 +117,7 @@ def transfer_extra(cfg) -> list[str]:
 
 
 def main(argv=None) -> dict:
-    argv = sys.argv[1:] if argv is None else list(argv)
-    cfg = config(argv)
-    if CHECK_FLAG in argv:  # every check passed: the study that would run, nothing written
-        print(OmegaConf.to_yaml(cfg) + f"# checked: would run the study in {cfg.dir}", flush=True)
-        sys.exit(0)
+    cfg = config(sys.argv[1:] if argv is None else list(argv))
     root, rows, figures = Path(cfg.dir), [], []
     for name in cfg.experiments:
         source_legs, legs, disabled = EXPERIMENTS[name]

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import ConfigKeyError, OmegaConfBaseException
 
-__all__ = ["EvalConfig", "LoggerConfig", "PPOLossConfig", "check_all", "check_counts", "ppo_checks", "parse_overrides", "flat_keys", "config_help", "field_docs"]
+__all__ = ["EvalConfig", "LoggerConfig", "PPOLossConfig", "exit_if_checked", "check_all", "check_counts", "ppo_checks", "parse_overrides", "flat_keys", "config_help", "field_docs"]
 
 HELP_FLAGS = ("-h", "--help")
 #: Run every check of the overrides, print the config that would run, write nothing, exit 0.
@@ -50,6 +50,14 @@ class PPOLossConfig:
     critic_coeff: float = 0.5  # weight of the value loss
     entropy_coeff: float = 0.0  # weight of the entropy bonus
     reward_scale: float = 1.0  # rewards times this for the critic and GAE, logged returns unscaled
+
+
+def exit_if_checked(argv: Sequence[str], cfg: DictConfig, would: str) -> None:
+    """With ``--check`` in ``argv``: print the config that would run and ``# checked: would
+    <would>``, and exit with 0 (every check has passed by then; nothing was written)."""
+    if CHECK_FLAG in argv:
+        print(OmegaConf.to_yaml(cfg) + f"# checked: would {would}", flush=True)
+        sys.exit(0)
 
 
 def open_sections(cfg: DictConfig) -> list[DictConfig]:

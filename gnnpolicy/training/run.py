@@ -6,7 +6,6 @@ the run folder and the device; and the exit status that tells a run stopped by a
 from __future__ import annotations
 
 import signal
-import sys
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,7 +17,7 @@ from tqdm import tqdm
 
 from gnnpolicy.training.agent import check_resumable
 from gnnpolicy.training.checkpoint import load_checkpoint
-from gnnpolicy.training.config import CHECK_FLAG, parse_overrides
+from gnnpolicy.training.config import CHECK_FLAG, exit_if_checked, parse_overrides
 from gnnpolicy.training.logger import check_video, log_scalars
 from gnnpolicy.training.run_dir import check_logger, new_run_dir, resolve_device, resumed_run_dir
 
@@ -82,10 +81,7 @@ def start_run(config: type, argv: Sequence[str], *, algorithm: str, resume_keys:
         check_resumable(checkpoint, agent(cfg), trained, finished=(folder / "summary.json").exists())
     else:
         folder = new_run_dir(cfg.logger.dir or run_dir(cfg))
-    if check_only:  # --check: every check passed; the config that would run, and nothing written
-        print(OmegaConf.to_yaml(cfg) + f"# checked: would {'resume' if checkpoint is not None else 'start'} {folder}",
-              flush=True)
-        sys.exit(0)
+    exit_if_checked([CHECK_FLAG] if check_only else [], cfg, f"{'resume' if checkpoint is not None else 'start'} {folder}")
     return RunStart(cfg, folder, checkpoint, device)
 
 
