@@ -90,7 +90,8 @@ def td3_ablation_table() -> str:
     default = [at(load(f"td3/ggnn-s{s}.json")["curve"][:-1], 150_528) for s in (0, 1, 2)]
     rows.append(["tanh x bound, tanh hidden units (the default)*", *(f"{v:.1f}" for v in default), mean_std(default),
                  "needed for off-policy training"])
-    claims = {"relu": "ReLU \"broke the training\"", "linear": "a linear output not feasible"}
+    claims = {"relu": "ReLU \"broke the training\": **not reproduced**",
+              "linear": "a linear output not feasible: **not reproduced**"}
     for variant, label in (("relu", "ReLU hidden units"), ("linear", "linear output, clipped by the env")):
         finals = []
         for s in (0, 1, 2):
@@ -114,7 +115,7 @@ def zero_shot_file(kind: str, seed: int, target: str) -> dict | None:
     return next((load(c) for c in candidates if c and (DATA / c).exists()), None)
 
 
-def cell(results: list[dict | None], key: str = "zero_shot") -> str:
+def cell(results: list[dict | None], key: str = "zero_shot", published: float | None = None) -> str:
     found = [r[key] for r in results if r is not None and r.get(key)]
     if not found:
         return "not run"
@@ -122,7 +123,8 @@ def cell(results: list[dict | None], key: str = "zero_shot") -> str:
     falls = [f.get("terminated_episodes") for f in found]
     spread = f" ({min(means):.0f} to {max(means):.0f})" if len(means) > 1 else ""
     fell = f"; falls {', '.join(str(f) for f in falls)}" if all(f is not None for f in falls) else ""
-    return f"{statistics.fmean(means):.1f}{spread}{fell}"
+    below = published is not None and published > 100 and statistics.fmean(means) < published
+    return f"{statistics.fmean(means):.1f}{spread}{fell}" + (": **below NerveNet**" if below else "")
 
 
 def transfer_table() -> str:
@@ -134,7 +136,8 @@ def transfer_table() -> str:
                for s in (0, 1, 2)]  # each seed's source on its own robot, in seed order
         seeds = sum(1 for r in per_target["Centipede-8"] if r is not None)
         rows.append([label, seeds, cell(own, "source_zero_shot"),
-                     *(cell(per_target[name]) for name, _ in TARGETS)])
+                     *(cell(per_target[name], published=NERVENET_ZERO_SHOT[name][0] if kind != "mlp" else None)
+                       for name, _ in TARGETS)])
     rows.append(["NerveNet GGNN (published)", "", "", *(f"{NERVENET_ZERO_SHOT[n][0]}" for n, _ in TARGETS)])
     rows.append(["NerveNet MLPAA (published)", "", "", *(f"{NERVENET_ZERO_SHOT[n][1]}" for n, _ in TARGETS)])
     return markdown(["source: Centipede-6, 1M frames", "seeds", "Centipede-6 (own)", *(n for n, _ in TARGETS)], rows)
