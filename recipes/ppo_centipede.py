@@ -61,7 +61,7 @@ from gnnpolicy.training.run import RunStart, TrainingLoop, exit_status, start_ru
 class EnvConfig:
     legs: Any = 6  # number of legs, any integer >= 4; or a list ([4,6,8]): one GGNN policy on all of them at once
     disabled: Any = False  # CpCentipede: the two back legs' motors removed (with a list of legs: a bool, or one per robot)
-    num_envs: int = 32  # robots stepped together; 64 steps each per batch
+    num_envs: int = 32  # robots stepped together (collector.frames_per_batch / num_envs steps each per batch)
     normalize: Optional[str] = None  # observation normalisation: element | node_type | none | null (null: element for one robot, node_type for several)
     eval_envs: int = 5  # episodes of each evaluation during training (one deterministic episode per env)
 

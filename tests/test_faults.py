@@ -234,3 +234,11 @@ def test_a_run_killed_before_its_first_checkpoint_says_what_to_do(tmp_path):
     with pytest.raises(FileNotFoundError, match="the run stopped before its first checkpoint .*delete"):
         import_recipe(PPO).start([f"resume={run}"])
 
+
+
+def test_a_frame_total_the_batch_does_not_divide_is_rounded_up_and_said_when_given(tmp_path, capsys):
+    import_recipe(PPO).start([*PPO_TINY, "collector.total_frames=300", f"logger.dir={tmp_path / 'a'}"])
+    assert "collector.total_frames=300 is not a multiple of collector.frames_per_batch=128: the run trains 384 " \
+           "frames (3 batches)" in capsys.readouterr().out
+    import_recipe(PPO).start([f"logger.dir={tmp_path / 'b'}"])  # the default total is not repeated back
+    assert "not a multiple" not in capsys.readouterr().out

@@ -67,7 +67,7 @@ def start_run(config: type, argv: Sequence[str], *, algorithm: str, resume_keys:
     cfg = prepare(cfg, argv)
     total, batch = cfg.collector.total_frames, cfg.collector.frames_per_batch
     trained = -(-total // batch) * batch  # the collector collects whole batches
-    if trained != total:
+    if trained != total and any(arg.startswith("collector.total_frames=") for arg in argv):  # said when given
         print(f"collector.total_frames={total} is not a multiple of collector.frames_per_batch={batch}: the run "
               f"trains {trained} frames ({trained // batch} batches)", flush=True)
     if checkpoint is not None and check_checkpoint is not None:
