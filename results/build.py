@@ -123,7 +123,7 @@ def cell(results: list[dict | None], key: str = "zero_shot", published: float | 
     falls = [f.get("terminated_episodes") for f in found]
     spread = f" ({min(means):.0f} to {max(means):.0f})" if len(means) > 1 else ""
     fell = f"; falls {', '.join(str(f) for f in falls)}" if all(f is not None for f in falls) else ""
-    below = published is not None and published > 100 and statistics.fmean(means) < published
+    below = published is not None and statistics.fmean(means) < published
     return f"{statistics.fmean(means):.1f}{spread}{fell}" + (": **below NerveNet**" if below else "")
 
 

@@ -60,13 +60,17 @@ def exit_if_checked(argv: Sequence[str], cfg: DictConfig, would: str) -> None:
         sys.exit(0)
 
 
+def _takes_any_key(cfg: DictConfig, key: str) -> bool:
+    """Whether section ``key`` of ``cfg`` is a plain ``dict`` (any key allowed), not a dataclass."""
+    return isinstance(cfg[key], DictConfig) and OmegaConf.get_type(cfg, key) is dict
+
+
 def open_sections(cfg: DictConfig) -> list[DictConfig]:
     """The sections of a structured config typed as a plain ``dict`` (any key allowed)."""
     found = []
     for key in cfg.keys():
-        node = cfg._get_node(key)
-        if isinstance(node, DictConfig):
-            found += [node] if node._metadata.object_type in (dict, None) else open_sections(node)
+        if isinstance(cfg[key], DictConfig):
+            found += [cfg[key]] if _takes_any_key(cfg, key) else open_sections(cfg[key])
     return found
 
 
@@ -75,10 +79,10 @@ def flat_keys(cfg: DictConfig, prefix: str = "", *, wildcards: bool = False) -> 
     ``"optim.*"`` after the keys of a section that takes any key."""
     keys = []
     for key in cfg.keys():
-        name, node = f"{prefix}{key}", cfg._get_node(key)
-        if isinstance(node, DictConfig):
-            keys += flat_keys(node, f"{name}.", wildcards=wildcards)
-            keys += [f"{name}.*"] if wildcards and node._metadata.object_type in (dict, None) else []
+        name = f"{prefix}{key}"
+        if isinstance(cfg[key], DictConfig):
+            keys += flat_keys(cfg[key], f"{name}.", wildcards=wildcards)
+            keys += [f"{name}.*"] if wildcards and _takes_any_key(cfg, key) else []
         else:
             keys.append(name)
     return keys

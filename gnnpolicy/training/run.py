@@ -56,8 +56,7 @@ def start_run(config: type, argv: Sequence[str], *, algorithm: str, resume_keys:
     run's folder is ``logger.dir`` or ``run_dir(cfg)`` and must be empty. With ``--check`` in
     ``argv`` it prints the config that would run and exits with 0 once every check has passed.
     """
-    check_only = CHECK_FLAG in argv
-    argv = [arg for arg in argv if arg != CHECK_FLAG]
+    given, argv = list(argv), [arg for arg in argv if arg != CHECK_FLAG]
     cfg = parse_overrides(config, argv)
     checkpoint = None
     if cfg.resume:
@@ -81,7 +80,7 @@ def start_run(config: type, argv: Sequence[str], *, algorithm: str, resume_keys:
         check_resumable(checkpoint, agent(cfg), trained, finished=(folder / "summary.json").exists())
     else:
         folder = new_run_dir(cfg.logger.dir or run_dir(cfg))
-    exit_if_checked([CHECK_FLAG] if check_only else [], cfg, f"{'resume' if checkpoint is not None else 'start'} {folder}")
+    exit_if_checked(given, cfg, f"{'resume' if checkpoint is not None else 'start'} {folder}")
     return RunStart(cfg, folder, checkpoint, device)
 
 
