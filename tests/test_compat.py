@@ -13,6 +13,9 @@ from torchrl.trainers import Trainer
 import gnnpolicy
 from gnnpolicy import compat
 from gnnpolicy.modules import make_mlp_actor, make_mlp_critic, make_td3_actor_critic
+from gnnpolicy.training import env_spec
+from gnnpolicy.training.collectors import make_collector
+from gnnpolicy.training.run import dead_workers
 
 
 @pytest.fixture(scope="module")
@@ -101,3 +104,21 @@ def test_the_normaliser_keeps_its_statistics_through_nn_module_apply():
     assert all(state[name].dtype == torch.float64 and state[name].device.type == "cpu" for name in ("count", "mean", "m2"))
     env.close()
 
+
+
+def test_a_multiprocess_collectors_workers_are_its_procs_and_a_dead_one_is_named():
+    # TorchRL's collectors keep their worker processes in the public but undocumented ``procs``:
+    # ``dead_workers`` reads it, and without it the check before each weight send would see nothing.
+    env = gnnpolicy.make_env("gnnpolicy/Centipede-4-v0", num_envs=4, seed=0)
+    collector = make_collector(env, make_mlp_actor(env), frames_per_batch=32, total_frames=64, workers=2,
+                               spec=env_spec(env))
+    try:
+        next(iter(collector))
+        assert len(collector.procs) == 2 and dead_workers(collector) == []
+        collector.procs[1].kill()
+        collector.procs[1].join(30)
+        assert dead_workers(collector) == ["1 (exit code -9)"]
+    finally:
+        collector.shutdown()
+        env.close()
+    assert dead_workers(Collector(env, make_mlp_actor(env), frames_per_batch=4, total_frames=8)) == []

@@ -10,12 +10,16 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 import torch
+from tensordict import TensorDict
 
 from gnnpolicy.training import import_recipe, load_checkpoint, load_run
 from gnnpolicy.training.checkpoint import DamagedCheckpoint, save_checkpoint
+from gnnpolicy.training.hooks import Checkpointer
+from gnnpolicy.training.run import CollectorFailed, TrainingLoop, dead_workers
 
 ROOT = Path(__file__).resolve().parents[1]
 PPO = ROOT / "recipes" / "ppo_centipede.py"
@@ -142,8 +146,10 @@ def test_a_dead_collector_worker_ends_the_run_with_its_checkpoint_intact_and_res
     args = [*PPO_TINY, "env.num_envs=4", "collector.frames_per_batch=256", "collector.workers=2",
             "collector.total_frames=2560000", "eval.interval=2560000", "logger.checkpoint_interval=256",
             f"logger.dir={run}"]
+    # A worker killed in the instant the learner sends it weights is seen dead only after TorchRL's
+    # wait for its acknowledgement (WEIGHT_SYNC_TIMEOUT, 60 s by default): shortened here to bound the test.
     proc = subprocess.Popen([sys.executable, str(PPO), *args], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+                            stderr=subprocess.STDOUT, text=True, env={**os.environ, "WEIGHT_SYNC_TIMEOUT": "5"})
     deadline = time.monotonic() + 180
     while not (run / "checkpoint.pt").exists():
         assert proc.poll() is None and time.monotonic() < deadline
@@ -153,8 +159,8 @@ def test_a_dead_collector_worker_ends_the_run_with_its_checkpoint_intact_and_res
     assert len(workers) == 2
     os.kill(int(workers[1]), signal.SIGKILL)
     killed = time.monotonic()
-    out, _ = proc.communicate(timeout=60)  # ended within a bounded time
-    assert time.monotonic() - killed < 60
+    out, _ = proc.communicate(timeout=120)
+    assert time.monotonic() - killed < 45  # ended within a bounded time
     last = out.strip().splitlines()[-1]
     assert proc.returncode == 1 and last.startswith("gnnpolicy.training.run.CollectorFailed: collecting failed after")
     assert "(a collector worker may have died)" in last and f"is intact: continue with resume={run}" in last
@@ -162,6 +168,57 @@ def test_a_dead_collector_worker_ends_the_run_with_its_checkpoint_intact_and_res
     assert frames >= 256
     status, out = command(PPO, f"resume={run}", f"collector.total_frames={frames + 512}")
     assert status == 0 and json.loads((run / "summary.json").read_text())["frames"] == frames + 512
+
+
+class _EndedWorker:
+    exitcode = -9
+
+
+class _CollectorWithADeadWorker:
+    procs = [SimpleNamespace(exitcode=None), _EndedWorker()]
+
+    def update_policy_weights_(self):
+        raise AssertionError("weights sent to a dead worker (TorchRL would wait for its answer)")
+
+
+def test_a_worker_found_dead_after_a_batch_ends_the_run_before_any_weights_are_sent(tmp_path):
+    checkpointer = Checkpointer(tmp_path / "checkpoint.pt", 100, {})
+    checkpointer.save()
+    loop = TrainingLoop(_CollectorWithADeadWorker(), evaluation=None, checkpointer=checkpointer, logger=None,
+                        frames=256, total_frames=1024)
+    assert dead_workers(_CollectorWithADeadWorker()) == ["1 (exit code -9)"]
+    with pytest.raises(CollectorFailed, match=r"after 256 frames .*worker process 1 \(exit code -9\) ended.*"
+                                              rf"is intact: continue with resume={re.escape(str(tmp_path))}"):
+        loop.end_of_batch(512)
+
+
+class _ClosedWorker:
+    @property
+    def exitcode(self):
+        raise ValueError("process object is closed")
+
+
+class _CollectorThatFailsToCloseAWorker:
+    """TorchRL's collector after a worker died: it stops the others and may fail to close one in time."""
+
+    def __init__(self, procs):
+        self.procs = procs
+
+    def __iter__(self):
+        yield TensorDict()
+        raise ValueError("Cannot close a process while it is still running.")
+
+
+@pytest.mark.parametrize("procs, error", [([_ClosedWorker(), _EndedWorker()], CollectorFailed),
+                                          ([SimpleNamespace(exitcode=None)], ValueError)])
+def test_a_value_error_while_collecting_is_a_collector_failure_only_when_a_worker_has_ended(tmp_path, procs, error):
+    checkpointer = Checkpointer(tmp_path / "checkpoint.pt", 100, {})
+    loop = TrainingLoop(_CollectorThatFailsToCloseAWorker(procs), evaluation=None, checkpointer=checkpointer,
+                        logger=None, frames=0, total_frames=1024)
+    with pytest.raises(error, match="worker process 1 \\(exit code -9\\) ended.*before its first checkpoint"
+                       if error is CollectorFailed else "Cannot close"):
+        for _ in loop.batches():
+            pass
 
 
 def test_a_run_sigkilled_at_random_points_resumes_each_time_to_the_result_of_a_run_never_killed(tmp_path):

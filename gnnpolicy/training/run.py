@@ -21,7 +21,7 @@ from gnnpolicy.training.config import CHECK_FLAG, exit_if_checked, parse_overrid
 from gnnpolicy.training.logger import check_video, log_scalars
 from gnnpolicy.training.run_dir import check_logger, new_run_dir, resolve_device, resumed_run_dir
 
-__all__ = ["CollectorFailed", "RunStart", "start_run", "TrainingLoop", "exit_status"]
+__all__ = ["CollectorFailed", "RunStart", "start_run", "TrainingLoop", "dead_workers", "exit_status"]
 
 
 @dataclass
@@ -102,6 +102,20 @@ class CollectorFailed(RuntimeError):
     """The collector (one of its worker processes, a remote worker) failed during a run."""
 
 
+def dead_workers(collector) -> list[str]:
+    """The worker processes of a multi-process collector (TorchRL's ``procs``) that have ended, as
+    ``"<index> (exit code <code>)"``; empty for a one-process or distributed collector."""
+    dead = []
+    for index, proc in enumerate(getattr(collector, "procs", ())):
+        try:
+            code = proc.exitcode
+        except ValueError:  # closed by TorchRL after it stopped the process
+            continue
+        if code is not None:
+            dead.append(f"{index} (exit code {code})")
+    return dead
+
+
 class TrainingLoop:
     """What every recipe's loop does around its algorithm, the same in each: inside ``with loop:``
     SIGINT and SIGTERM request a stop (TorchRL's ``StopOnSignal``) instead of ending the process;
@@ -142,15 +156,28 @@ class TrainingLoop:
         try:
             yield from self.collector
         except RuntimeError as err:  # a worker process or a remote worker failed (an env's own error passes as it is)
-            saved = self.checkpointer.path.exists()
-            raise CollectorFailed(
-                f"collecting failed after {self.frames} frames (a collector worker may have died): {err}. " + (
-                    f"The last checkpoint ({self.checkpointer.path}) is intact: continue with "
-                    f"resume={self.checkpointer.path.parent}" if saved else
-                    "The run stopped before its first checkpoint: start it again")) from err
+            raise self._failed(str(err)) from err
+        except ValueError as err:  # TorchRL, stopping the other workers after one died, may fail to close one
+            dead = dead_workers(self.collector)
+            if not dead:
+                raise
+            raise self._failed(f"worker process {', '.join(dead)} ended") from err
+
+    def _failed(self, reason: str) -> CollectorFailed:
+        saved = self.checkpointer.path.exists()
+        return CollectorFailed(
+            f"collecting failed after {self.frames} frames (a collector worker may have died): {reason}. " + (
+                f"The last checkpoint ({self.checkpointer.path}) is intact: continue with "
+                f"resume={self.checkpointer.path.parent}" if saved else
+                "The run stopped before its first checkpoint: start it again"))
 
     def end_of_batch(self, frames: int) -> bool:
-        """After a batch's updates, at ``frames``: weights, evaluation, checkpoint, progress; whether to stop."""
+        """After a batch's updates, at ``frames``: weights, evaluation, checkpoint, progress; whether to stop.
+        A worker process found dead raises :class:`CollectorFailed` before the weights are sent, as
+        TorchRL's weight sync would wait ``WEIGHT_SYNC_TIMEOUT`` seconds for the dead worker's answer."""
+        dead = dead_workers(self.collector)
+        if dead:
+            raise self._failed(f"worker process {', '.join(dead)} ended")
         self.collector.update_policy_weights_()
         evaluated = self.evaluation.maybe(frames)
         log_scalars(self.logger, evaluated, frames)
