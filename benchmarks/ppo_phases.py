@@ -1,4 +1,5 @@
-"""Where a PPO iteration of the recipe spends its time: collection, GAE, the update and the non-finite guard.
+"""Where a PPO iteration of the recipe spends its time: collection, GAE, the update and the non-finite guard
+(the collected batch, the iteration's scalars and every parameter).
 
     python benchmarks/ppo_phases.py                                  # the recipe's defaults
     python benchmarks/ppo_phases.py critic=ggnn env.num_envs=16      # any recipe override
@@ -31,7 +32,7 @@ import torch
 from torchrl.collectors import Collector
 
 from gnnpolicy.nn import DenseGatedGraphConv
-from gnnpolicy.training.guard import check_finite
+from gnnpolicy.training.guard import check_finite, check_finite_batch
 from gnnpolicy.training.ppo import minibatch_entries
 from gnnpolicy.training import import_recipe
 
@@ -96,7 +97,8 @@ def main() -> None:
             if first_step is None:  # the process's first call holds the compile
                 first_step = time.perf_counter() - tick
         times["recipe step"].append(time.perf_counter() - tick)
-        tick = time.perf_counter()  # the recipe's non-finite guard, once per iteration: its scalars and every parameter
+        tick = time.perf_counter()  # the run's non-finite guard, once per iteration: the batch, the scalars, every parameter
+        check_finite_batch(data, frames=0)
         check_finite({"train/loss_objective": 0.0, "train/loss_critic": 0.0}, frames=0,
                      parameters={"actor": actor, "critic": critic})
         times["guard"].append(time.perf_counter() - tick)

@@ -255,7 +255,7 @@ def main(argv=None) -> dict:
             losses = first_losses(losses, scalars)
             log_scalars(logger, {**scalars, "train/lr": optimizer.param_groups[0]["lr"],
                                  "train/explained_variance": explained_variance(batch), "train/fps": rate.rate(frames),
-                                 "train/action_scale": batch["scale"].mean().item() if "scale" in batch.keys() else float("nan")},
+                                 **({"train/action_scale": batch["scale"].mean().item()} if "scale" in batch.keys() else {})},
                         frames)
             if loop.end_of_batch(frames):  # weights, evaluation, checkpoint; a signal stops after this batch
                 break

@@ -245,7 +245,7 @@ def main(argv=None) -> dict:
             losses = first_losses(losses, scalars)
             log_scalars(logger, {**scalars, "train/lr": optimizer.param_groups[0]["lr"],
                                  "train/explained_variance": explained_variance(batch), "train/fps": rate.rate(frames),
-                                 "train/action_scale": batch["scale"].mean().item() if "scale" in batch.keys() else float("nan")},
+                                 **({"train/action_scale": batch["scale"].mean().item()} if "scale" in batch.keys() else {})},
                         frames)
             encoder = {} if encoder_training is None else {"train/encoder_loss": encoder_training.train_on(batch)}
             check_finite(encoder, frames=frames, parameters={"actor": actor, "critic": critic})  # the encoder's too

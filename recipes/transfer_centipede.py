@@ -128,6 +128,11 @@ def load_config(argv):
         saved = json.loads((run_dir / "zero_shot.json").read_text())["config"]
         cfg = OmegaConf.merge(parse_overrides(Config, []), saved,
                               OmegaConf.from_dotlist([arg for arg in argv if arg != CHECK_FLAG]))
+        if (run_dir / "summary.json").exists():
+            done = json.loads((run_dir / "summary.json").read_text())["finetune_frames"]
+            if cfg.finetune.frames <= done:
+                raise ValueError(f"{run_dir} is finished ({done} fine-tuning frames); pass finetune.frames=N with "
+                                 f"N > {done} to fine-tune it further")
     else:
         run_dir = None
         if not cfg.checkpoint:
@@ -250,7 +255,8 @@ def main(argv=None) -> dict:
             shutil.rmtree(finetune_dir)
         status = run_recipe(PPO_RECIPE, overrides)
         if status in STOPPED_STATUSES:
-            print(f"continue with resume={run_dir}", flush=True)
+            print(f"continue the transfer with resume={run_dir} (the fine-tuning's own resume, above, would "
+                  "leave this run's summary unwritten)", flush=True)
             return {"stopped": f"received {signal.Signals(status - 128).name}"}
         if status != 0:
             raise RecipeFailed(f"the fine-tuning ({PPO_RECIPE.name}) ended with exit status {status}")

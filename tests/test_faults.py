@@ -16,8 +16,10 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from gnnpolicy.training import import_recipe, load_checkpoint, load_run
+import gnnpolicy
+from gnnpolicy.training import import_recipe, load_checkpoint, load_policy, load_run
 from gnnpolicy.training.checkpoint import DamagedCheckpoint, save_checkpoint
+from gnnpolicy.training.guard import NonFiniteError
 from gnnpolicy.training.hooks import Checkpointer
 from gnnpolicy.training.run import CollectorFailed, TrainingLoop, dead_workers
 
@@ -103,6 +105,19 @@ def test_a_checkpoint_with_a_nan_weight_stops_the_resumed_run_and_keeps_the_file
     status, out = command(PPO, f"resume={run}", "collector.total_frames=384", "optim.lr=0.0001")
     assert status == 1 and "NonFiniteError: the checkpoint's actor." in out and "cannot go on from it" in out
     assert all(tree(run)[name] == before[name] for name in ("checkpoint.pt", "best.pt", "summary.json", "reward_curve.png"))
+    # as the source of fine-tuning, of a transfer, or of the API's loaders: refused before anything runs or is written
+    refused = f"NonFiniteError: {run / 'checkpoint.pt'}: its actor.{name} has non-finite entries"
+    status, out = command(PPO, *PPO_TINY, "env.legs=6", f"init={run}", f"logger.dir={tmp_path / 'init'}")
+    assert status == 1 and refused in out and not (tmp_path / "init").exists()
+    status, out = command(TRANSFER, f"checkpoint={run}", "finetune.frames=0", f"logger.dir={tmp_path / 'zs'}")
+    assert status == 1 and refused in out and not (tmp_path / "zs").exists()
+    with pytest.raises(NonFiniteError, match=re.escape(refused.split(": ", 1)[1])):
+        load_run(run)
+    env = gnnpolicy.make_env("gnnpolicy/Centipede-6-v0")
+    with pytest.raises(NonFiniteError, match="has non-finite entries"):
+        load_policy(run, env)
+    env.close()
+    assert tree(run) == before
 
 
 BAD_INPUT = [
@@ -254,7 +269,7 @@ def test_a_run_sigkilled_at_random_points_resumes_each_time_to_the_result_of_a_r
     assert losses("killed") == losses("whole")
 
 
-def test_the_distributed_port_choice_checks_every_port_it_will_use():
+def test_the_distributed_port_choice_checks_every_port_it_will_use(monkeypatch):
     import socket
 
     from gnnpolicy.training.collectors import _free_port, _port_is_free
@@ -264,6 +279,18 @@ def test_the_distributed_port_choice_checks_every_port_it_will_use():
     with socket.socket() as held:
         held.bind(("localhost", port + 1))
         assert not _port_is_free(port + 1) and _port_is_free(port)
+    # a candidate whose next port is taken is passed over
+    from gnnpolicy.training import collectors
+
+    candidates = []
+
+    def next_one_taken(p):
+        if not candidates:
+            candidates.append(p)
+        return p != candidates[0] + 1 and _port_is_free(p)
+
+    monkeypatch.setattr(collectors, "_port_is_free", next_one_taken)
+    assert collectors._free_port() != candidates[0]
 
 
 def test_a_run_without_video_leaves_no_empty_folders(runs):
@@ -299,3 +326,33 @@ def test_a_frame_total_the_batch_does_not_divide_is_rounded_up_and_said_when_giv
            "frames (3 batches)" in capsys.readouterr().out
     import_recipe(PPO).start([f"logger.dir={tmp_path / 'b'}"])  # the default total is not repeated back
     assert "not a multiple" not in capsys.readouterr().out
+
+
+def test_a_resume_that_changes_where_the_run_ends_says_so(runs, capsys):
+    import_recipe(PPO).start([f"resume={runs / 'ppo'}", "collector.total_frames=512"])
+    assert "resumed at 256 frames: the run now ends at 512 frames (collector.total_frames=512; it was 256)" \
+        in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("damage", ["cut 1", "cut 20", "cut 48", "mark changed", "bytes appended"])
+def test_a_checkpoint_whose_end_was_cut_or_changed_is_refused(tmp_path, damage):
+    path = save_checkpoint({"actor": {"weight": torch.ones(3)}, "frames": 7}, tmp_path / "checkpoint.pt")
+    data = bytearray(path.read_bytes())
+    how, _, count = damage.partition(" ")
+    if how == "cut":
+        data = data[:-int(count)]
+    elif damage == "mark changed":
+        data[-40] ^= 0xFF
+    else:
+        data += b"\0" * 10
+    path.write_bytes(bytes(data))
+    with pytest.raises(DamagedCheckpoint, match=re.escape(str(path)) + " is damaged"):
+        load_checkpoint(path)
+
+
+def test_a_checkpoint_without_a_checksum_loads_with_a_warning(tmp_path):
+    torch.save({"frames": 7}, tmp_path / "other.pt")  # written by another program
+    with pytest.warns(UserWarning, match="has no checksum"):
+        assert load_checkpoint(tmp_path / "other.pt") == {"frames": 7}
+    save_checkpoint({"frames": 7}, tmp_path / "ours.pt")
+    assert load_checkpoint(tmp_path / "ours.pt") == {"frames": 7}  # the checksum's own entry is not handed back

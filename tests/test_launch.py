@@ -60,6 +60,11 @@ def test_a_failed_run_is_reported_and_a_finished_one_kept(tmp_path):
     with pytest.raises(ValueError, match=r"holds \['notes.txt'\] but no checkpoint.pt"):
         keep_or_resume(failing, tmp_path / "other", [])
     assert (tmp_path / "other" / "notes.txt").read_text() == "mine"
+    (tmp_path / "early" / "logs").mkdir(parents=True)  # stopped after its first best.pt, before its first checkpoint
+    (tmp_path / "early" / "best.pt").write_bytes(b"")
+    with pytest.raises(RecipeFailed, match="exit status 3"):  # started again: the folder was cleared
+        keep_or_resume(failing, tmp_path / "early", [])
+    assert not (tmp_path / "early").exists()
 
 
 @pytest.mark.parametrize("script", ["transfer_study.py", "reach_study.py"])

@@ -165,3 +165,20 @@ def test_an_image_model_trains_and_finishes_on_cuda(gl, tmp_path):
     the encoder's device, the encoder's own step and the held-out evaluation move their data."""
     summary = recipe().main(tiny(tmp_path, 128, "device=cuda"))
     assert summary["device"].startswith("cuda") and summary["held_out"]["encoder_mse"] > 0
+
+
+def test_a_reach_loss_that_goes_non_finite_stops_the_run_before_its_checkpoint(tmp_path, monkeypatch):
+    from gnnpolicy.training import ppo
+    from gnnpolicy.training.guard import NonFiniteError
+
+    scalars_of, calls = ppo.PPOIteration.scalars, []
+
+    def poisoned(self):
+        out = scalars_of(self)
+        calls.append(1)
+        return {**out, "train/loss_objective": float("inf")} if len(calls) == 2 else out
+
+    monkeypatch.setattr(ppo.PPOIteration, "scalars", poisoned)
+    with pytest.raises(NonFiniteError, match=r"train/loss_objective is inf at 128 frames"):
+        recipe().main(tiny(tmp_path, 192))
+    assert load_checkpoint(tmp_path)["frames"] == 64 and not (tmp_path / "summary.json").exists()

@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -446,7 +447,8 @@ def test_a_run_stopped_after_its_last_checkpoint_finishes_on_resume(tmp_path):
         r.main([f"resume={tmp_path}"])
 
 
-def test_sigterm_stops_after_the_batch_with_its_checkpoint_and_exits_143(tmp_path):
+@pytest.mark.parametrize("sig, status", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_a_signal_stops_after_the_batch_with_its_checkpoint_and_exits_128_plus_it(tmp_path, sig, status):
     """A stopped run is told apart from a finished one (128 + the signal, as a shell reports it),
     its last batch is checkpointed, and resume= finishes it."""
     run = tmp_path / "stopped"
@@ -457,9 +459,9 @@ def test_sigterm_stops_after_the_batch_with_its_checkpoint_and_exits_143(tmp_pat
     while time.time() < deadline and not (run / "logs" / "scalars" / "train" / "loss_objective.csv").exists():
         assert proc.poll() is None, "the recipe exited early"
         time.sleep(0.2)
-    os.kill(proc.pid, signal.SIGTERM)
+    os.kill(proc.pid, sig)
     out, _ = proc.communicate(timeout=120)
-    assert proc.returncode == 143 and "stopped (received SIGTERM)" in out and f"resume={run}" in out
+    assert proc.returncode == status and f"stopped (received {sig.name})" in out and f"resume={run}" in out
     saved = load_checkpoint(run)["frames"]
     assert saved >= 128 and saved % 128 == 0, "the checkpoint is of the last whole batch"
     resumed = recipe().main([f"resume={run}", f"collector.total_frames={saved + 128}", "optim.lr=0.0001"])
@@ -518,3 +520,44 @@ def test_a_run_whose_numbers_go_non_finite_stops_and_keeps_its_last_good_checkpo
     # best.pt is written again on resume (from the checkpoint's best policy), never with the poisoned weights
     assert all(torch.equal(v, best[k]) for k, v in load_checkpoint(tmp_path / "best.pt")["actor"].items()
                if isinstance(v, torch.Tensor))
+
+
+def test_a_collected_batch_that_goes_non_finite_stops_the_run_before_anything_of_it_is_written(tmp_path, monkeypatch):
+    """A NaN reward in the second batch (a physics fault) stops the run as the batch arrives, before
+    its episodes or losses are logged: the checkpoint is the first batch's and no row is at 256."""
+    from gnnpolicy.envs.batched import BatchedMujocoEnv
+    from gnnpolicy.training.guard import NonFiniteError
+
+    output, steps = BatchedMujocoEnv._output, []
+
+    def poisoned(self, obs, *, reward=None, **kwargs):
+        if reward is not None:
+            steps.append(1)
+            if len(steps) == 100:  # the first batch is 64 steps, its evaluation 20; this is in the second batch
+                reward = np.where(np.arange(len(reward)) == 1, np.nan, reward)
+        return output(self, obs, reward=reward, **kwargs)
+
+    monkeypatch.setattr(BatchedMujocoEnv, "_output", poisoned)
+    with pytest.raises(NonFiniteError, match=r"the collected batch has non-finite entries in .*\('next', 'reward'\).* "
+                                             r"at 256 frames"):
+        recipe().main(tiny(tmp_path, 384))
+    assert load_checkpoint(tmp_path)["frames"] == 128 and not (tmp_path / "summary.json").exists()
+    assert [frames for frames, _ in scalars(tmp_path, "train/loss_critic")] == [128]
+
+
+def test_an_evaluation_that_goes_non_finite_stops_the_run_before_it_is_logged(tmp_path, monkeypatch):
+    from gnnpolicy.training.guard import NonFiniteError
+    from gnnpolicy.training.hooks import Evaluation
+
+    run, calls = Evaluation.run, []
+
+    def poisoned(self, *args, **kwargs):
+        calls.append(1)
+        mean, std = run(self, *args, **kwargs)
+        return (float("nan"), std) if len(calls) == 2 else (mean, std)
+
+    monkeypatch.setattr(Evaluation, "run", poisoned)
+    with pytest.raises(NonFiniteError, match=r"eval/return_mean is nan at 256 frames"):
+        recipe().main(tiny(tmp_path, 384))
+    assert load_checkpoint(tmp_path)["frames"] == 128
+    assert [frames for frames, _ in scalars(tmp_path, "eval/return_mean")] == [128]

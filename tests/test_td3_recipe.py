@@ -343,3 +343,22 @@ def test_a_ggnn_run_killed_between_checkpoints_resumes_with_prioritised_replay(t
     assert steps == [256, 384, 512, 768]
     assert not all(torch.equal(weights[k], v) for k, v in load_checkpoint(tmp_path)["actor"].items()
                    if isinstance(v, torch.Tensor)), "the resumed run trained the actor"
+
+
+def test_a_td3_loss_that_goes_non_finite_stops_the_run_before_its_checkpoint(tmp_path, monkeypatch):
+    """The guard after each batch's updates: NaN losses from the third batch on stop the run there,
+    naming the entry and the frames; the checkpoint is the second batch's."""
+    from gnnpolicy.training import td3
+    from gnnpolicy.training.guard import NonFiniteError
+
+    update, calls = td3.TD3Stepper.update, []
+
+    def poisoned(self, *args, **kwargs):
+        out = update(self, *args, **kwargs)
+        calls.append(1)
+        return out.apply(lambda value: value * float("nan")) if len(calls) > 8 else out  # 8 updates a batch
+
+    monkeypatch.setattr(td3.TD3Stepper, "update", poisoned)
+    with pytest.raises(NonFiniteError, match=r"is nan at 384 frames"):
+        recipe().main(tiny(tmp_path))
+    assert load_checkpoint(tmp_path)["frames"] == 256 and not (tmp_path / "summary.json").exists()

@@ -205,6 +205,10 @@ def test_transfer_recipe_zero_shot_then_finetune_then_resume(sources, tmp_path):
     recipe = import_recipe(ROOT / "recipes" / "transfer_centipede.py")
     resumed = recipe.main([f"resume={run_dir}", "finetune.frames=512"])
     assert resumed["frames"] == 512 and resumed["zero_shot"] == saved["zero_shot"]
+    before = (run_dir / "summary.json").read_bytes()
+    with pytest.raises(ValueError, match=r"is finished \(512 fine-tuning frames\); pass finetune.frames=N with N > 512"):
+        recipe.main([f"resume={run_dir}"])
+    assert (run_dir / "summary.json").read_bytes() == before
 
 
 def test_a_transfer_run_killed_while_fine_tuning_resumes_as_if_never_stopped(sources, tmp_path, monkeypatch,

@@ -31,6 +31,7 @@ from gnnpolicy.modules.deterministic import make_td3_actor_critic
 from gnnpolicy.modules.weight_transfer import graph_net, load_transferred, mlpaa_transfer
 from gnnpolicy.transforms import GraphObservationNorm
 from gnnpolicy.training.checkpoint import load_checkpoint
+from gnnpolicy.training.guard import NonFiniteError, first_non_finite
 
 __all__ = [
     "Run",
@@ -225,6 +226,12 @@ def load_run(run: str | os.PathLike | dict, *, num_envs: int = 1, seed: int | No
     if missing:
         raise ValueError(f"this checkpoint has no {missing}: it was written by an older gnnpolicy, whose runs "
                          "the current version cannot rebuild")
+    for key in ("actor", "critic", "normalizer"):  # a policy from NaN weights acts NaN: refused before anything runs
+        bad = first_non_finite(state[key])
+        if bad is not None:
+            where = "this checkpoint" if isinstance(run, dict) else _checkpoint_path(run, checkpoint)
+            raise NonFiniteError(f"{where}: its {key}.{bad} has non-finite entries; a run that went wrong cannot be "
+                                 "loaded (take an earlier checkpoint, or best.pt)")
     bodies = state["agent"].get("bodies") or []  # a run of several robots: one copy of each at least
     env, actor, critic = build_agent(state["agent"], num_envs=max(num_envs, len(bodies)), seed=seed, device=device)
     actor.load_state_dict(state["actor"])

@@ -4,8 +4,10 @@ last whole checkpoint, and a damaged file is refused instead of trained on.
 A checkpoint holds tensors and plain Python values only, and is loaded with
 ``torch.load(weights_only=True)``: a checkpoint someone hands you cannot run code. After
 ``torch.save``'s bytes comes a trailer, :data:`CHECKSUM_MARK` and the SHA-256 of those bytes
-(torch's own zip reader ignores it, so ``torch.load`` still reads the file); a file whose bytes
-no longer match is refused by :func:`load_checkpoint`.
+(torch's own zip reader ignores it, so ``torch.load`` still reads the file), and the state
+itself records that it was written with one (:data:`CHECKSUM_KEY`). :func:`load_checkpoint`
+refuses a file whose bytes no longer match, whose trailer is damaged, or that lost its trailer
+(cut short at the end).
 """
 
 from __future__ import annotations
@@ -21,11 +23,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-__all__ = ["CHECKSUM_MARK", "DamagedCheckpoint", "save_checkpoint", "load_checkpoint", "verify_checkpoint", "rng_state", "set_rng_state"]
+__all__ = ["BEFORE_FIRST_CHECKPOINT", "CHECKSUM_MARK", "CHECKSUM_KEY", "DamagedCheckpoint", "save_checkpoint", "load_checkpoint", "verify_checkpoint", "rng_state", "set_rng_state"]
 
 #: What precedes the SHA-256 digest at the end of a checkpoint file.
 CHECKSUM_MARK = b"gnnpolicy-sha256"
+#: The entry of a saved state that says its file ends with a checksum (removed again on load).
+CHECKSUM_KEY = "gnnpolicy_checksum"
+#: What a run folder holds when its run stopped before its first checkpoint: nothing to resume.
+BEFORE_FIRST_CHECKPOINT = frozenset({"logs", "best.pt"})
 _TRAILER = len(CHECKSUM_MARK) + 32
+_ZIP_END = b"PK\x05\x06"  # the signature of a zip file's last record (torch.save writes a zip)
+_ZIP_END_SIZE = 22
 _CHUNK = 1 << 22
 
 
@@ -55,7 +63,7 @@ def save_checkpoint(state: dict, path: str | os.PathLike) -> Path:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "w+b") as f:
-            torch.save(state, f)
+            torch.save({**state, CHECKSUM_KEY: "sha256"}, f)
             f.flush()
             size = f.tell()
             f.seek(0)
@@ -73,24 +81,34 @@ def save_checkpoint(state: dict, path: str | os.PathLike) -> Path:
 
 def verify_checkpoint(path: str | os.PathLike) -> bool:
     """Check a checkpoint file's bytes against its checksum: ``True`` when they match, ``False``
-    for a file without one (written by another program or an older gnnpolicy); raises
-    :class:`DamagedCheckpoint`, naming the file, when they do not match."""
+    for a file that ends where its zip archive ends (no checksum: written by another program, an
+    older gnnpolicy, or cut exactly there, which :func:`load_checkpoint` tells apart); raises
+    :class:`DamagedCheckpoint`, naming the file, when they do not match or the bytes after the
+    archive are not a whole checksum trailer."""
     path = Path(path)
     size = path.stat().st_size
     with open(path, "rb") as f:
-        if size >= _TRAILER:
-            f.seek(size - _TRAILER)
-            trailer = f.read(_TRAILER)
-        else:
-            trailer = b""
-        if not trailer.startswith(CHECKSUM_MARK):
-            return False
-        f.seek(0)
-        if _sha256(f, size - _TRAILER) != trailer[len(CHECKSUM_MARK):]:
-            raise DamagedCheckpoint(f"{path} is damaged: its bytes do not match the checksum written with it (the file "
-                                    "changed after it was written); it is not loaded. Start the run again, or use a copy of "
-                                    "the file that is whole")
-    return True
+        f.seek(max(size - _TRAILER, 0))
+        trailer = f.read(_TRAILER)
+        if len(trailer) == _TRAILER and trailer.startswith(CHECKSUM_MARK):
+            f.seek(0)
+            if _sha256(f, size - _TRAILER) != trailer[len(CHECKSUM_MARK):]:
+                raise DamagedCheckpoint(f"{path} is damaged: its bytes do not match the checksum written with it (the "
+                                        "file changed after it was written); it is not loaded. Start the run again, or "
+                                        "use a copy of the file that is whole")
+            return True
+        tail_start = max(size - (_ZIP_END_SIZE + 0xFFFF + _TRAILER), 0)
+        f.seek(tail_start)
+        tail = f.read()
+    end = tail.rfind(_ZIP_END)
+    if end < 0 or end + _ZIP_END_SIZE > len(tail):
+        return False  # not a zip (torch's legacy format, or not a checkpoint): torch.load decides
+    archive_end = tail_start + end + _ZIP_END_SIZE + int.from_bytes(tail[end + 20:end + 22], "little")
+    if archive_end != size:
+        raise DamagedCheckpoint(f"{path} is damaged: the {size - archive_end} bytes after its archive are not a whole "
+                                "checksum (the end of the file was cut or changed); it is not loaded. Start the run "
+                                "again, or use a copy of the file that is whole")
+    return False
 
 
 def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
@@ -102,7 +120,7 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
         path = path / "checkpoint.pt"
     if not path.exists():
         stopped_early = path.name == "checkpoint.pt" and path.parent.is_dir() and (path.parent / "logs").is_dir() and \
-            {p.name for p in path.parent.iterdir()} <= {"logs", "best.pt"}
+            {p.name for p in path.parent.iterdir() if not p.name.startswith(".")} <= BEFORE_FIRST_CHECKPOINT
         raise FileNotFoundError(f"no checkpoint at {path}" + (
             ": the run stopped before its first checkpoint (there is nothing to resume); delete "
             f"{path.parent} and start it again" if stopped_early else ""))
@@ -117,6 +135,11 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
     except (RuntimeError, EOFError, OSError) as err:  # torch's zip reader: cut short, not a checkpoint
         raise DamagedCheckpoint(f"{path} cannot be read as a torch checkpoint (cut short, or not one): "
                                 f"{str(err).splitlines()[0]}") from None
+    written_with_checksum = isinstance(state, dict) and state.pop(CHECKSUM_KEY, None) is not None
+    if written_with_checksum and not verified:
+        raise DamagedCheckpoint(f"{path} is damaged: it was written with a checksum at its end, which is gone (the "
+                                "file was cut short); it is not loaded. Start the run again, or use a copy of the file "
+                                "that is whole")
     if not verified:
         warnings.warn(f"{path} has no checksum (written by another program or an older gnnpolicy): loaded "
                       "without an integrity check", stacklevel=2)

@@ -9,6 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from gnnpolicy.training import seeds
+from gnnpolicy.training.guard import check_finite
 from gnnpolicy.training.hooks import BestPolicy, Evaluation
 from gnnpolicy.training.scalars import strict_json
 from gnnpolicy.training.plotting import plot_reward_curves
@@ -29,6 +30,7 @@ def final_evaluation(evaluation: Evaluation, best: BestPolicy | None, make_env: 
             env.normalizer.freeze()
         mean, std = evaluation.run(env)
         by_robot = {f"eval/return_mean_{name}": value for name, value in evaluation.by_robot.items()}
+        check_finite({"final eval/return_mean": mean, "final eval/return_std": std, **by_robot}, frames=frames)
         for name, value in {**evaluation.record(frames, mean, std), **by_robot}.items():
             if logger is not None:
                 logger.log_scalar(name, value, step=frames)

@@ -35,7 +35,7 @@ from gnnpolicy.compat import trainer_stop_reason
 from gnnpolicy.training.agent import collector_state, env_state, load_collector_state, load_env_state
 from gnnpolicy.training.checkpoint import rng_state, save_checkpoint, set_rng_state
 from gnnpolicy.training.evaluation import evaluate
-from gnnpolicy.training.guard import NonFiniteError
+from gnnpolicy.training.guard import NonFiniteError, first_non_finite
 
 __all__ = [
     "EpisodeLog",
@@ -251,7 +251,7 @@ class Checkpointer(TrainerHookBase):
         if missing:
             raise ValueError(f"the checkpoint has no {missing}: it was not written by this recipe, or by an older version")
         for name in self.components:  # before anything loads (best.pt is rewritten on load): no run from NaN state
-            bad = _first_non_finite(checkpoint.get(name))
+            bad = first_non_finite(checkpoint.get(name))
             if bad is not None:
                 raise NonFiniteError(f"the checkpoint's {name}.{bad} has non-finite entries: the run cannot go on from "
                                      "it; start it again (or from a copy of an earlier checkpoint)")
@@ -472,16 +472,3 @@ class RNGState:
 def stop_reason(trainer: Trainer) -> str | None:
     """Why ``trainer.train()`` returned early (a signal under ``trainer.stop_on_signal()``), or ``None``."""
     return trainer_stop_reason(trainer)
-
-
-def _first_non_finite(state, prefix: str = "") -> str | None:
-    """The key of the first floating-point tensor in a (nested) state dict with a NaN or infinite entry."""
-    if isinstance(state, torch.Tensor):
-        return prefix or "(tensor)" if state.is_floating_point() and not torch.isfinite(state).all() else None
-    items = state.items() if isinstance(state, Mapping) else enumerate(state) if isinstance(state, (list, tuple)) else ()
-    for key, value in items:
-        found = _first_non_finite(value, f"{prefix}.{key}" if prefix else str(key))
-        if found is not None:
-            return found
-    return None
-

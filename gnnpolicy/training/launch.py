@@ -13,6 +13,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from gnnpolicy.training.checkpoint import BEFORE_FIRST_CHECKPOINT
 from gnnpolicy.training.config import CHECK_FLAG
 
 __all__ = ["RecipeFailed", "check_recipe", "run_recipe", "keep_or_resume"]
@@ -65,9 +66,9 @@ def keep_or_resume(script: str | os.PathLike, run_dir: str | os.PathLike, args: 
         return json.loads((run_dir / "summary.json").read_text())
     resumable = (run_dir / resume_file).exists()
     if not resumable and run_dir.exists():
-        # what a run writes before its first checkpoint: its logs and temporary files; anything
-        # else is not a stopped run of this study, and is left alone
-        others = [p.name for p in run_dir.iterdir() if p.name != "logs" and not p.name.startswith(".")]
+        # what a run writes before its first checkpoint: its logs, a first best.pt and temporary
+        # files; anything else is not a stopped run of this study, and is left alone
+        others = [p.name for p in run_dir.iterdir() if p.name not in BEFORE_FIRST_CHECKPOINT and not p.name.startswith(".")]
         if others:
             raise ValueError(f"{run_dir} holds {sorted(others)} but no {resume_file}: it is not a run this study "
                              "stopped before its first checkpoint; move it away or pass another dir")

@@ -18,6 +18,7 @@ from tqdm import tqdm
 from gnnpolicy.training.agent import check_resumable
 from gnnpolicy.training.checkpoint import load_checkpoint
 from gnnpolicy.training.config import CHECK_FLAG, exit_if_checked, parse_overrides
+from gnnpolicy.training.guard import check_finite, check_finite_batch
 from gnnpolicy.training.logger import check_video, log_scalars
 from gnnpolicy.training.run_dir import check_logger, new_run_dir, resolve_device, resumed_run_dir
 
@@ -78,6 +79,10 @@ def start_run(config: type, argv: Sequence[str], *, algorithm: str, resume_keys:
     if checkpoint is not None:
         folder = resumed_run_dir(cfg.resume)
         check_resumable(checkpoint, agent(cfg), trained, finished=(folder / "summary.json").exists())
+        planned = OmegaConf.select(OmegaConf.create(checkpoint["config"]), "collector.total_frames")
+        if planned is not None and planned != total:  # said: a resume that changes where the run ends
+            print(f"resumed at {checkpoint['frames']} frames: the run now ends at {trained} frames "
+                  f"(collector.total_frames={total}; it was {planned})", flush=True)
     else:
         folder = new_run_dir(cfg.logger.dir or run_dir(cfg))
     exit_if_checked(given, cfg, f"{'resume' if checkpoint is not None else 'start'} {folder}")
@@ -148,20 +153,27 @@ class TrainingLoop:
                 env.close()
 
     def batches(self):
-        """The collector's batches, or none when the run already has its frames (it only finishes).
-        A collector that fails (a worker that died: TorchRL's collectors notice within seconds)
-        raises :class:`CollectorFailed`, saying that the last checkpoint is intact."""
+        """The collector's batches, each checked finite (:func:`~gnnpolicy.training.guard.check_finite_batch`),
+        or none when the run already has its frames (it only finishes). A collector that fails (a
+        worker that died: TorchRL's collectors notice within seconds) raises :class:`CollectorFailed`,
+        saying that the last checkpoint is intact."""
         if self.frames >= self.total_frames:
             return
-        try:
-            yield from self.collector
-        except RuntimeError as err:  # a worker process or a remote worker failed (an env's own error passes as it is)
-            raise self._failed(str(err)) from err
-        except ValueError as err:  # TorchRL, stopping the other workers after one died, may fail to close one
-            dead = dead_workers(self.collector)
-            if not dead:
-                raise
-            raise self._failed(f"worker process {', '.join(dead)} ended") from err
+        batches = iter(self.collector)
+        while True:
+            try:
+                batch = next(batches)
+            except StopIteration:
+                return
+            except RuntimeError as err:  # a worker process or a remote worker failed (an env's own error passes as it is)
+                raise self._failed(str(err)) from err
+            except ValueError as err:  # TorchRL, stopping the other workers after one died, may fail to close one
+                dead = dead_workers(self.collector)
+                if not dead:
+                    raise
+                raise self._failed(f"worker process {', '.join(dead)} ended") from err
+            check_finite_batch(batch, frames=self.frames + batch.numel())  # before the recipe reads or logs it
+            yield batch
 
     def _failed(self, reason: str) -> CollectorFailed:
         saved = self.checkpointer.path.exists()
@@ -180,6 +192,7 @@ class TrainingLoop:
             raise self._failed(f"worker process {', '.join(dead)} ended")
         self.collector.update_policy_weights_()
         evaluated = self.evaluation.maybe(frames)
+        check_finite(evaluated or {}, frames=frames)  # before it is logged or checkpointed
         log_scalars(self.logger, evaluated, frames)
         self.stopped = self.stop.requested  # read once: the batch saved is the batch the loop stops after
         self.checkpointer.save_if_due(frames, last=frames >= self.total_frames or self.stopped)
