@@ -48,6 +48,7 @@ from gnnpolicy.training.config import EvalConfig, LoggerConfig, PPOLossConfig, p
 from gnnpolicy.training.finish import finish_run
 from gnnpolicy.training.guard import check_finite
 from gnnpolicy.training.gradient_step import GradientStep
+from gnnpolicy.training.precision import autocast_dtype
 from gnnpolicy.training.hooks import BestPolicy, Checkpointer, CollectorState, EnvState, EpisodeLog, Evaluation, FrameRate, RNGState
 from gnnpolicy.training.logger import log_scalars, make_logger
 from gnnpolicy.training.ppo import first_losses, LinearSchedule, PPOIteration, PPOParts, explained_variance, minibatch_entries
@@ -111,6 +112,7 @@ class OptimConfig:
     target_kl: float = 0.01  # stop an iteration's epochs when the approx. KL passes it; 0: off
     critic_warmup_frames: int = 0  # frames at the start whose updates train the critic alone (the actor held), whole batches (a multiple of collector.frames_per_batch): fine-tuning a transferred policy with a fresh critic (init=)
     compile: Optional[bool] = None  # torch.compile the loss forward and backward: true | false | null (null: when the actor or critic is a GGNN; docs/scaling.md)
+    precision: str = "fp32"  # the loss forward's arithmetic: fp32 | bf16 (mixed, autocast) | auto (bf16 where the CPU or GPU computes it natively)
 
 
 @dataclass
@@ -150,12 +152,14 @@ def build(cfg, device: torch.device) -> PPOParts:
     optimizer = torch.optim.Adam(loss_module.parameters(), lr=cfg.optim.lr, eps=1e-5, fused=True)
     # compiled by default where a network is a GGNN (its many small kernels fuse)
     compile = cfg.optim.compile if cfg.optim.compile is not None else "ggnn" in (cfg.model, cfg.critic)
+    precision = autocast_dtype(cfg.optim.precision, device)
     update = GradientStep(loss_module, optimizer, ["loss_objective", "loss_critic"], ["kl_approx", "clip_fraction"],
-                          optional_keys=["loss_entropy"], max_grad_norm=cfg.optim.max_grad_norm, compile=compile)
+                          optional_keys=["loss_entropy"], max_grad_norm=cfg.optim.max_grad_norm, compile=compile,
+                          autocast_dtype=precision)
     # the critic's loss alone, for a warm-up of a fresh critic; the actor's loss is only reported
     critic_update = GradientStep(loss_module, optimizer, ["loss_critic"], ["loss_objective", "kl_approx", "clip_fraction"],
                                  max_grad_norm=cfg.optim.max_grad_norm, compile=compile, params=list(critic.parameters()),
-                                 ) if cfg.optim.critic_warmup_frames else None
+                                 autocast_dtype=precision) if cfg.optim.critic_warmup_frames else None
     return PPOParts(env, eval_env, actor, critic, loss_module,
                     GAE(gamma=cfg.loss.gamma, lmbda=cfg.loss.gae_lambda, value_network=critic, average_gae=False),
                     optimizer, update, critic_update,

@@ -65,6 +65,7 @@ from gnnpolicy.training.hooks import BestPolicy, Checkpointer, CollectorState, E
 from gnnpolicy.training.logger import log_scalars, make_logger
 from gnnpolicy.training import seeds
 from gnnpolicy.training.run import RunStart, TrainingLoop, exit_status, start_run
+from gnnpolicy.training.precision import autocast_dtype
 from gnnpolicy.training.td3 import TD3Parts, TD3Stepper
 from gnnpolicy.training.td3_config import TD3_RESUME_KEYS, prepare_td3_config, td3_agent_spec, td3_robot, td3_run_folder_name
 
@@ -121,6 +122,7 @@ class OptimConfig:
     lr: float = 3e-4  # Adam learning rate of the actor and the Q networks (Rusinov: 3e-4 for the GGNN)
     updates_per_frame: float = 1.0  # updates per collected frame (Fujimoto: 1)
     compile: Optional[bool] = None  # torch.compile each loss's forward and backward: true | false | null (null: for the GGNN; docs/scaling.md)
+    precision: str = "fp32"  # the loss forward's arithmetic: fp32 | bf16 (mixed, autocast) | auto (bf16 where the CPU or GPU computes it natively)
 
 
 @dataclass
@@ -171,6 +173,7 @@ def build(cfg, device: torch.device) -> TD3Parts:
         target_updater, policy_update_delay=cfg.td3.policy_delay,
         # compiled by default where a network is a GGNN (its many small kernels fuse)
         compile=cfg.optim.compile if cfg.optim.compile is not None else "ggnn" in (cfg.model, cfg.critic),
+        autocast_dtype=autocast_dtype(cfg.optim.precision, device),
     )
     storage = LazyTensorStorage(min(cfg.buffer.size, cfg.collector.total_frames), device=device)
     if cfg.buffer.prioritized:

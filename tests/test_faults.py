@@ -185,6 +185,26 @@ def test_a_dead_collector_worker_ends_the_run_with_its_checkpoint_intact_and_res
     assert status == 0 and json.loads((run / "summary.json").read_text())["frames"] == frames + 512
 
 
+def test_ctrl_c_reaches_the_workers_too_and_the_run_still_stops_with_its_checkpoint(tmp_path):
+    """A Ctrl-C at a terminal signals the whole process group: the workers ignore it, the learner
+    ends its batch, checkpoints and exits 130."""
+    run = tmp_path / "run"
+    args = [*PPO_TINY, "env.num_envs=4", "collector.frames_per_batch=256", "collector.workers=2",
+            "collector.total_frames=2560000", "eval.interval=2560000", "logger.checkpoint_interval=2560000",
+            f"logger.dir={run}"]
+    proc = subprocess.Popen([sys.executable, str(PPO), *args], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    deadline = time.monotonic() + 180
+    while not (run / "logs" / "scalars" / "train" / "loss_critic.csv").exists():  # a first batch trained
+        assert proc.poll() is None and time.monotonic() < deadline
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGINT)
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and "stopped (received SIGINT)" in out, out[-2000:]
+    frames = load_checkpoint(run)["frames"]
+    assert frames >= 256 and f"continue with resume={run}" in out
+
+
 class _EndedWorker:
     exitcode = -9
 
@@ -279,18 +299,19 @@ def test_the_distributed_port_choice_checks_every_port_it_will_use(monkeypatch):
     with socket.socket() as held:
         held.bind(("localhost", port + 1))
         assert not _port_is_free(port + 1) and _port_is_free(port)
-    # a candidate whose next port is taken is passed over
+    # a candidate whose next port, or the one after, is taken is passed over
     from gnnpolicy.training import collectors
 
-    candidates = []
+    for taken in (1, 2):
+        candidates = []
 
-    def next_one_taken(p):
-        if not candidates:
-            candidates.append(p)
-        return p != candidates[0] + 1 and _port_is_free(p)
+        def one_taken(p):
+            if not candidates:
+                candidates.append(p)
+            return p != candidates[0] + taken and _port_is_free(p)
 
-    monkeypatch.setattr(collectors, "_port_is_free", next_one_taken)
-    assert collectors._free_port() != candidates[0]
+        monkeypatch.setattr(collectors, "_port_is_free", one_taken)
+        assert collectors._free_port() != candidates[0]
 
 
 def test_a_run_without_video_leaves_no_empty_folders(runs):

@@ -231,7 +231,7 @@ def load_run(run: str | os.PathLike | dict, *, num_envs: int = 1, seed: int | No
         if bad is not None:
             where = "this checkpoint" if isinstance(run, dict) else _checkpoint_path(run, checkpoint)
             raise NonFiniteError(f"{where}: its {key}.{bad} has non-finite entries; a run that went wrong cannot be "
-                                 "loaded (take an earlier checkpoint, or best.pt)")
+                                 "loaded (take a copy of an earlier checkpoint, or the run's best.pt)")
     bodies = state["agent"].get("bodies") or []  # a run of several robots: one copy of each at least
     env, actor, critic = build_agent(state["agent"], num_envs=max(num_envs, len(bodies)), seed=seed, device=device)
     actor.load_state_dict(state["actor"])

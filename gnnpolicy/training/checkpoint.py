@@ -58,6 +58,8 @@ def save_checkpoint(state: dict, path: str | os.PathLike) -> Path:
 
     The rename is atomic on POSIX: readers see the old or the new checkpoint, never half of one.
     """
+    if not isinstance(state, dict):
+        raise TypeError(f"a checkpoint's state is a dict of tensors and plain values, got {type(state).__name__}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")

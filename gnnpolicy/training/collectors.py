@@ -7,12 +7,15 @@ the weights (``docs/scaling.md``)."""
 from __future__ import annotations
 
 import atexit
+import contextlib
 import functools
 import multiprocessing
 import os
 import shutil
+import signal
 import socket
 import tempfile
+import threading
 import weakref
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -201,12 +204,13 @@ def make_collector(env: GraphEnv, policy, *, frames_per_batch: int, total_frames
         lock = multiprocessing.get_context("spawn").Lock()
     factories = [WorkerEnv(spec, num_envs // workers, worker_seed(seed, k), statistics=statistics, lock=lock,
                            append=append, num_threads=_cores_per_worker(workers)) for k in range(workers)]
-    collector = MultiSyncCollector(
-        factories, policy, cat_results=0,
-        # atomic: the workers act with the weights of the last update_policy_weights_(), never a mix.
-        weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)},
-        # Otherwise TorchRL leaves this process (the learner) cores - K threads until shutdown.
-        num_threads=torch.get_num_threads(), **common)
+    with _started_ignoring_sigint():
+        collector = MultiSyncCollector(
+            factories, policy, cat_results=0,
+            # atomic: the workers act with the weights of the last update_policy_weights_(), never a mix.
+            weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)},
+            # Otherwise TorchRL leaves this process (the learner) cores - K threads until shutdown.
+            num_threads=torch.get_num_threads(), **common)
     # A run that stops on an exception would otherwise wait forever at exit for its workers.
     atexit.register(_shutdown_quietly, weakref.ref(collector))
     if directory is not None:
@@ -216,6 +220,21 @@ def make_collector(env: GraphEnv, policy, *, frames_per_batch: int, total_frames
     return collector
 
 
+
+
+@contextlib.contextmanager
+def _started_ignoring_sigint():
+    """Worker processes started inside the block ignore SIGINT (an ignored signal stays ignored
+    through spawn's exec): a Ctrl-C at a terminal reaches the whole process group, and only the
+    learner is to act on it, finishing its batch, checkpointing and shutting the workers down."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _cores_per_worker(workers: int) -> int:

@@ -3,13 +3,14 @@ and ``summary.json``."""
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Mapping
 from collections.abc import Callable
 from pathlib import Path
 
 from gnnpolicy.training import seeds
-from gnnpolicy.training.guard import check_finite
+from gnnpolicy.training.guard import NonFiniteError, check_finite
 from gnnpolicy.training.hooks import BestPolicy, Evaluation
 from gnnpolicy.training.scalars import strict_json
 from gnnpolicy.training.plotting import plot_reward_curves
@@ -23,9 +24,17 @@ def final_evaluation(evaluation: Evaluation, best: BestPolicy | None, make_env: 
     one episode per sub-env, seeded ``seed`` for both), record the final point in
     ``evaluation.curve``, and keep in ``best`` (``best.pt``) whichever scored higher, the final
     policy on a tie. The final point goes to ``logger`` (a TorchRL logger) as the evaluations
-    during training do. Returns the summary's evaluation entries."""
+    during training do. Returns the summary's evaluation entries. A run killed after the
+    checkpoint that holds its final evaluation is not evaluated again: that evaluation is
+    returned as it was recorded."""
     env = make_env()
     try:
+        if evaluation.curve and evaluation.curve[-1][0] == frames and (best is None or best.best):
+            _, mean, std = evaluation.curve[-1]
+            out = {"eval_return_mean": mean, "eval_return_std": std, "eval_episodes": int(env.batch_size[0])}
+            return out if best is None else {
+                **out, "best_eval_return_mean": best.best["return_mean"], "best_eval_return_std": best.best["return_std"],
+                "best_eval_frames": best.best["frames"]}
         if env.normalizer is not None:
             env.normalizer.freeze()
         mean, std = evaluation.run(env)
@@ -41,6 +50,7 @@ def final_evaluation(evaluation: Evaluation, best: BestPolicy | None, make_env: 
             env.set_seed(seed)
             best.best["return_mean"], best.best["return_std"] = evaluation.run(
                 env, best.policy(), best.best["normalizer"] or None)
+            check_finite({"final eval/return_mean of best.pt": best.best["return_mean"]}, frames=frames)
         if not best.best or mean >= best.return_mean:
             best.keep(frames, mean, std, evaluation.statistics() if evaluation.statistics else None)
         else:
@@ -66,6 +76,9 @@ def robot_evaluations(evaluation: Evaluation, spec: dict, *, episodes: int, seed
             if env.normalizer is not None:
                 env.normalizer.freeze()
             mean, std = evaluation.run(env, actor.to(next(evaluation.policy.parameters()).device))
+            if not math.isfinite(mean):
+                raise NonFiniteError(f"the final evaluation on {env.graph.name} alone returned {mean}: an episode's reward "
+                                     "went non-finite; the summary is not written (the checkpoint is whole)")
             out[env.graph.name] = {"return_mean": mean, "return_std": std, "episodes": episodes}
         finally:
             env.close()

@@ -8,6 +8,8 @@ from contextlib import contextmanager, nullcontext
 import torch
 from tensordict import TensorDictBase
 
+from gnnpolicy.training.precision import autocast
+
 
 class GradientStep:
     """Loss forward, sum of ``loss_keys``, backward, gradient clip and optimiser step on a batch.
@@ -40,6 +42,9 @@ class GradientStep:
             gradients are set to ``None`` after the backward, so that the optimiser skips them
             and keeps no state for them (a compiled backward gives unused parameters zero
             gradients, on which Adam would still count steps).
+        autocast_dtype: run the loss forward under ``torch.autocast`` in this dtype (``torch.bfloat16``:
+            :mod:`~gnnpolicy.training.precision`), on the device of the optimiser's parameters;
+            ``None``: float32. The loss terms come back as float32.
 
     Returns (of a call): a dict of the detached loss terms, the ``report_keys`` and ``grad_norm``.
 
@@ -70,6 +75,7 @@ class GradientStep:
         max_grad_norm: float | None = None,
         compile: bool = False,
         params: Sequence[torch.nn.Parameter] | None = None,
+        autocast_dtype: torch.dtype | None = None,
     ):
         self.loss_module = loss_module
         self.optimizer = optimizer
@@ -84,13 +90,16 @@ class GradientStep:
         if not trained <= {id(p) for p in every}:
             raise ValueError("params: every parameter this step trains must be one of the optimizer's")
         self._held = [p for p in every if id(p) not in trained]
+        self.autocast_dtype = autocast_dtype
+        self._device = every[0].device if every else torch.device("cpu")
         # The backward is called outside the compiled function: ``Tensor.backward`` inside it is a
         # graph break, on which Dynamo traces the whole loss a second time. AOTAutograd compiles
         # the backward graph of the forward either way.
         self._objective: Callable = torch.compile(self._losses) if compile else self._losses
 
     def _losses(self, batch: TensorDictBase) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        out = self.loss_module(batch)
+        with autocast(self.autocast_dtype, self._device):
+            out = self.loss_module(batch)
         missing = [key for key in (*self.loss_keys, *self.report_keys) if key not in out.keys()]
         if missing:
             raise KeyError(f"the loss wrote no {missing}; it wrote {sorted(out.keys())}")
@@ -103,9 +112,9 @@ class GradientStep:
             raise ValueError(f"each loss term must be a single value; {shaped} are not (reduce them in the loss)")
         # stack-then-sum: Dynamo (torch 2.16) returned the builtin ``sum`` of a single term without
         # its grad_fn when the term's detached copy is returned beside it.
-        objective = torch.stack([value.reshape(()) for value in terms.values()]).sum()
-        return objective, {key: value.detach() for key, value in terms.items()} | {
-            key: out[key].detach() for key in self.report_keys}
+        objective = torch.stack([value.reshape(()).float() for value in terms.values()]).sum()
+        return objective, {key: value.detach().float() for key, value in terms.items()} | {
+            key: _as_float32(out[key].detach()) for key in self.report_keys}
 
     def __call__(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
         self.optimizer.zero_grad(set_to_none=True)
@@ -118,6 +127,10 @@ class GradientStep:
             out["grad_norm"] = torch.nn.utils.clip_grad_norm_(self._params, self.max_grad_norm).detach()
         self.optimizer.step()
         return out
+
+
+def _as_float32(value: torch.Tensor) -> torch.Tensor:
+    return value.float() if value.is_floating_point() else value
 
 
 @contextmanager

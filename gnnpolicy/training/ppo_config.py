@@ -13,6 +13,7 @@ from gnnpolicy.training.agent import CRITIC_RULES, centipede, centipede_mix
 from gnnpolicy.training.checkpoint import load_checkpoint
 from gnnpolicy.training.collectors import BACKENDS, LAUNCHERS
 from gnnpolicy.training.config import check_all, check_counts, ppo_checks
+from gnnpolicy.training.precision import PRECISIONS
 from gnnpolicy.transforms import NORM_MODES
 
 __all__ = ["PPO_RESUME_KEYS", "several_robots", "robot", "ppo_agent_spec", "prepare_ppo_config", "source_networks",
@@ -91,6 +92,7 @@ def prepare_ppo_config(cfg: DictConfig, argv: list[str]) -> DictConfig:
         (cfg.env.normalize in (*NORM_MODES, "none"),
          f"env.normalize={cfg.env.normalize!r}; allowed: {', '.join(NORM_MODES)}, none"),
         (cfg.init_critic in CRITIC_RULES, f"init_critic={cfg.init_critic!r}; allowed: {', '.join(CRITIC_RULES)}"),
+        (cfg.optim.precision in PRECISIONS, f"optim.precision={cfg.optim.precision!r}; allowed: {', '.join(PRECISIONS)}"),
         (cfg.policy.distribution in ACTION_DISTRIBUTIONS,
          f"policy.distribution={cfg.policy.distribution!r}; allowed: {', '.join(ACTION_DISTRIBUTIONS)}"),
         (cfg.optim.critic_warmup_frames >= 0 and cfg.optim.critic_warmup_frames % cfg.collector.frames_per_batch == 0,

@@ -187,14 +187,15 @@ class TrainingLoop:
         """After a batch's updates, at ``frames``: weights, evaluation, checkpoint, progress; whether to stop.
         A worker process found dead raises :class:`CollectorFailed` before the weights are sent, as
         TorchRL's weight sync would wait ``WEIGHT_SYNC_TIMEOUT`` seconds for the dead worker's answer."""
-        dead = dead_workers(self.collector)
-        if dead:
-            raise self._failed(f"worker process {', '.join(dead)} ended")
-        self.collector.update_policy_weights_()
+        self.stopped = self.stop.requested  # read once: the batch saved is the batch the loop stops after
+        if not self.stopped:  # a stopping run sends no weights: its workers are shut down next
+            dead = dead_workers(self.collector)
+            if dead:
+                raise self._failed(f"worker process {', '.join(dead)} ended")
+            self.collector.update_policy_weights_()
         evaluated = self.evaluation.maybe(frames)
         check_finite(evaluated or {}, frames=frames)  # before it is logged or checkpointed
         log_scalars(self.logger, evaluated, frames)
-        self.stopped = self.stop.requested  # read once: the batch saved is the batch the loop stops after
         self.checkpointer.save_if_due(frames, last=frames >= self.total_frames or self.stopped)
         self.progress.update(frames - self.frames)
         self.frames = frames

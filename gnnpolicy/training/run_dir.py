@@ -9,6 +9,8 @@ from pathlib import Path
 
 import torch
 
+from gnnpolicy.training.checkpoint import BEFORE_FIRST_CHECKPOINT
+
 __all__ = ["LOGGER_PACKAGES", "check_logger", "resolve_device", "new_run_dir", "resumed_run_dir"]
 
 #: TorchRL logger backends the recipes offer, and the package each needs.
@@ -40,7 +42,8 @@ def new_run_dir(path: str | os.PathLike) -> Path:
     and TorchRL's CSV logger would append to the old rows). Creates nothing."""
     path = Path(path)
     if path.exists() and any(path.iterdir()):
-        if not (path / "checkpoint.pt").exists() and {p.name for p in path.iterdir()} <= {"logs"}:
+        if not (path / "checkpoint.pt").exists() and {
+                p.name for p in path.iterdir() if not p.name.startswith(".")} <= BEFORE_FIRST_CHECKPOINT:
             raise ValueError(f"the run folder {path} holds only the logs of a run stopped before its first checkpoint "
                              "(there is nothing to resume): delete it to start that run again, or pass logger.dir=... "
                              "for a new one")

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from tensordict import TensorDict, TensorDictBase
+import torch
 from torch import optim
 from torchrl.objectives.utils import TargetNetUpdater
 from torchrl.trainers import OptimizationStepper
@@ -44,7 +45,8 @@ class TD3Stepper(OptimizationStepper):
     Each step is a :class:`~gnnpolicy.training.GradientStep` of the trainer's ``loss_module``
     (``value_loss``, then ``actor_loss``): with ``compile=True`` each loss's forward and
     backward is one ``torch.compile``d function, compiled at its first call (the critic's at
-    this process's first update, the actor's at its first actor step). ``max_grad_norm`` clips each step's gradients;
+    this process's first update, the actor's at its first actor step), and ``autocast_dtype``
+    (``torch.bfloat16``) runs each loss forward in mixed precision. ``max_grad_norm`` clips each step's gradients;
     the trainer's own ``clip_norm`` is refused (pass it here). Prioritised replay's priorities
     are updated from the critic step's TD errors, as TorchRL's stepper does.
 
@@ -61,7 +63,7 @@ class TD3Stepper(OptimizationStepper):
 
     def __init__(self, optimizer_actor: optim.Optimizer, optimizer_critic: optim.Optimizer,
                  target_updater: TargetNetUpdater, *, policy_update_delay: int = 2, compile: bool = False,
-                 max_grad_norm: float | None = None) -> None:
+                 max_grad_norm: float | None = None, autocast_dtype: torch.dtype | None = None) -> None:
         if policy_update_delay < 1:
             raise ValueError(f"policy_update_delay must be at least 1, got {policy_update_delay}")
         self.optimizer_actor, self.optimizer_critic = optimizer_actor, optimizer_critic
@@ -71,6 +73,7 @@ class TD3Stepper(OptimizationStepper):
         self.target_updater = target_updater
         self.compile = compile
         self.max_grad_norm = max_grad_norm
+        self.autocast_dtype = autocast_dtype
         self.actor_updates = 0
         self._last_actor_loss = None
         self._steps = None
@@ -88,7 +91,7 @@ class TD3Stepper(OptimizationStepper):
         def actor_terms(batch):
             return {self.actor_loss_key: loss_module.actor_loss(batch)[0]}
 
-        options = {"max_grad_norm": self.max_grad_norm, "compile": self.compile}
+        options = {"max_grad_norm": self.max_grad_norm, "compile": self.compile, "autocast_dtype": self.autocast_dtype}
         return (GradientStep(critic_terms, self.optimizer_critic, [self.critic_loss_key], ["td_error"], **options),
                 GradientStep(actor_terms, self.optimizer_actor, [self.actor_loss_key], **options))
 

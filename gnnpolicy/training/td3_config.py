@@ -11,6 +11,7 @@ from gnnpolicy.modules.deterministic import OUTPUT_STAGES
 from gnnpolicy.nn.ggnn import ACTIVATIONS
 from gnnpolicy.training.agent import centipede
 from gnnpolicy.training.config import check_all, check_counts
+from gnnpolicy.training.precision import PRECISIONS
 
 __all__ = ["TD3_RESUME_KEYS", "td3_robot", "td3_agent_spec", "prepare_td3_config", "td3_run_folder_name"]
 
@@ -66,6 +67,7 @@ def prepare_td3_config(cfg: DictConfig, argv: list[str]) -> DictConfig:
          f"optim.lr={cfg.optim.lr} and optim.updates_per_frame={cfg.optim.updates_per_frame} must be positive"),
         (cfg.td3.output_stage in OUTPUT_STAGES, f"td3.output_stage={cfg.td3.output_stage!r}; allowed: {', '.join(OUTPUT_STAGES)}"),
         (cfg.td3.activation in ACTIVATIONS, f"td3.activation={cfg.td3.activation!r}; allowed: {', '.join(ACTIVATIONS)}"),
+        (cfg.optim.precision in PRECISIONS, f"optim.precision={cfg.optim.precision!r}; allowed: {', '.join(PRECISIONS)}"),
         (cfg.collector.total_frames >= cfg.collector.frames_per_batch,
          f"collector.total_frames={cfg.collector.total_frames}: must be at least one batch "
          f"(collector.frames_per_batch={cfg.collector.frames_per_batch})"),

@@ -6,7 +6,10 @@ from collections.abc import Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
+import torch
+
 from gnnpolicy.training.agent import Run, build_env, transfer_policy
+from gnnpolicy.training.guard import NonFiniteError
 from gnnpolicy.training.evaluation import evaluate_episodes
 
 __all__ = ["robot_spec", "zero_shot", "zero_shot_video", "frames_to_reach"]
@@ -39,6 +42,10 @@ def zero_shot(run: Run, spec: dict, *, episodes: int = 100, max_steps: int = 100
     with _moved(run, spec, num_envs=episodes, seed=seed, mlpaa=mlpaa) as (env, actor):
         out = evaluate_episodes(env, actor, max_steps, progress=progress)
     returns = out["returns"]
+    if not torch.isfinite(returns).all():
+        raise NonFiniteError(f"the zero-shot evaluation on {spec.get('env_id', 'the target')} returned "
+                             f"{returns[~torch.isfinite(returns)][:3].tolist()} for some episodes: a reward went "
+                             "non-finite; nothing is written")
     return {"return_mean": returns.mean().item(), "return_std": returns.std(correction=0).item(),
             "episodes": episodes, "terminated_episodes": int(out["terminated"].sum()),
             "length_mean": out["lengths"].float().mean().item(), "returns": returns.tolist(),
