@@ -79,8 +79,12 @@ def main() -> None:
         ("gnnpolicy recipe, model=ggnn (defaults: 4-step actor, 2-step critics, compiled)",
          lambda: recipe(args.frames, "model=ggnn")),
         ("gnnpolicy recipe, model=ggnn optim.compile=false", lambda: recipe(args.frames, "model=ggnn", "optim.compile=false")),
+        ("gnnpolicy recipe, model=ggnn optim.precision=bf16 (mixed precision)",
+         lambda: recipe(args.frames, "model=ggnn", "optim.precision=bf16")),
         ("gnnpolicy recipe, model=ggnn critic=mlp (a GGNN actor, twin 256-256 MLP Q networks)",
          lambda: recipe(args.frames, "model=ggnn", "critic=mlp")),
+        ("gnnpolicy recipe, model=ggnn critic=mlp optim.precision=bf16",
+         lambda: recipe(args.frames, "model=ggnn", "critic=mlp", "optim.precision=bf16")),
         ("gnnpolicy recipe, model=mlp (defaults: 256-256)", lambda: recipe(args.frames, "model=mlp")),
     ]
     rows = [(name, *run()) for name, run in trainers if not args.only or any(text in name for text in args.only)]
