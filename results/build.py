@@ -194,6 +194,8 @@ def candidates_table() -> str:
         ("Centipede-6, `env.normalize=none`", lambda s, t: zero_shot_file("none", s, t), "source"),
         ("Centipede-6 and CpCentipede-6 at once, `env.normalize=none`",
          candidate("transfer/candidates/mix6cp6-none-s{seed}-to-{target}.json"), "6-false"),
+        ("Centipede-4 and Centipede-6 at once (the mixed defaults; 2M frames)",
+         candidate("transfer/candidates/mix4c6-s{seed}-to-{target}.json"), "source"),
     ):
         cells = []
         for target in ("own", *(key for _, key in TARGETS)):
