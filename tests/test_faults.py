@@ -100,15 +100,20 @@ def test_a_checkpoint_with_a_nan_weight_stops_the_resumed_run_and_keeps_the_file
     checkpoint = load_checkpoint(runs / "ppo")
     name = next(k for k, v in checkpoint["actor"].items() if torch.is_floating_point(v) and v.numel() > 1)
     checkpoint["actor"][name].view(-1)[0] = float("nan")
+    checkpoint["frames"] = 128  # the logs hold rows after it, which a resume would drop
     save_checkpoint(checkpoint, run / "checkpoint.pt")  # a NaN that training made: its checksum holds
-    before = tree(run)  # refused before anything loads: best.pt included, nothing is written
-    status, out = command(PPO, f"resume={run}", "collector.total_frames=384", "optim.lr=0.0001")
+    before = tree(run)  # refused before anything loads or is checked against it: nothing is written, logs included
+    status, out = command(PPO, f"resume={run}", "collector.total_frames=384")
     assert status == 1 and "NonFiniteError: the checkpoint's actor." in out and "cannot go on from it" in out
-    assert all(tree(run)[name] == before[name] for name in ("checkpoint.pt", "best.pt", "summary.json", "reward_curve.png"))
+    status, out = command(PPO, f"resume={run}", "collector.total_frames=384", "--check")
+    assert status == 1 and "NonFiniteError: the checkpoint's actor." in out
+    assert tree(run) == before
     # as the source of fine-tuning, of a transfer, or of the API's loaders: refused before anything runs or is written
     refused = f"NonFiniteError: {run / 'checkpoint.pt'}: its actor.{name} has non-finite entries"
     status, out = command(PPO, *PPO_TINY, "env.legs=6", f"init={run}", f"logger.dir={tmp_path / 'init'}")
     assert status == 1 and refused in out and not (tmp_path / "init").exists()
+    status, out = command(PPO, *PPO_TINY, "env.legs=6", f"init={run}", f"logger.dir={tmp_path / 'init'}", "--check")
+    assert status == 1 and refused in out
     status, out = command(TRANSFER, f"checkpoint={run}", "finetune.frames=0", f"logger.dir={tmp_path / 'zs'}")
     assert status == 1 and refused in out and not (tmp_path / "zs").exists()
     with pytest.raises(NonFiniteError, match=re.escape(refused.split(": ", 1)[1])):

@@ -54,6 +54,19 @@ def test_a_bf16_step_computes_in_bf16_and_keeps_float32_parameters_and_losses():
         assert loss.net.weight.dtype is torch.float32 and not torch.equal(loss.net.weight, before)
 
 
+def test_the_recipes_build_their_steps_with_the_precision_asked_for():
+    ppo, td3 = import_recipe(RECIPE), import_recipe(TD3_RECIPE)
+    for value, dtype in (("bf16", torch.bfloat16), ("fp32", None)):
+        parts = ppo.build(ppo.config([f"optim.precision={value}", "env.num_envs=2", "optim.compile=false"]),
+                          torch.device("cpu"))
+        assert parts.update.autocast_dtype is dtype
+        parts.env.close(), parts.eval_env.close()
+        parts = td3.build(td3.config([f"optim.precision={value}", "env.num_envs=2", "optim.compile=false",
+                                      "buffer.size=20000"]), torch.device("cpu"))
+        assert parts.stepper.autocast_dtype is dtype
+        parts.env.close(), parts.eval_env.close()
+
+
 def test_the_recipes_train_in_bf16_and_refuse_an_unknown_precision(tmp_path):
     ppo = import_recipe(RECIPE).main(tiny(tmp_path / "ppo", 256, "optim.precision=bf16", "model=ggnn"))
     assert math.isfinite(ppo["eval_return_mean"]) and all(math.isfinite(v) for v in ppo["first_losses"])

@@ -561,3 +561,14 @@ def test_an_evaluation_that_goes_non_finite_stops_the_run_before_it_is_logged(tm
         recipe().main(tiny(tmp_path, 384))
     assert load_checkpoint(tmp_path)["frames"] == 128
     assert [frames for frames, _ in scalars(tmp_path, "eval/return_mean")] == [128]
+
+
+def test_a_run_killed_after_its_final_checkpoint_is_not_evaluated_again_on_resume(tmp_path):
+    """The checkpoint written after the final evaluation holds it: a resume before the summary was
+    written finishes with that evaluation, its curve's final point once."""
+    r = recipe()
+    first = r.main(tiny(tmp_path, 256))
+    (tmp_path / "summary.json").unlink()  # killed between the last checkpoint and the summary
+    again = r.main([f"resume={tmp_path}"])
+    assert again["curve"] == first["curve"] and [p[0] for p in again["curve"]].count(256) == 1
+    assert again["eval_return_mean"] == first["eval_return_mean"]

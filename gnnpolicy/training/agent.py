@@ -226,12 +226,7 @@ def load_run(run: str | os.PathLike | dict, *, num_envs: int = 1, seed: int | No
     if missing:
         raise ValueError(f"this checkpoint has no {missing}: it was written by an older gnnpolicy, whose runs "
                          "the current version cannot rebuild")
-    for key in ("actor", "critic", "normalizer"):  # a policy from NaN weights acts NaN: refused before anything runs
-        bad = first_non_finite(state[key])
-        if bad is not None:
-            where = "this checkpoint" if isinstance(run, dict) else _checkpoint_path(run, checkpoint)
-            raise NonFiniteError(f"{where}: its {key}.{bad} has non-finite entries; a run that went wrong cannot be "
-                                 "loaded (take a copy of an earlier checkpoint, or the run's best.pt)")
+    check_networks_finite(state, "this checkpoint" if isinstance(run, dict) else _checkpoint_path(run, checkpoint))
     bodies = state["agent"].get("bodies") or []  # a run of several robots: one copy of each at least
     env, actor, critic = build_agent(state["agent"], num_envs=max(num_envs, len(bodies)), seed=seed, device=device)
     actor.load_state_dict(state["actor"])
@@ -240,6 +235,17 @@ def load_run(run: str | os.PathLike | dict, *, num_envs: int = 1, seed: int | No
         env.normalizer.load_state_dict(state["normalizer"])
         env.normalizer.freeze()
     return Run(env, actor.to(device), critic.to(device), state.get("config", {}), int(state.get("frames", 0)), state)
+
+
+def check_networks_finite(state: dict, where: str) -> None:
+    """Raise :class:`~gnnpolicy.training.guard.NonFiniteError` naming the first tensor of the actor,
+    critic or normaliser of a loaded checkpoint ``state`` (from ``where``) with a NaN or infinite
+    entry: a policy with such weights acts NaN, so it is refused before anything runs."""
+    for key in ("actor", "critic", "normalizer"):
+        bad = first_non_finite(state.get(key))
+        if bad is not None:
+            raise NonFiniteError(f"{where}: its {key}.{bad} has non-finite entries; a run that went wrong cannot be "
+                                 "loaded (take a copy of an earlier checkpoint, or the run's best.pt)")
 
 
 def _checkpoint_path(run, name: str):

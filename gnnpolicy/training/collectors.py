@@ -191,10 +191,11 @@ def make_collector(env: GraphEnv, policy, *, frames_per_batch: int, total_frames
         raise ValueError(f"backend={backend!r} with {workers} workers needs the env's spec (gnnpolicy.training.env_spec) "
                          "to build the workers' envs")
     if backend != "local":
-        return _remote_collector(env, policy, backend=backend, launcher=launcher, ray_address=ray_address,
-                                 slurm_kwargs=slurm_kwargs, workers=workers, seed=seed, spec=spec, append=append, device=device,
-                                 init_random_frames=init_random_frames, common=common,
-                                 worker_collector_kwargs=worker_collector_kwargs)
+        with _started_ignoring_sigint():
+            return _remote_collector(env, policy, backend=backend, launcher=launcher, ray_address=ray_address,
+                                     slurm_kwargs=slurm_kwargs, workers=workers, seed=seed, spec=spec, append=append,
+                                     device=device, init_random_frames=init_random_frames, common=common,
+                                     worker_collector_kwargs=worker_collector_kwargs)
     common |= dict(init_random_frames=init_random_frames or None, **worker_collector_kwargs)
     statistics, lock, directory = None, None, None
     if env.normalizer is not None:
@@ -224,17 +225,18 @@ def make_collector(env: GraphEnv, policy, *, frames_per_batch: int, total_frames
 
 @contextlib.contextmanager
 def _started_ignoring_sigint():
-    """Worker processes started inside the block ignore SIGINT (an ignored signal stays ignored
-    through spawn's exec): a Ctrl-C at a terminal reaches the whole process group, and only the
-    learner is to act on it, finishing its batch, checkpointing and shutting the workers down."""
+    """Worker processes started inside the block never see SIGINT (it is blocked while they start,
+    and a blocked signal stays blocked through spawn's exec): a Ctrl-C at a terminal reaches the
+    whole process group, and only the learner is to act on it, finishing its batch, checkpointing
+    and shutting the workers down. A Ctrl-C during the start reaches the learner when the block ends."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 def _cores_per_worker(workers: int) -> int:

@@ -29,7 +29,7 @@ def final_evaluation(evaluation: Evaluation, best: BestPolicy | None, make_env: 
     returned as it was recorded."""
     env = make_env()
     try:
-        if evaluation.curve and evaluation.curve[-1][0] == frames and (best is None or best.best):
+        if evaluation.final_at == frames and evaluation.curve and (best is None or best.best):
             _, mean, std = evaluation.curve[-1]
             out = {"eval_return_mean": mean, "eval_return_std": std, "eval_episodes": int(env.batch_size[0])}
             return out if best is None else {
@@ -43,6 +43,7 @@ def final_evaluation(evaluation: Evaluation, best: BestPolicy | None, make_env: 
         for name, value in {**evaluation.record(frames, mean, std), **by_robot}.items():
             if logger is not None:
                 logger.log_scalar(name, value, step=frames)
+        evaluation.final_at = frames
         out = {"eval_return_mean": mean, "eval_return_std": std, "eval_episodes": int(env.batch_size[0])}
         if best is None:
             return out

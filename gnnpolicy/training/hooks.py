@@ -161,6 +161,7 @@ class Evaluation(TrainerHookBase):
         self.curve: list[tuple[int, float, float]] = []
         self.next_at = interval
         self.by_robot: dict[str, float] = {}
+        self.final_at: int | None = None  # the frames of the run's final evaluation, once recorded
         self._trainer: Trainer | None = None
 
     def run(self, env=None, policy: nn.Module | None = None, statistics: dict | None = None) -> tuple[float, float]:
@@ -196,13 +197,14 @@ class Evaluation(TrainerHookBase):
         return {**self.record(frames, mean, std), **by_robot}
 
     def state_dict(self) -> dict:
-        return {"curve": [list(point) for point in self.curve], "next_at": self.next_at,
+        return {"curve": [list(point) for point in self.curve], "next_at": self.next_at, "final_at": self.final_at,
                 "best": self.best.state_dict() if self.best is not None else {},
                 "env": env_state(self.env)}
 
     def load_state_dict(self, state_dict: Mapping) -> None:
         self.curve = [tuple(point) for point in state_dict["curve"]]
         self.next_at = state_dict["next_at"]
+        self.final_at = state_dict.get("final_at")  # absent from checkpoints written before it was kept
         if self.best is not None:
             self.best.load_state_dict(state_dict["best"])
         load_env_state(self.env, state_dict["env"])

@@ -5,11 +5,13 @@ learning-rate schedule a resumed run goes on with."""
 
 from __future__ import annotations
 
+import os
+
 from omegaconf import DictConfig, OmegaConf
 
 from gnnpolicy.factories.mixed_env import MIXED_NORM_MODES
 from gnnpolicy.modules.actor_critic import ACTION_DISTRIBUTIONS, MODELS
-from gnnpolicy.training.agent import CRITIC_RULES, centipede, centipede_mix
+from gnnpolicy.training.agent import CRITIC_RULES, centipede, centipede_mix, check_networks_finite
 from gnnpolicy.training.checkpoint import load_checkpoint
 from gnnpolicy.training.collectors import BACKENDS, LAUNCHERS
 from gnnpolicy.training.config import check_all, check_counts, ppo_checks
@@ -133,6 +135,7 @@ def source_networks(source: dict, argv, path: str) -> list[str]:
     """The keys of ``init``'s networks and normalisation (``key=value``): a fine-tuned run keeps
     them; a key given now that differs raises, naming both values."""
     spec = source.get("agent")
+    check_networks_finite(source, os.path.join(path, "checkpoint.pt") if os.path.isdir(path) else path)
     if spec is None or spec.get("algorithm", "ppo") != "ppo":
         raise ValueError(f"init={path} is not a PPO run of this recipe (its checkpoint holds "
                          f"{'no agent' if spec is None else spec.get('algorithm') + ' networks'}); PPO fine-tunes PPO runs")

@@ -2,10 +2,12 @@
 where the hardware computes bf16 natively, float32 elsewhere.
 
 The parameters, their gradients and the optimiser state stay float32 (bf16 keeps float32's
-exponent range, so no loss scaling is needed); only the matrix products and what autocast lists
-with them run in bf16. Native bf16 means a CUDA GPU that supports it, or a CPU with AVX512-BF16
-or AMX (``avx512_bf16``, ``amx_bf16`` in its flags) that torch uses at its AVX-512 level; on any
-other CPU bf16 is emulated and slower than float32.
+exponent range, so no loss scaling is needed); autocast runs the matrix products in bf16, and the
+element-wise operations after them (activations, the GRU's gates) then run on their bf16 results.
+Native bf16 means a CUDA GPU of compute capability 8.0 or later, or a CPU with AVX512-BF16 or AMX
+(``avx512_bf16``, ``amx_bf16`` in its flags) that torch uses at its AVX-512 level; elsewhere bf16
+is emulated and slower than float32. Native is not always faster for these small networks
+(``docs/scaling.md``): measure before switching it on.
 """
 
 from __future__ import annotations
@@ -32,10 +34,10 @@ def _cpu_flags() -> set[str]:
 
 
 def native_bf16(device: torch.device | str = "cpu") -> bool:
-    """Whether ``device`` computes bf16 matrix products natively (faster than float32)."""
+    """Whether ``device`` computes bf16 matrix products in hardware (not emulated)."""
     device = torch.device(device)
-    if device.type == "cuda":
-        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+    if device.type == "cuda":  # Ampere (8.0) and later; torch's is_bf16_supported() counts emulation too
+        return torch.cuda.is_available() and torch.cuda.get_device_capability(device)[0] >= 8
     if device.type != "cpu":
         return False
     return torch.backends.cpu.get_cpu_capability().startswith("AVX512") and bool(

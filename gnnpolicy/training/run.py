@@ -18,7 +18,7 @@ from tqdm import tqdm
 from gnnpolicy.training.agent import check_resumable
 from gnnpolicy.training.checkpoint import load_checkpoint
 from gnnpolicy.training.config import CHECK_FLAG, exit_if_checked, parse_overrides
-from gnnpolicy.training.guard import check_finite, check_finite_batch
+from gnnpolicy.training.guard import NonFiniteError, check_finite, check_finite_batch, first_non_finite
 from gnnpolicy.training.logger import check_video, log_scalars
 from gnnpolicy.training.run_dir import check_logger, new_run_dir, resolve_device, resumed_run_dir
 
@@ -63,6 +63,10 @@ def start_run(config: type, argv: Sequence[str], *, algorithm: str, resume_keys:
     if cfg.resume:
         checkpoint = load_checkpoint(cfg.resume)
         _check_training_state(checkpoint, cfg.resume, algorithm, resume_keys)
+        bad = first_non_finite(checkpoint)  # before anything is checked against it, loaded or written
+        if bad is not None:
+            raise NonFiniteError(f"the checkpoint's {bad} has non-finite entries: the run cannot go on from it; start it "
+                                 "again (or from a copy of an earlier checkpoint)")
         cfg = OmegaConf.merge(parse_overrides(config, []), checkpoint["config"], OmegaConf.from_dotlist(argv))
     cfg = prepare(cfg, argv)
     total, batch = cfg.collector.total_frames, cfg.collector.frames_per_batch
@@ -196,6 +200,7 @@ class TrainingLoop:
         evaluated = self.evaluation.maybe(frames)
         check_finite(evaluated or {}, frames=frames)  # before it is logged or checkpointed
         log_scalars(self.logger, evaluated, frames)
+        self.stopped = self.stopped or self.stop.requested  # a signal during the evaluation stops here too
         self.checkpointer.save_if_due(frames, last=frames >= self.total_frames or self.stopped)
         self.progress.update(frames - self.frames)
         self.frames = frames

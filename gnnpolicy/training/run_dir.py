@@ -42,7 +42,7 @@ def new_run_dir(path: str | os.PathLike) -> Path:
     and TorchRL's CSV logger would append to the old rows). Creates nothing."""
     path = Path(path)
     if path.exists() and any(path.iterdir()):
-        if not (path / "checkpoint.pt").exists() and {
+        if (path / "logs").is_dir() and not (path / "checkpoint.pt").exists() and {
                 p.name for p in path.iterdir() if not p.name.startswith(".")} <= BEFORE_FIRST_CHECKPOINT:
             raise ValueError(f"the run folder {path} holds only the logs of a run stopped before its first checkpoint "
                              "(there is nothing to resume): delete it to start that run again, or pass logger.dir=... "
