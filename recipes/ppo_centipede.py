@@ -51,7 +51,7 @@ from gnnpolicy.training.gradient_step import GradientStep
 from gnnpolicy.training.precision import autocast_dtype
 from gnnpolicy.training.hooks import BestPolicy, Checkpointer, CollectorState, EnvState, EpisodeLog, Evaluation, FrameRate, RNGState
 from gnnpolicy.training.logger import log_scalars, make_logger
-from gnnpolicy.training.ppo import first_losses, LinearSchedule, PPOIteration, PPOParts, explained_variance, minibatch_entries
+from gnnpolicy.training.ppo import first_losses, lr_schedule, PPOIteration, PPOParts, explained_variance, minibatch_entries
 from gnnpolicy.training.ppo_config import PPO_RESUME_KEYS, ppo_agent_spec, prepare_ppo_config, robot, run_folder_name
 from gnnpolicy.training import seeds
 from gnnpolicy.training.run import RunStart, TrainingLoop, exit_status, start_run
@@ -176,7 +176,8 @@ def config(argv) -> DictConfig:
 def start(argv) -> RunStart:
     """The config with ``argv``'s overrides, checked, and the run folder and checkpoint (nothing written yet)."""
     return start_run(Config, argv, algorithm="ppo", resume_keys=PPO_RESUME_KEYS, prepare=prepare_ppo_config,
-                     agent=ppo_agent_spec, run_dir=run_folder_name)
+                     agent=ppo_agent_spec, run_dir=run_folder_name,
+                     check_checkpoint=lambda cfg, checkpoint: lr_schedule(cfg, checkpoint, argv))
 
 
 def main(argv=None) -> dict:
@@ -201,9 +202,7 @@ def main(argv=None) -> dict:
         backend=cfg.collector.backend, launcher=cfg.collector.launcher, ray_address=cfg.collector.ray_address or None,
         slurm_kwargs={"slurm_partition": cfg.collector.slurm_partition, "timeout_min": cfg.collector.slurm_timeout_min},
     )
-    schedule = LinearSchedule.for_run(cfg.optim.lr, total_frames, frames=frames, anneal=cfg.optim.anneal_lr,
-                                      saved=None if run.checkpoint is None else run.checkpoint["lr_schedule"],
-                                      lr_given=any(arg.startswith("optim.lr=") for arg in argv))
+    schedule = lr_schedule(cfg, run.checkpoint, argv)
 
     # --------------------------------------- logger, evaluation with best.pt, checkpoints
     logger = make_logger(cfg.logger.backend, run.dir, resumed_at=None if run.checkpoint is None else frames,

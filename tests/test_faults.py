@@ -355,7 +355,7 @@ def test_a_frame_total_the_batch_does_not_divide_is_rounded_up_and_said_when_giv
 
 
 def test_a_resume_that_changes_where_the_run_ends_says_so(runs, capsys):
-    import_recipe(PPO).start([f"resume={runs / 'ppo'}", "collector.total_frames=512"])
+    import_recipe(PPO).start([f"resume={runs / 'ppo'}", "collector.total_frames=512", "optim.lr=0.0001"])
     assert "resumed at 256 frames: the run now ends at 512 frames (collector.total_frames=512; it was 256)" \
         in capsys.readouterr().out
 
@@ -382,3 +382,11 @@ def test_a_checkpoint_without_a_checksum_loads_with_a_warning(tmp_path):
         assert load_checkpoint(tmp_path / "other.pt") == {"frames": 7}
     save_checkpoint({"frames": 7}, tmp_path / "ours.pt")
     assert load_checkpoint(tmp_path / "ours.pt") == {"frames": 7}  # the checksum's own entry is not handed back
+
+
+def test_extending_a_finished_run_whose_rate_reached_0_is_refused_by_check_and_start(runs, capsys):
+    message = "the run's learning rate reached 0 at its 256 frames; pass optim.lr=X"
+    for extra in ([], ["--check"]):
+        with pytest.raises(ValueError, match=re.escape(message)):
+            import_recipe(PPO).start([f"resume={runs / 'ppo'}", "collector.total_frames=512", *extra])
+    import_recipe(PPO).start([f"resume={runs / 'ppo'}", "collector.total_frames=512", "optim.lr=0.0001"])

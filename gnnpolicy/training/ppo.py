@@ -16,7 +16,7 @@ from tensordict import TensorDictBase
 from gnnpolicy.compat import loss_mask_keys as compat_loss_mask_keys
 from gnnpolicy.training.gradient_step import GradientStep
 
-__all__ = ["PPOParts", "LinearSchedule", "PPOIteration", "first_losses", "explained_variance", "loss_mask_keys", "minibatch_entries", "ppo_minibatch_keys"]
+__all__ = ["PPOParts", "LinearSchedule", "lr_schedule", "PPOIteration", "first_losses", "explained_variance", "loss_mask_keys", "minibatch_entries", "ppo_minibatch_keys"]
 
 
 @dataclass
@@ -77,6 +77,18 @@ class LinearSchedule:
             raise ValueError(f"the run's learning rate reached 0 at its {old_total} frames; pass optim.lr=X to "
                              "continue it from rate X")
         return cls(frames, lr_now, total)
+
+
+def lr_schedule(cfg, checkpoint: dict | None, argv: Sequence[str]) -> LinearSchedule:
+    """The PPO recipe's learning-rate schedule for ``cfg`` (``optim.lr``, ``optim.anneal_lr``,
+    ``collector.total_frames``), resumed from ``checkpoint`` (``None``: a new run) with ``optim.lr``
+    given in ``argv`` or not; raises when a resumed rate would start at 0. The recipe's start
+    calls it as a check too, so that ``--check`` and nothing-written hold for it."""
+    return LinearSchedule.for_run(cfg.optim.lr, cfg.collector.total_frames,
+                                  frames=0 if checkpoint is None else int(checkpoint["frames"]),
+                                  anneal=cfg.optim.anneal_lr,
+                                  saved=None if checkpoint is None else checkpoint["lr_schedule"],
+                                  lr_given=any(arg.startswith("optim.lr=") for arg in argv))
 
 
 class PPOIteration:
