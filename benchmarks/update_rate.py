@@ -45,6 +45,7 @@ from torch.utils.flop_counter import flop_registry
 
 from gnnpolicy.nn import GGNN
 from gnnpolicy.training import import_recipe
+from gnnpolicy.training.precision import native_bf16
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "ppo_centipede.py"
 
@@ -104,14 +105,6 @@ def matmul_rate(m: int, k: int, n: int, dtype: torch.dtype, device: torch.device
     a = torch.randn(m, k, device=device, dtype=dtype)
     b = torch.randn(k, n, device=device, dtype=dtype)
     return 2 * m * k * n / timed(lambda: a @ b, device=device)
-
-
-def bf16_available(device: torch.device) -> bool:
-    if device.type == "cuda":
-        return torch.cuda.is_bf16_supported()
-    capability = torch.backends.cpu.get_cpu_capability()
-    flags = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else ""
-    return capability.startswith("AVX512") and ("amx_bf16" in flags or "avx512_bf16" in flags)
 
 
 def load_recipe():
@@ -242,7 +235,7 @@ def main() -> None:
     rows = [("fp32 matrix product 2048 x 2048 x 2048, at the start", None, first_peak, None)]
     rows.append(("fp32 matrix product [1088, 64] @ [64, 192] (the GRU at minibatch 64)", None,
                  matmul_rate(1088, 64, 192, torch.float32, device), None))
-    if bf16_available(device):
+    if native_bf16(device):
         rows.append(("bf16 matrix product 2048 x 2048 x 2048", None,
                      matmul_rate(2048, 2048, 2048, torch.bfloat16, device), None))
     layer = ggnn_layer(device)

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-__all__ = ["BEFORE_FIRST_CHECKPOINT", "CHECKSUM_MARK", "CHECKSUM_KEY", "DamagedCheckpoint", "save_checkpoint", "load_checkpoint", "verify_checkpoint", "rng_state", "set_rng_state"]
+__all__ = ["BEFORE_FIRST_CHECKPOINT", "stopped_before_first_checkpoint", "CHECKSUM_MARK", "CHECKSUM_KEY", "DamagedCheckpoint", "save_checkpoint", "load_checkpoint", "verify_checkpoint", "rng_state", "set_rng_state"]
 
 #: What precedes the SHA-256 digest at the end of a checkpoint file.
 CHECKSUM_MARK = b"gnnpolicy-sha256"
@@ -39,6 +39,14 @@ _CHUNK = 1 << 22
 
 class DamagedCheckpoint(ValueError):
     """A checkpoint file whose bytes are not those that were written (changed, cut short)."""
+
+
+def stopped_before_first_checkpoint(folder: str | os.PathLike) -> bool:
+    """Whether ``folder`` is a run folder whose run stopped before its first checkpoint: it holds its
+    logs (and perhaps a first ``best.pt``, and temporary files) and nothing to resume."""
+    folder = Path(folder)
+    return (folder / "logs").is_dir() and not (folder / "checkpoint.pt").exists() and {
+        p.name for p in folder.iterdir() if not p.name.startswith(".")} <= BEFORE_FIRST_CHECKPOINT
 
 
 def _sha256(f, size: int) -> bytes:
@@ -121,8 +129,7 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
     if path.is_dir():
         path = path / "checkpoint.pt"
     if not path.exists():
-        stopped_early = path.name == "checkpoint.pt" and path.parent.is_dir() and (path.parent / "logs").is_dir() and \
-            {p.name for p in path.parent.iterdir() if not p.name.startswith(".")} <= BEFORE_FIRST_CHECKPOINT
+        stopped_early = path.name == "checkpoint.pt" and path.parent.is_dir() and stopped_before_first_checkpoint(path.parent)
         raise FileNotFoundError(f"no checkpoint at {path}" + (
             ": the run stopped before its first checkpoint (there is nothing to resume); delete "
             f"{path.parent} and start it again" if stopped_early else ""))

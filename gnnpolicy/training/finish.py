@@ -28,13 +28,16 @@ def final_evaluation(evaluation: Evaluation, best: BestPolicy | None, make_env: 
     checkpoint that holds its final evaluation is not evaluated again: that evaluation is
     returned as it was recorded."""
     env = make_env()
+
+    def entries(mean: float, std: float) -> dict:
+        out = {"eval_return_mean": mean, "eval_return_std": std, "eval_episodes": int(env.batch_size[0])}
+        return out if best is None else {**out, "best_eval_return_mean": best.best["return_mean"],
+                                         "best_eval_return_std": best.best["return_std"],
+                                         "best_eval_frames": best.best["frames"]}
+
     try:
         if evaluation.final_at == frames and evaluation.curve and (best is None or best.best):
-            _, mean, std = evaluation.curve[-1]
-            out = {"eval_return_mean": mean, "eval_return_std": std, "eval_episodes": int(env.batch_size[0])}
-            return out if best is None else {
-                **out, "best_eval_return_mean": best.best["return_mean"], "best_eval_return_std": best.best["return_std"],
-                "best_eval_frames": best.best["frames"]}
+            return entries(*evaluation.curve[-1][1:])
         if env.normalizer is not None:
             env.normalizer.freeze()
         mean, std = evaluation.run(env)
@@ -44,9 +47,8 @@ def final_evaluation(evaluation: Evaluation, best: BestPolicy | None, make_env: 
             if logger is not None:
                 logger.log_scalar(name, value, step=frames)
         evaluation.final_at = frames
-        out = {"eval_return_mean": mean, "eval_return_std": std, "eval_episodes": int(env.batch_size[0])}
         if best is None:
-            return out
+            return entries(mean, std)
         if best.best:
             env.set_seed(seed)
             best.best["return_mean"], best.best["return_std"] = evaluation.run(
@@ -56,8 +58,7 @@ def final_evaluation(evaluation: Evaluation, best: BestPolicy | None, make_env: 
             best.keep(frames, mean, std, evaluation.statistics() if evaluation.statistics else None)
         else:
             best.save()
-        return {**out, "best_eval_return_mean": best.best["return_mean"], "best_eval_return_std": best.best["return_std"],
-                "best_eval_frames": best.best["frames"]}
+        return entries(mean, std)
     finally:
         env.close()
 

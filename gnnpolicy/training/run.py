@@ -125,6 +125,10 @@ def dead_workers(collector) -> list[str]:
     return dead
 
 
+def _ended(dead: list[str]) -> str:
+    return f"worker process {', '.join(dead)} ended"
+
+
 class TrainingLoop:
     """What every recipe's loop does around its algorithm, the same in each: inside ``with loop:``
     SIGINT and SIGTERM request a stop (TorchRL's ``StopOnSignal``) instead of ending the process;
@@ -175,7 +179,7 @@ class TrainingLoop:
                 dead = dead_workers(self.collector)
                 if not dead:
                     raise
-                raise self._failed(f"worker process {', '.join(dead)} ended") from err
+                raise self._failed(_ended(dead)) from err
             check_finite_batch(batch, frames=self.frames + batch.numel())  # before the recipe reads or logs it
             yield batch
 
@@ -195,7 +199,7 @@ class TrainingLoop:
         if not self.stopped:  # a stopping run sends no weights: its workers are shut down next
             dead = dead_workers(self.collector)
             if dead:
-                raise self._failed(f"worker process {', '.join(dead)} ended")
+                raise self._failed(_ended(dead))
             self.collector.update_policy_weights_()
         evaluated = self.evaluation.maybe(frames)
         check_finite(evaluated or {}, frames=frames)  # before it is logged or checkpointed

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import torch
 
-from gnnpolicy.training.checkpoint import BEFORE_FIRST_CHECKPOINT
+from gnnpolicy.training.checkpoint import stopped_before_first_checkpoint
 
 __all__ = ["LOGGER_PACKAGES", "check_logger", "resolve_device", "new_run_dir", "resumed_run_dir"]
 
@@ -42,8 +42,7 @@ def new_run_dir(path: str | os.PathLike) -> Path:
     and TorchRL's CSV logger would append to the old rows). Creates nothing."""
     path = Path(path)
     if path.exists() and any(path.iterdir()):
-        if (path / "logs").is_dir() and not (path / "checkpoint.pt").exists() and {
-                p.name for p in path.iterdir() if not p.name.startswith(".")} <= BEFORE_FIRST_CHECKPOINT:
+        if stopped_before_first_checkpoint(path):
             raise ValueError(f"the run folder {path} holds only the logs of a run stopped before its first checkpoint "
                              "(there is nothing to resume): delete it to start that run again, or pass logger.dir=... "
                              "for a new one")
