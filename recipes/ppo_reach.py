@@ -51,6 +51,7 @@ from gnnpolicy.training.finish import finish_run
 from gnnpolicy.training.guard import check_finite
 from gnnpolicy.training.hooks import BestPolicy, Checkpointer, CollectorState, EnvState, EpisodeLog, Evaluation, FrameRate, RNGState
 from gnnpolicy.training.logger import log_scalars, make_logger
+from gnnpolicy.training.precision import autocast_dtype
 from gnnpolicy.training.ppo import first_losses, PPOIteration, explained_variance, minibatch_entries
 from gnnpolicy.training.reach_config import (REACH_RESUME_KEYS, check_reach_checkpoint, prepare_reach_config,
                                             reach_agent_spec, reach_run_folder_name)
@@ -107,6 +108,7 @@ class OptimConfig:
     epochs: int = 4  # epochs per iteration
     minibatch_size: int = 160  # samples per gradient step (32 minibatches per batch)
     target_kl: float = 0.0  # stop an iteration's epochs when the approx. KL passes it; 0: off (the paper's)
+    precision: str = "fp32"  # the PPO loss's and the image encoder's forward: fp32 | bf16 (mixed, autocast) | auto (bf16 where the CPU or GPU computes it natively)
 
 
 @dataclass
@@ -153,8 +155,9 @@ def build(cfg, device: torch.device) -> ReachParts:
     loss_module = clip_ppo_loss(policy, value, clip_epsilon=cfg.loss.clip_epsilon, entropy_coeff=cfg.loss.entropy_coeff,
                                 critic_coeff=cfg.loss.critic_coeff)
     optimizer = torch.optim.Adam(loss_module.parameters(), lr=cfg.optim.lr, eps=1e-5)
+    precision = autocast_dtype(cfg.optim.precision, device)
     update = GradientStep(loss_module, optimizer, ["loss_objective", "loss_critic"], ["kl_approx", "clip_fraction"],
-                          optional_keys=["loss_entropy"], max_grad_norm=cfg.optim.max_grad_norm)
+                          optional_keys=["loss_entropy"], max_grad_norm=cfg.optim.max_grad_norm, autocast_dtype=precision)
     head = TargetHead(cfg.policy.image_features).to(device) if encoder is not None else None
     return ReachParts(
         env, eval_env, actor, critic, loss_module,
@@ -162,7 +165,7 @@ def build(cfg, device: torch.device) -> ReachParts:
         None, ReplayBuffer(storage=LazyTensorStorage(cfg.collector.frames_per_batch, device=device),
                            sampler=SamplerWithoutReplacement(), batch_size=cfg.optim.minibatch_size),
         f"{cfg.env.task} reaching", spec, policy=policy, encoder=encoder, head=head,
-        encoder_step=EncoderStep(encoder, head, lr=cfg.encoder.lr) if encoder is not None else None)
+        encoder_step=EncoderStep(encoder, head, lr=cfg.encoder.lr, autocast_dtype=precision) if encoder is not None else None)
 
 
 def config(argv) -> DictConfig:
@@ -203,7 +206,7 @@ def main(argv=None) -> dict:
 
     best = BestPolicy(run.dir / "best.pt", {"actor": actor, "critic": critic}, constants)
     evaluation = Evaluation(parts.eval_env, actor, interval=cfg.eval.interval, max_steps=cfg.eval.max_steps, best=best,
-                            stop_at=total_frames)
+                            stop_at=total_frames, terminated_name="success_rate")
     episodes, rate = EpisodeLog(terminated_name="success_rate"), FrameRate()
     components = {"actor": actor, "critic": critic, "optimizer": optimizer, "sampler": buffer.sampler,
                   "evaluation": evaluation, "episodes": episodes, "rng": RNGState(), "env_state": EnvState(env),

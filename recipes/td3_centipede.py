@@ -29,7 +29,12 @@ running normaliser would change the meaning of the observations already in the r
 
 Writes into the run folder (logger.dir; default runs/td3_centipede/<model>[-mlp-critic]-<robot>-s<seed>):
 TorchRL logger scalars, checkpoint.pt (atomic, every logger.checkpoint_interval frames), best.pt,
-reward_curve.png and summary.json, as the PPO recipe. Resuming (resume=RUN) restores the
+reward_curve.png and summary.json, as the PPO recipe. Beside the losses the scalars hold what
+shows why a run falls: after each batch the updates' mean Q estimate and TD target on the
+sampled batches (q_value, target_value) and gradient norms (grad_norm_qvalue, grad_norm_actor);
+at each evaluation the falls, the share of actions at their bounds (eval/action_saturation) and
+the first Q network's estimate on the evaluation episodes beside the discounted return that
+followed (eval/value_estimate, eval/discounted_return). Resuming (resume=RUN) restores the
 networks, target networks, optimisers, the envs' physics and episodes in progress and the
 generators; the replay buffer is not saved (at 1M transitions it would be gigabytes): the resumed
 run refills it with `collector.init_random_frames` frames of the restored policy, with its
@@ -221,8 +226,9 @@ def main(argv=None) -> dict:
 
     critic = FirstCritic(parts.loss, parts.qvalue)  # the trained weights of the first Q network
     best = BestPolicy(run.dir / "best.pt", {"actor": actor, "critic": critic}, constants)
+    # each evaluation logs the first Q network's estimate beside the discounted return that followed
     evaluation = Evaluation(parts.eval_env, actor, interval=cfg.eval.interval, max_steps=cfg.eval.max_steps, best=best,
-                            stop_at=total_frames)
+                            stop_at=total_frames, value=critic, gamma=cfg.td3.gamma)
     episodes, rate = EpisodeLog(), FrameRate()
     checkpointer = Checkpointer(run.dir / "checkpoint.pt", cfg.logger.checkpoint_interval, {
         "actor": actor, "critic": critic, "loss": parts.loss, "stepper": stepper, "env": EnvState(env),

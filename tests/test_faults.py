@@ -38,9 +38,20 @@ TD3_TINY = ["env.legs=4", "collector.frames_per_batch=128", "collector.init_rand
 
 def command(script, *args, timeout=300):
     """The recipe's command as a user runs it: exit status and everything it printed."""
-    done = subprocess.run([sys.executable, str(script), *map(str, args)], cwd=ROOT, capture_output=True, text=True,
-                          timeout=timeout)
-    return done.returncode, done.stdout + done.stderr
+    return commands((script, *args), timeout=timeout)[0]
+
+
+def commands(*invocations, timeout=300):
+    """Several independent commands (each ``(script, *args)``) at once, as :func:`command` runs
+    one: each one's exit status and everything it printed, in order. Running them side by side
+    spares the suite most of their start-up (importing torch) on a machine of several cores."""
+    procs = [subprocess.Popen([sys.executable, str(script), *map(str, args)], cwd=ROOT, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for script, *args in invocations]
+    done = []
+    for proc in procs:
+        out, err = proc.communicate(timeout=timeout)
+        done.append((proc.returncode, out + err))
+    return done
 
 
 def tree(folder: Path) -> dict:
@@ -83,12 +94,15 @@ def damaged_copy(run: Path, where: Path, how: str) -> Path:
 def test_a_damaged_checkpoint_is_refused_everywhere_and_nothing_is_written(runs, tmp_path, how, message):
     run = damaged_copy(runs / "ppo", tmp_path / "damaged", how)
     before = tree(run)
-    status, out = command(PPO, f"resume={run}", "collector.total_frames=512")
+    resumed, init, transfer = commands((PPO, f"resume={run}", "collector.total_frames=512"),
+                                       (PPO, *PPO_TINY, "env.legs=6", f"init={run}", f"logger.dir={tmp_path / 'init'}"),
+                                       (TRANSFER, f"checkpoint={run}", "finetune.frames=0", f"logger.dir={tmp_path / 'zs'}"))
+    status, out = resumed
     assert status == 1 and f"{run / 'checkpoint.pt'}" in out and "DamagedCheckpoint" in out
     assert re.search(message, out)
-    status, out = command(PPO, *PPO_TINY, "env.legs=6", f"init={run}", f"logger.dir={tmp_path / 'init'}")
+    status, out = init
     assert status == 1 and "DamagedCheckpoint" in out and not (tmp_path / "init").exists()
-    status, out = command(TRANSFER, f"checkpoint={run}", "finetune.frames=0", f"logger.dir={tmp_path / 'zs'}")
+    status, out = transfer
     assert status == 1 and "DamagedCheckpoint" in out and not (tmp_path / "zs").exists()
     with pytest.raises(DamagedCheckpoint, match=message):
         load_run(run)
@@ -103,19 +117,19 @@ def test_a_checkpoint_with_a_nan_weight_stops_the_resumed_run_and_keeps_the_file
     checkpoint["frames"] = 128  # the logs hold rows after it, which a resume would drop
     save_checkpoint(checkpoint, run / "checkpoint.pt")  # a NaN that training made: its checksum holds
     before = tree(run)  # refused before anything loads or is checked against it: nothing is written, logs included
-    status, out = command(PPO, f"resume={run}", "collector.total_frames=384")
+    init = [PPO, *PPO_TINY, "env.legs=6", f"init={run}", f"logger.dir={tmp_path / 'init'}"]
+    done = commands((PPO, f"resume={run}", "collector.total_frames=384"),
+                    (PPO, f"resume={run}", "collector.total_frames=384", "--check"), init, (*init, "--check"),
+                    (TRANSFER, f"checkpoint={run}", "finetune.frames=0", f"logger.dir={tmp_path / 'zs'}"))
+    (status, out), (checked, checked_out) = done[:2]
     assert status == 1 and "NonFiniteError: the checkpoint's actor." in out and "cannot go on from it" in out
-    status, out = command(PPO, f"resume={run}", "collector.total_frames=384", "--check")
-    assert status == 1 and "NonFiniteError: the checkpoint's actor." in out
-    assert tree(run) == before
-    # as the source of fine-tuning, of a transfer, or of the API's loaders: refused before anything runs or is written
+    assert checked == 1 and "NonFiniteError: the checkpoint's actor." in checked_out
+    # as the source of fine-tuning (run and --check), of a transfer, or of the API's loaders: refused
+    # before anything runs or is written
     refused = f"NonFiniteError: {run / 'checkpoint.pt'}: its actor.{name} has non-finite entries"
-    status, out = command(PPO, *PPO_TINY, "env.legs=6", f"init={run}", f"logger.dir={tmp_path / 'init'}")
-    assert status == 1 and refused in out and not (tmp_path / "init").exists()
-    status, out = command(PPO, *PPO_TINY, "env.legs=6", f"init={run}", f"logger.dir={tmp_path / 'init'}", "--check")
-    assert status == 1 and refused in out
-    status, out = command(TRANSFER, f"checkpoint={run}", "finetune.frames=0", f"logger.dir={tmp_path / 'zs'}")
-    assert status == 1 and refused in out and not (tmp_path / "zs").exists()
+    for status, out in done[2:]:
+        assert status == 1 and refused in out
+    assert not (tmp_path / "init").exists() and not (tmp_path / "zs").exists()
     with pytest.raises(NonFiniteError, match=re.escape(refused.split(": ", 1)[1])):
         load_run(run)
     env = gnnpolicy.make_env("gnnpolicy/Centipede-6-v0")
@@ -141,8 +155,9 @@ BAD_INPUT = [
 
 def test_bad_counts_and_keys_are_refused_before_anything_is_written(tmp_path):
     # as a user meets it, once per recipe: the command's exit status and its last line
-    for script, args, message in (BAD_INPUT[0], BAD_INPUT[5]):
-        status, out = command(script, *args, f"logger.dir={tmp_path / 'run'}")
+    cases = (BAD_INPUT[0], BAD_INPUT[5])
+    done = commands(*((script, *args, f"logger.dir={tmp_path / 'run'}") for script, args, _ in cases))
+    for (_, _, message), (status, out) in zip(cases, done, strict=True):
         assert status == 1 and message in out.strip().splitlines()[-1] and not (tmp_path / "run").exists()
         assert out.strip().splitlines()[-1].startswith("ValueError: ")
     # every case, through the recipes' own start (what the command runs first)
@@ -154,10 +169,11 @@ def test_bad_counts_and_keys_are_refused_before_anything_is_written(tmp_path):
 
 def test_a_run_of_the_other_algorithm_is_named_as_such(runs, tmp_path):
     before = tree(runs / "td3")
-    status, out = command(PPO, f"resume={runs / 'td3'}")
+    (status, out), (transfer, transfer_out) = commands(
+        (PPO, f"resume={runs / 'td3'}"),
+        (TRANSFER, f"checkpoint={runs / 'td3'}", "finetune.frames=2048", f"logger.dir={tmp_path / 't'}"))
     assert status == 1 and "is a TD3 run; this recipe trains PPO and resumes PPO runs only" in out
-    status, out = command(TRANSFER, f"checkpoint={runs / 'td3'}", "finetune.frames=2048", f"logger.dir={tmp_path / 't'}")
-    assert status == 1 and "is a TD3 run and the fine-tuning is PPO's" in out and not (tmp_path / "t").exists()
+    assert transfer == 1 and "is a TD3 run and the fine-tuning is PPO's" in transfer_out and not (tmp_path / "t").exists()
     assert tree(runs / "td3") == before
 
 
@@ -263,8 +279,9 @@ def test_a_value_error_while_collecting_is_a_collector_failure_only_when_a_worke
 
 def test_a_run_sigkilled_at_random_points_resumes_each_time_to_the_result_of_a_run_never_killed(tmp_path):
     args = [*PPO_TINY, "collector.total_frames=1280", "eval.interval=256", "optim.anneal_lr=false"]
-    status, _ = command(PPO, *args, f"logger.dir={tmp_path / 'whole'}")
-    assert status == 0
+    # the run never killed, beside the killed one
+    whole = subprocess.Popen([sys.executable, str(PPO), *args, f"logger.dir={tmp_path / 'whole'}"], cwd=ROOT,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     run, rng, kills = tmp_path / "killed", random.Random(0), 0
     start = [*args, f"logger.dir={run}"]
     for _ in range(3):
@@ -287,6 +304,7 @@ def test_a_run_sigkilled_at_random_points_resumes_each_time_to_the_result_of_a_r
     if not (run / "summary.json").exists():
         status, _ = command(PPO, f"resume={run}")
         assert status == 0
+    assert whole.wait(timeout=300) == 0
     whole, killed = (json.loads((tmp_path / name / "summary.json").read_text()) for name in ("whole", "killed"))
     assert killed["frames"] == whole["frames"] == 1280
     assert killed["curve"] == whole["curve"] and killed["eval_return_mean"] == whole["eval_return_mean"]

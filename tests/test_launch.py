@@ -3,6 +3,7 @@ signal passed on by the parent, a failure reported, and ``--check``."""
 
 import signal
 import subprocess
+from concurrent.futures import ThreadPoolExecutor
 import sys
 import time
 from pathlib import Path
@@ -18,16 +19,21 @@ TINY = ["env.legs=4", "collector.frames_per_batch=128", "env.num_envs=2", "optim
 
 
 def test_check_runs_every_check_and_writes_nothing(tmp_path):
-    done = subprocess.run([sys.executable, str(PPO), *TINY, f"logger.dir={tmp_path / 'run'}", "--check"],
-                          capture_output=True, text=True)
+    # four independent child processes, side by side (each spends most of its time importing torch)
+    with ThreadPoolExecutor() as pool:
+        command = pool.submit(subprocess.run, [sys.executable, str(PPO), *TINY, f"logger.dir={tmp_path / 'run'}", "--check"],
+                              capture_output=True, text=True)
+        accepted = pool.submit(check_recipe, PPO, [*TINY, f"logger.dir={tmp_path / 'run'}"])
+        refused = pool.submit(check_recipe, PPO, [*TINY, "collector.total_frames=-1", f"logger.dir={tmp_path / 'run'}"])
+        unknown = pool.submit(check_recipe, PPO, ["optim.epoch=3"])
+    done = command.result()
     assert done.returncode == 0, done.stderr
     assert f"# checked: would start {tmp_path / 'run'}" in done.stdout and "frames_per_batch: 128" in done.stdout
-    assert not (tmp_path / "run").exists()
-    check_recipe(PPO, [*TINY, f"logger.dir={tmp_path / 'run'}"])  # accepted: returns
+    assert accepted.result() is None  # accepted: returns
     with pytest.raises(ValueError, match=r"ppo_centipede.py refuses .*collector.total_frames=-1: must be at least one batch"):
-        check_recipe(PPO, [*TINY, "collector.total_frames=-1", f"logger.dir={tmp_path / 'run'}"])
+        refused.result()
     with pytest.raises(ValueError, match="unknown override key 'optim.epoch'"):
-        check_recipe(PPO, ["optim.epoch=3"])
+        unknown.result()
     assert not (tmp_path / "run").exists()
 
 

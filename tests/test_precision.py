@@ -76,3 +76,34 @@ def test_the_recipes_train_in_bf16_and_refuse_an_unknown_precision(tmp_path):
         with pytest.raises(ValueError, match="optim.precision='half'; allowed: auto, fp32, bf16"):
             import_recipe(recipe).start(["optim.precision=half", f"logger.dir={tmp_path / 'no'}"])
     assert not (tmp_path / "no").exists()
+
+
+def test_the_image_encoders_step_computes_in_bf16_and_keeps_float32_weights():
+    from gnnpolicy.nn import ImageEncoder, TargetHead
+    from gnnpolicy.training.reach_encoder import EncoderStep
+
+    torch.manual_seed(0)
+    images, targets = torch.rand(8, 1, 32, 32), torch.rand(8, 2) * 2 - 1
+    for dtype, seen in ((None, torch.float32), (torch.bfloat16, torch.bfloat16)):
+        encoder, head = ImageEncoder(image_size=32), TargetHead()
+        dtypes = []
+        head.register_forward_hook(lambda module, inputs, output: dtypes.append(output.dtype))
+        before = next(encoder.parameters()).detach().clone()
+        loss = EncoderStep(encoder, head, autocast_dtype=dtype)(images, targets)
+        assert dtypes == [seen] and math.isfinite(loss)
+        weight = next(encoder.parameters())
+        assert weight.dtype is torch.float32 and not torch.equal(weight, before)
+
+
+def test_the_reaching_recipe_takes_the_switch_for_its_update_and_its_encoder(gl, tmp_path):
+    from test_reach_recipe import recipe as reach, tiny as reach_tiny
+
+    for value, dtype in (("bf16", torch.bfloat16), ("fp32", None)):
+        parts = reach().build(reach().config(reach_tiny(tmp_path, 128, f"optim.precision={value}")), torch.device("cpu"))
+        assert parts.update.autocast_dtype is dtype and parts.encoder_step.autocast_dtype is dtype
+        parts.env.close(), parts.eval_env.close()
+    summary = reach().main(reach_tiny(tmp_path / "bf16", 64, "optim.precision=bf16"))
+    assert math.isfinite(summary["eval_return_mean"]) and math.isfinite(summary["held_out"]["encoder_mse"])
+    with pytest.raises(ValueError, match="optim.precision='half'; allowed: auto, fp32, bf16"):
+        reach().start(reach_tiny(tmp_path / "no", 64, "optim.precision=half"))
+    assert not (tmp_path / "no").exists()

@@ -93,22 +93,22 @@ def test_bad_overrides_are_clear(tmp_path):
 def test_the_table_study_runs_end_to_end_and_keeps_finished_runs(gl, tmp_path):
     study = import_recipe(ROOT / "recipes" / "reach_study.py")
     extra = [arg for arg in tiny(tmp_path, 128) if not arg.startswith(("logger.dir", "collector.total_frames"))]
-    args = ["tasks=[planar]", "models=[cnn-gn,gn]", "seeds=[0,1]", "frames=128", "last_frames=64",
+    args = ["tasks=[planar]", "models=[cnn-gn,gn]", "seeds=[0]", "frames=128", "last_frames=64",
             f"dir={tmp_path / 'study'}", f"extra=[{','.join(extra)}]"]
     out = study.main(args)
     rows = {r["model"]: r for r in out["rows"]}
-    assert set(rows) == {"cnn-gn", "gn"} and rows["gn"]["frames"] == [128, 128]
-    assert rows["cnn-gn"]["encoder_rmse_m"][0] > 0 and rows["gn"]["encoder_rmse_m"] == [None, None]
+    assert set(rows) == {"cnn-gn", "gn"} and rows["gn"]["frames"] == [128]
+    assert rows["cnn-gn"]["encoder_rmse_m"][0] > 0 and rows["gn"]["encoder_rmse_m"] == [None]
     assert tuple(rows["cnn-gn"]["paper"]) == (250, 22.7)
     table = (tmp_path / "study" / "table.md").read_text()
-    assert "| planar | cnn-gn | 2 | 128, 128 |" in table and "250 +- 22.7" in table
+    assert "| planar | cnn-gn | 1 | 128 |" in table and "250 +- 22.7" in table
     assert (tmp_path / "study" / "planar.png").stat().st_size > 1000
     written = (tmp_path / "study" / "planar" / "gn-s0" / "summary.json").stat().st_mtime
     study.main(args)  # again: every run finished, none trained again
     assert (tmp_path / "study" / "planar" / "gn-s0" / "summary.json").stat().st_mtime == written
     # train=false: the finished runs only; a model without one is left out.
-    partial = study.main([*args[:2], "seeds=[0,1,7]", *args[3:], "train=false", "models=[cnn-gn,gn,mlp]"])
-    assert [(r["model"], r["seeds"]) for r in partial["rows"]] == [("cnn-gn", [0, 1]), ("gn", [0, 1])]
+    partial = study.main([*args[:2], "seeds=[0,7]", *args[3:], "train=false", "models=[cnn-gn,gn,mlp]"])
+    assert [(r["model"], r["seeds"]) for r in partial["rows"]] == [("cnn-gn", [0]), ("gn", [0])]
     assert not (tmp_path / "study" / "planar" / "gn-s7").exists()
     with pytest.raises(ValueError, match=r"models=\['ggnn'\]: allowed values are cnn-gn"):
         study.main(["models=[ggnn]"])

@@ -129,7 +129,7 @@ def test_the_benchmarks_run_on_a_recipe_run(tmp_path):
 def test_best_policy_final_evaluation_and_diagnostics(tmp_path):
     r = recipe()
     sizes = []
-    evaluate = hooks.evaluate
+    evaluate = hooks.evaluate_episodes
 
     unchanged = []
 
@@ -140,13 +140,13 @@ def test_best_policy_final_evaluation_and_diagnostics(tmp_path):
         unchanged.append(env.normalizer.frozen and torch.equal(env.normalizer.count, before))
         return out
 
-    hooks.evaluate = counting_evaluate
+    hooks.evaluate_episodes = counting_evaluate
     built, build_env = [], r.build_env
     r.build_env = lambda *args, **kwargs: built.append(build_env(*args, **kwargs)) or built[-1]
     try:
         summary = r.main(tiny(tmp_path, 512, "eval.final_episodes=3"))
     finally:
-        hooks.evaluate, r.build_env = evaluate, build_env
+        hooks.evaluate_episodes, r.build_env = evaluate, build_env
     assert sizes == [2, 2, 2, 3, 3], "3 evaluations on env.eval_envs; the final and the best policy on eval.final_episodes"
     assert summary["eval_episodes"] == 3 and summary["eval_episodes_during_training"] == 2
     training = [m for _, m, _ in summary["curve"][:-1]]

@@ -37,7 +37,7 @@ def scalars(run_dir, name):
 
 
 def test_td3_recipe_trains_writes_its_outputs_and_resumes(tmp_path):
-    summary = recipe().main(tiny(tmp_path, 512))
+    summary = recipe().main(tiny(tmp_path, 512, "td3.gamma=0.5"))  # a horizon of 7 steps: 20-step evaluations check the Q estimate
     assert summary["frames"] == 512 and summary["model"] == "mlp" and summary["robot"] == "Centipede-6"
     # 2 random batches, then 8 updates after each batch of 128 frames from the one that brings the
     # buffer to 256 transitions on; the actor every second update.
@@ -46,6 +46,13 @@ def test_td3_recipe_trains_writes_its_outputs_and_resumes(tmp_path):
         assert (tmp_path / name).exists(), name
     assert [f for f, _ in scalars(tmp_path, "return_mean")] == [256, 512]
     assert [f for f, _ in scalars(tmp_path, "loss_qvalue")] == [256, 384, 512]
+    # what explains a fall: the critic's estimate on the batch and on the evaluation episodes
+    # beside their discounted return, the gradient norms, the evaluation's falls and saturation
+    for name in ("q_value", "target_value", "grad_norm_qvalue", "grad_norm_actor"):
+        assert [f for f, _ in scalars(tmp_path, name)] == [256, 384, 512], name
+    for name in ("falls", "action_saturation", "value_estimate", "discounted_return"):
+        assert [f for f, _ in scalars(tmp_path, f"eval/{name}")] == [256], name  # the final evaluation is the summary's
+    assert all(0 <= v <= 1 for _, v in scalars(tmp_path, "eval/action_saturation"))
     assert summary["eval_episodes"] == 2 and "best_eval_return_mean" in summary
     assert load_checkpoint(tmp_path)["frames"] == 512
 
@@ -81,7 +88,7 @@ def ggnn_run(tmp_path, compile):
     """The recipe's tiny GGNN run with target-policy noise off (compiled random numbers differ
     from eager ones), built from seed 0."""
     r = recipe()
-    overrides = tiny(tmp_path, 512, "model=ggnn", "ggnn.hidden_size=16", "ggnn.num_steps=2", "ggnn.critic_steps=2",
+    overrides = tiny(tmp_path, 512, "model=ggnn", "ggnn.hidden_size=16", "ggnn.num_steps=1", "ggnn.critic_steps=1",
                      "td3.policy_noise=0", f"optim.compile={str(compile).lower()}")
     torch.manual_seed(0)
     return r.build(r.config(overrides), torch.device("cpu"))

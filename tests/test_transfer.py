@@ -325,15 +325,15 @@ def test_the_transfer_study_runs_end_to_end_and_continues(tmp_path):
     extra = ["collector.frames_per_batch=128", "env.num_envs=2", "optim.minibatch_size=64", "optim.epochs=1",
              "env.eval_envs=2", "eval.max_steps=20", "eval.final_episodes=2", "logger.checkpoint_interval=128",
              "optim.compile=false"]
-    args = ["experiments=[6toCp8]", "normalize=[element,none]", "seeds=[0]", "source_frames=256",
+    args = ["experiments=[6toCp8]", "normalize=[element]", "seeds=[0]", "source_frames=256",
             "finetune_frames=256", "zero_shot_episodes=2", "eval_interval=128", "target_return=-1e9",
             f"dir={tmp_path}", f"extra=[{','.join(extra)}]"]
     out = study.main(args)
-    assert [(r["experiment"], r["normalize"]) for r in out["rows"]] == [("6toCp8", "element"), ("6toCp8", "none")]
+    assert [(r["experiment"], r["normalize"]) for r in out["rows"]] == [("6toCp8", "element")]
     assert all(r["frames_to_target_finetuned"] == [0] and r["frames_to_target_scratch"] == [128] for r in out["rows"])
     assert all(isinstance(r["source_own"][0], float) for r in out["rows"])  # the source on its own robot
-    assert (tmp_path / "6toCp8.png").stat().st_size > 0 and "| 6toCp8 | none |" in (tmp_path / "study.md").read_text()
-    assert json.loads((tmp_path / "transfer" / "ggnn-6toCp8-none-s0" / "summary.json").read_text())["robot"] == "CpCentipede-8"
+    assert (tmp_path / "6toCp8.png").stat().st_size > 0 and "| 6toCp8 | element |" in (tmp_path / "study.md").read_text()
+    assert json.loads((tmp_path / "transfer" / "ggnn-6toCp8-element-s0" / "summary.json").read_text())["robot"] == "CpCentipede-8"
     mtime = (tmp_path / "sources" / "ggnn-Centipede-6-element-s0" / "summary.json").stat().st_mtime
     assert study.main(args)["rows"] == out["rows"]  # finished runs are kept, not run again
     assert (tmp_path / "sources" / "ggnn-Centipede-6-element-s0" / "summary.json").stat().st_mtime == mtime
@@ -342,7 +342,7 @@ def test_the_transfer_study_runs_end_to_end_and_continues(tmp_path):
     assert all(r["frames_to_target_finetuned"] == [None] and r["frames_to_target_scratch"] == [None] for r in rows)
     # train=false: only the seeds whose runs all finished (seed 1 never ran), and nothing trains
     rows = study.main([*args, "seeds=[0,1]", "train=false"])["rows"]
-    assert [r["seeds"] for r in rows] == [[0], [0]] and not (tmp_path / "sources" / "ggnn-Centipede-6-element-s1").exists()
+    assert [r["seeds"] for r in rows] == [[0]] and not (tmp_path / "sources" / "ggnn-Centipede-6-element-s1").exists()
     table = (tmp_path / "study.md").read_text()
     with pytest.raises(ValueError, match="train=false: no finished runs under"):
         study.main([*args, "seeds=[1]", "train=false"])

@@ -19,7 +19,7 @@ from gnnpolicy.envs import CentipedeEnv
 from gnnpolicy.robots import centipede_xml
 from gnnpolicy.graph import ObservationMap, RobotGraph
 from gnnpolicy.modules import make_actor_critic, make_ggnn_actor, make_mlp_actor
-from gnnpolicy.training import evaluate, evaluate_episodes, load_checkpoint, save_checkpoint
+from gnnpolicy.training import evaluate, evaluate_episodes, load_checkpoint, return_horizon, save_checkpoint
 
 
 def centipede(n=6, num_envs=2, **kwargs):
@@ -378,6 +378,36 @@ def test_evaluate_episodes_counts_each_first_episode_and_how_it_ended():
     assert episodes["returns"].tolist() == [3.0, 5.0, 8.0]
     assert torch.equal(evaluate(env, RandomPolicy(env.action_spec), max_steps=8), episodes["returns"])
 
+
+
+def test_evaluate_episodes_sets_a_value_estimate_beside_the_discounted_return_that_followed():
+    env = TransformedEnv(_Countdown(), RewardSum())
+    value = lambda td: td.set("state_action_value", td["t"].clone())  # the steps taken before: 0, 1, 2, ...
+    episodes = evaluate_episodes(env, RandomPolicy(env.action_spec), max_steps=20, value=value, gamma=0.5)
+    assert return_horizon(0.5) == 7 and return_horizon(0.0) == 0
+    # env 0 fell at its 3rd step (every step counts): returns to go 1.75, 1.5, 1; env 1 was cut
+    # by its time limit at step 5, within the horizon of every step (none counts); env 2 ran
+    # 20 steps, cut by max_steps: steps 0..13 count, each followed by 20 - t rewards of 1.
+    expected = sum(2 * (1 - 0.5 ** (20 - t)) for t in range(14)) / 14
+    torch.testing.assert_close(episodes["discounted_return"][[0, 2]], torch.tensor([1.75 + 1.5 + 1, 14 * expected]) / torch.tensor([3, 14]))
+    torch.testing.assert_close(episodes["value_estimate"][[0, 2]], torch.tensor([1.0, 6.5]))
+    assert episodes["discounted_return"][1].isnan() and episodes["value_estimate"][1].isnan()
+    assert episodes["action_saturation"].isnan().all()  # an unbounded action spec has no bounds to saturate
+    # gamma 0: each step's own reward, every step counts
+    undiscounted = evaluate_episodes(env, RandomPolicy(env.action_spec), max_steps=20, value=value, gamma=0.0)
+    torch.testing.assert_close(undiscounted["discounted_return"], torch.ones(3))
+    with pytest.raises(ValueError, match="gamma must be in"):
+        return_horizon(1.5)
+
+
+def test_evaluate_episodes_measures_the_share_of_actions_at_their_bounds():
+    env = centipede()
+    high = env.action_spec_unbatched.space.high
+    half = lambda td: td.set("action", (high * torch.where(torch.arange(high.numel()) % 2 == 0, 1.0, 0.5)).expand(*td.batch_size, -1))
+    episodes = evaluate_episodes(env, half, max_steps=4)
+    torch.testing.assert_close(episodes["action_saturation"], torch.full((2,), 0.5))  # every other motor at its bound
+    episodes = evaluate_episodes(env, lambda td: td.set("action", torch.zeros(*td.batch_size, high.numel())), max_steps=4)
+    assert episodes["action_saturation"].eq(0).all() and "value_estimate" not in episodes
 
 # ---------------------------------------------------------------------------- checkpoints
 class _Payload:

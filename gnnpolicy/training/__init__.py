@@ -49,7 +49,7 @@ from gnnpolicy.training.agent import (
 )
 from gnnpolicy.training.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from gnnpolicy.training.config import config_help, field_docs, flat_keys, parse_overrides
-from gnnpolicy.training.evaluation import evaluate, evaluate_episodes
+from gnnpolicy.training.evaluation import evaluate, evaluate_episodes, return_horizon
 from gnnpolicy.training.gradient_step import GradientStep
 from gnnpolicy.training.plotting import plot_reward_curves
 from gnnpolicy.training.run_dir import (
@@ -92,6 +92,7 @@ __all__ = [
     "parse_overrides",
     "evaluate",
     "evaluate_episodes",
+    "return_horizon",
     "GradientStep",
     "plot_reward_curves",
     "LOGGER_PACKAGES",

@@ -46,7 +46,8 @@ class GradientStep:
             :mod:`~gnnpolicy.training.precision`), on the device of the optimiser's parameters;
             ``None``: float32. The loss terms come back as float32.
 
-    Returns (of a call): a dict of the detached loss terms, the ``report_keys`` and ``grad_norm``.
+    Returns (of a call): a dict of the detached loss terms, the ``report_keys`` and ``grad_norm``
+    (the gradients' norm before any clip).
 
     Example:
         >>> import torch
@@ -125,6 +126,8 @@ class GradientStep:
             p.grad = None
         if self.max_grad_norm is not None:
             out["grad_norm"] = torch.nn.utils.clip_grad_norm_(self._params, self.max_grad_norm).detach()
+        else:
+            out["grad_norm"] = torch.nn.utils.get_total_norm([p.grad for p in self._params if p.grad is not None]).detach()
         self.optimizer.step()
         return out
 

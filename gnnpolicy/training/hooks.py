@@ -34,7 +34,7 @@ from torchrl.trainers import ReplayBufferTrainer, Trainer, TrainerHookBase
 from gnnpolicy.compat import trainer_stop_reason
 from gnnpolicy.training.agent import collector_state, env_state, load_collector_state, load_env_state
 from gnnpolicy.training.checkpoint import rng_state, save_checkpoint, set_rng_state
-from gnnpolicy.training.evaluation import evaluate
+from gnnpolicy.training.evaluation import evaluate_episodes
 from gnnpolicy.training.guard import NonFiniteError, first_non_finite
 
 __all__ = [
@@ -149,18 +149,28 @@ class Evaluation(TrainerHookBase):
     (copied into ``env``'s frozen normaliser before each evaluation); ``None`` for envs without
     normalisation. The last evaluation is left to the run's end (``stop_at``: the run's total
     frames), which evaluates on more episodes. ``curve``: ``(frames, mean, std)``.
+
+    Each evaluation also logs what explains a fall of the curve: ``eval/falls`` (the share of
+    episodes ended by termination; ``terminated_name``: another name, ``"success_rate"`` where
+    termination is success) and ``eval/action_saturation`` (the share of actions at their
+    bounds); with ``value`` (the first Q network of a TD3 run, :class:`FirstCritic`)
+    ``eval/value_estimate`` against ``eval/discounted_return`` (``gamma``), the critic's
+    estimate beside the return the episodes then had (:func:`~gnnpolicy.training.evaluate_episodes`).
     """
 
     def __init__(self, env, policy: nn.Module, *, interval: int, max_steps: int = 1000,
                  statistics: Callable[[], dict] | None = None, best: BestPolicy | None = None,
-                 stop_at: int | None = None) -> None:
+                 stop_at: int | None = None, terminated_name: str = "falls",
+                 value: Callable | None = None, gamma: float = 0.99) -> None:
         if interval < 1:
             raise ValueError(f"the evaluation interval must be at least 1 frame, got {interval}")
         self.env, self.policy, self.interval, self.max_steps = env, policy, interval, max_steps
         self.statistics, self.best, self.stop_at = statistics, best, stop_at
+        self.terminated_name, self.value, self.gamma = terminated_name, value, gamma
         self.curve: list[tuple[int, float, float]] = []
         self.next_at = interval
         self.by_robot: dict[str, float] = {}
+        self.diagnostics: dict[str, float] = {}  # the last evaluation's falls, saturation and value check
         self.final_at: int | None = None  # the frames of the run's final evaluation, once recorded
         self._trainer: Trainer | None = None
 
@@ -170,7 +180,13 @@ class Evaluation(TrainerHookBase):
         env = self.env if env is None else env
         if env.normalizer is not None:
             env.normalizer.load_state_dict(self.statistics() if statistics is None else statistics)
-        returns = evaluate(env, self.policy if policy is None else policy, max_steps=self.max_steps)
+        episodes = evaluate_episodes(env, self.policy if policy is None else policy, max_steps=self.max_steps,
+                                     value=self.value if policy is None else None, gamma=self.gamma)
+        returns = episodes["returns"]
+        self.diagnostics = {f"eval/{self.terminated_name}": episodes["terminated"].float().mean().item()}
+        for key in ("action_saturation", "value_estimate", "discounted_return"):
+            if key in episodes and not episodes[key].isnan().all():  # NaN where nothing counts (no bounds, no known return)
+                self.diagnostics[f"eval/{key}"] = episodes[key].nanmean().item()
         robots = getattr(env.base_env, "names", None) if hasattr(env, "robots") else None
         self.by_robot = {} if robots is None else {
             name: returns[rows].mean().item() for name, rows in zip(robots, env.base_env.rows)}
@@ -194,7 +210,7 @@ class Evaluation(TrainerHookBase):
         if self.best is not None:
             self.best.offer(frames, mean, std, self.statistics() if self.statistics else None)
         by_robot = {f"eval/return_mean_{name}": value for name, value in self.by_robot.items()}
-        return {**self.record(frames, mean, std), **by_robot}
+        return {**self.record(frames, mean, std), **by_robot, **self.diagnostics}
 
     def state_dict(self) -> dict:
         return {"curve": [list(point) for point in self.curve], "next_at": self.next_at, "final_at": self.final_at,
@@ -447,11 +463,16 @@ class CollectorState(_LiveState):
 class FirstCritic:
     """The trained weights of the first Q network of a TorchRL loss with an ensemble of them
     (``TD3Loss``: ``loss.qvalue_network_params[0]``), as a state dict of ``qvalue``, the module
-    the loss was built from (its own parameters are not the trained ones). Loading is left to the
-    loss's own state dict, which holds every critic."""
+    the loss was built from (its own parameters are not the trained ones); called, it runs that
+    network. Loading is left to the loss's own state dict, which holds every critic."""
 
     def __init__(self, loss, qvalue: nn.Module) -> None:
         self.loss, self.qvalue = loss, qvalue
+
+    def __call__(self, tensordict):
+        """The first Q network's ``state_action_value`` for ``tensordict``'s observation and action."""
+        with self.loss.qvalue_network_params[0].to_module(self.qvalue):
+            return self.qvalue(tensordict)
 
     def state_dict(self) -> dict:
         with self.loss.qvalue_network_params[0].to_module(self.qvalue):

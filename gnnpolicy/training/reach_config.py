@@ -7,6 +7,7 @@ from omegaconf import DictConfig
 
 from gnnpolicy.modules.cnn_gn import IMAGE_MODELS, OUTPUT_MODELS, REACH_MODELS
 from gnnpolicy.training.config import check_all, check_counts, ppo_checks
+from gnnpolicy.training.precision import PRECISIONS
 
 __all__ = ["TASKS", "REACH_RESUME_KEYS", "reach_agent_spec", "prepare_reach_config", "check_reach_checkpoint",
            "reach_run_folder_name"]
@@ -55,5 +56,6 @@ def prepare_reach_config(cfg: DictConfig, argv: list[str]) -> DictConfig:
          f"policy.output={cfg.policy.output!r} is an ablation of the graph models (cnn-gn, gn), not of {cfg.model}"),
         (cfg.encoder.lr > 0, f"encoder.lr={cfg.encoder.lr}: must be positive"),
         (cfg.encoder.epochs >= 0, f"encoder.epochs={cfg.encoder.epochs}: must be at least 0"),
+        (cfg.optim.precision in PRECISIONS, f"optim.precision={cfg.optim.precision!r}; allowed: {', '.join(PRECISIONS)}"),
     ])
     return cfg

@@ -16,6 +16,7 @@ from torchrl.trainers import Trainer, TrainerHookBase
 
 from gnnpolicy.nn.image_encoder import ImageEncoder, TargetHead
 from gnnpolicy.training.ppo import PPOParts
+from gnnpolicy.training.precision import autocast
 from gnnpolicy.transforms.image_features import pixels_to_image
 
 __all__ = ["ReachParts", "EncoderStep", "EncoderTraining", "HeldLinearDecay", "reach_evaluation", "target_radius"]
@@ -36,19 +37,26 @@ class ReachParts(PPOParts):
 class EncoderStep:
     """One auxiliary step: Adam on the mean squared error between ``head(encoder(images))`` and
     the normalised target coordinates. The policy reads the encoder's features detached, so PPO's
-    gradients never reach it; this step is the only one that trains it.
+    gradients never reach it; this step is the only one that trains it. ``autocast_dtype``
+    (``torch.bfloat16``, :mod:`~gnnpolicy.training.precision`) runs the encoder's and head's forward
+    under ``torch.autocast``; the weights, Adam's state and the loss stay float32.
 
     Example:
         >>> step = EncoderStep(ImageEncoder(image_size=32), TargetHead())
         >>> loss = step(torch.rand(8, 1, 32, 32), torch.rand(8, 2) * 2 - 1)
     """
 
-    def __init__(self, encoder: ImageEncoder, head: TargetHead, lr: float = 1e-3):
+    def __init__(self, encoder: ImageEncoder, head: TargetHead, lr: float = 1e-3, *,
+                 autocast_dtype: torch.dtype | None = None):
         self.encoder, self.head = encoder, head
         self.optimizer = torch.optim.Adam([*encoder.parameters(), *head.parameters()], lr=lr)
+        self.autocast_dtype = autocast_dtype
+        self._device = next(encoder.parameters()).device
 
     def __call__(self, images: torch.Tensor, targets: torch.Tensor) -> float:
-        loss = nn.functional.mse_loss(self.head(self.encoder(images)), targets)
+        with autocast(self.autocast_dtype, self._device):
+            predicted = self.head(self.encoder(images))
+        loss = nn.functional.mse_loss(predicted.float(), targets)
         self.optimizer.zero_grad()
         loss.backward()
         self.optimizer.step()

@@ -55,7 +55,10 @@ class TD3Stepper(OptimizationStepper):
     2) and ``first_updates_seconds`` are the updates that made this process's first critic step
     and first actor step, which hold the compiles, and their part of ``seconds``.
     A critic-only step reports the last actor loss (TorchRL's reports 0 there, which halves the
-    logged average at ``policy_update_delay=2``). ``actor_updates`` counts the actor and target
+    logged average at ``policy_update_delay=2``). Beside the losses an update reports, for a
+    reader of a falling run, the batch's mean Q estimate (``q_value``, both networks) and TD target
+    (``target_value``) and each step's gradient norm before any clip (``grad_norm_qvalue``,
+    ``grad_norm_actor``: the last actor step's). ``actor_updates`` counts the actor and target
     steps and ``critic_updates`` the critic steps (both over the whole run).
     """
 
@@ -75,7 +78,7 @@ class TD3Stepper(OptimizationStepper):
         self.max_grad_norm = max_grad_norm
         self.autocast_dtype = autocast_dtype
         self.actor_updates = 0
-        self._last_actor_loss = None
+        self._last_actor_loss = self._last_actor_grad_norm = None
         self._steps = None
         self.seconds = 0.0
         self.updates = 0
@@ -86,13 +89,15 @@ class TD3Stepper(OptimizationStepper):
     def _gradient_steps(self, loss_module) -> tuple[GradientStep, GradientStep]:
         def critic_terms(batch):
             value_loss, metadata = loss_module.value_loss(batch)
-            return {self.critic_loss_key: value_loss, "td_error": metadata["td_error"].max(0)[0]}
+            return {self.critic_loss_key: value_loss, "td_error": metadata["td_error"].max(0)[0],
+                    "q_value": metadata["pred_value"].mean(), "target_value": metadata["target_value"].mean()}
 
         def actor_terms(batch):
             return {self.actor_loss_key: loss_module.actor_loss(batch)[0]}
 
         options = {"max_grad_norm": self.max_grad_norm, "compile": self.compile, "autocast_dtype": self.autocast_dtype}
-        return (GradientStep(critic_terms, self.optimizer_critic, [self.critic_loss_key], ["td_error"], **options),
+        return (GradientStep(critic_terms, self.optimizer_critic, [self.critic_loss_key],
+                             ["td_error", "q_value", "target_value"], **options),
                 GradientStep(actor_terms, self.optimizer_actor, [self.actor_loss_key], **options))
 
     def step(self, trainer, sub_batch: TensorDictBase) -> TensorDictBase:
@@ -105,7 +110,8 @@ class TD3Stepper(OptimizationStepper):
     def update(self, sub_batch: TensorDictBase, loss_module, replay_buffer=None) -> TensorDictBase:
         """One TD3 update of ``loss_module`` (a critic step; every ``policy_update_delay``-th an actor
         and target step) on ``sub_batch``; with a prioritised ``replay_buffer`` its priorities
-        follow the critic step's TD errors. Returns the critic's and the last actor loss."""
+        follow the critic step's TD errors. Returns the critic's and the last actor loss, the
+        batch's Q estimate and target, and the gradient norms."""
         start = time.perf_counter()
         if self._steps is None:
             self._steps = self._gradient_steps(loss_module)
@@ -113,17 +119,19 @@ class TD3Stepper(OptimizationStepper):
         self.critic_updates += 1
         first = self.updates == 0
         critic = critic_step(sub_batch)
-        out = TensorDict({self.critic_loss_key: critic[self.critic_loss_key]}, batch_size=[])
+        out = TensorDict({self.critic_loss_key: critic[self.critic_loss_key], "q_value": critic["q_value"],
+                          "target_value": critic["target_value"], "grad_norm_qvalue": critic["grad_norm"]}, batch_size=[])
         if self.critic_updates % self.policy_update_delay == 0:
-            self._last_actor_loss = actor_step(sub_batch)[self.actor_loss_key]
+            actor = actor_step(sub_batch)
+            self._last_actor_loss, self._last_actor_grad_norm = actor[self.actor_loss_key], actor["grad_norm"]
             self.target_updater.step()
             self.actor_updates += 1
             first = first or not self._actor_stepped
             self._actor_stepped = True
         if self._last_actor_loss is not None:
-            out[self.actor_loss_key] = self._last_actor_loss
+            out[self.actor_loss_key], out["grad_norm_actor"] = self._last_actor_loss, self._last_actor_grad_norm
         else:
-            out[self.actor_loss_key] = critic[self.critic_loss_key].new_zeros(())
+            out[self.actor_loss_key] = out["grad_norm_actor"] = critic[self.critic_loss_key].new_zeros(())
         if replay_buffer is not None and hasattr(replay_buffer, "update_tensordict_priority"):
             sub_batch.set(getattr(loss_module.tensor_keys, "priority", "td_error"), critic["td_error"])
             replay_buffer.update_tensordict_priority(sub_batch)
