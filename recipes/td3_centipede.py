@@ -13,6 +13,7 @@ Rusinov's ablation"). Every key of `Config` below is a
     python recipes/td3_centipede.py critic=mlp                           # GGNN actor, twin MLP Q networks
     python recipes/td3_centipede.py optim.updates_per_frame=0.25         # 1 update per 4 frames
     python recipes/td3_centipede.py td3.output_stage=linear td3.activation=relu   # the ablations
+    python recipes/td3_centipede.py critic=mlp td3.critic_layer_norm=true optim.actor_lr=1e-4   # remedies for a falling run
     python recipes/td3_centipede.py resume=runs/td3_centipede/ggnn-Centipede-6-s0
 
 The loop in `main` is TD3 as Fujimoto's code runs it: a `Collector` acts with uniform random
@@ -106,6 +107,7 @@ class TD3Config:
     policy_delay: int = 2  # critic steps per actor and target step
     tau: float = 0.005  # soft target update rate
     gamma: float = 0.99  # discount
+    critic_layer_norm: bool = False  # a LayerNorm after each hidden layer of the MLP Q networks (critic=mlp or model=mlp)
 
 
 @dataclass
@@ -125,6 +127,7 @@ class BufferConfig:
 @dataclass
 class OptimConfig:
     lr: float = 3e-4  # Adam learning rate of the actor and the Q networks (Rusinov: 3e-4 for the GGNN)
+    actor_lr: Optional[float] = None  # the actor's own rate; null: optim.lr
     updates_per_frame: float = 1.0  # updates per collected frame (Fujimoto: 1)
     compile: Optional[bool] = None  # torch.compile each loss's forward and backward: true | false | null (null: for the GGNN; docs/scaling.md)
     precision: str = "fp32"  # the loss forward's arithmetic: fp32 | bf16 (mixed, autocast) | auto (bf16 where the CPU or GPU computes it natively)
@@ -173,7 +176,7 @@ def build(cfg, device: torch.device) -> TD3Parts:
     loss.make_value_estimator(gamma=cfg.td3.gamma)
     target_updater = SoftUpdate(loss, tau=cfg.td3.tau)
     stepper = TD3Stepper(
-        torch.optim.Adam(loss.actor_network_params.values(True, True), lr=cfg.optim.lr, fused=True),
+        torch.optim.Adam(loss.actor_network_params.values(True, True), lr=cfg.optim.actor_lr or cfg.optim.lr, fused=True),
         torch.optim.Adam(loss.qvalue_network_params.values(True, True), lr=cfg.optim.lr, fused=True),
         target_updater, policy_update_delay=cfg.td3.policy_delay,
         # compiled by default where a network is a GGNN (its many small kernels fuse)

@@ -102,6 +102,22 @@ def assert_same_state(loss, reference, **tolerance):
         torch.testing.assert_close(ours[key], theirs[key], **tolerance, msg=lambda m: f"{key}: {m}")
 
 
+def test_the_remedies_layer_norm_in_the_q_networks_and_the_actors_own_rate(tmp_path):
+    summary = recipe().main(tiny(tmp_path, 384, "td3.critic_layer_norm=true", "optim.actor_lr=1e-4"))
+    assert summary["updates"] == 16
+    saved = load_checkpoint(tmp_path)
+    assert saved["agent"]["actor_kwargs"]["critic_layer_norm"] is True
+    assert [g["lr"] for g in saved["stepper"]["optimizer_actor"]["param_groups"]] == [1e-4]
+    assert [g["lr"] for g in saved["stepper"]["optimizer_critic"]["param_groups"]] == [3e-4]
+    run = gnnpolicy.load_run(tmp_path)  # the spec rebuilds the Q network with its LayerNorms
+    norms = [m for m in run.critic.modules() if isinstance(m, torch.nn.LayerNorm)]
+    assert len(norms) == 2 and all(torch.equal(run.critic.state_dict()[k], v) for k, v in saved["critic"].items()
+                                   if isinstance(v, torch.Tensor))
+    with pytest.raises(ValueError, match="td3.critic_layer_norm=true applies to MLP Q networks; critic='ggnn'"):
+        recipe().main(tiny(tmp_path / "no", 384, "model=ggnn", "td3.critic_layer_norm=true"))
+    assert not (tmp_path / "no").exists()
+
+
 def test_the_compiled_td3_steps_match_the_eager_steps(tmp_path):
     """Four updates (two actor and target steps) of the recipe's GGNN run on the same batches,
     eager and compiled: the same losses, parameters and target parameters to float32 rounding."""
@@ -265,6 +281,7 @@ def test_a_ppo_run_is_not_resumed_by_the_td3_recipe(tmp_path):
     ("collector.init_random_frames=16", "must be at least buffer.batch_size"),
     ("model=cnn", "model='cnn'; allowed: ggnn, mlp"),
     ("buffer.size=128", r"must hold collector.init_random_frames \(256\)"),
+    ("optim.actor_lr=0", "optim.actor_lr=0.0: must be positive"),
 ])
 def test_bad_overrides_are_clear(tmp_path, override, message):
     with pytest.raises(ValueError, match=message):

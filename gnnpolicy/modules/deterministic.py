@@ -105,15 +105,17 @@ class MLPDeterministicNet(nn.Module):
 
 
 class MLPQNet(nn.Module):
-    """The MLP baseline Q network: flattened node features and the relative action -> MLP -> ``[*B, 1]``."""
+    """The MLP baseline Q network: flattened node features and the relative action -> MLP -> ``[*B, 1]``
+    (``layer_norm``: a LayerNorm after each hidden layer's product, a remedy for Q estimates that run away)."""
 
     def __init__(self, obs_map: ObservationMap, low, high, *, hidden_sizes: Sequence[int] = (256, 256),
-                 activation: str = "relu", keys: Sequence[str] = GRAPH_KEYS):
+                 activation: str = "relu", keys: Sequence[str] = GRAPH_KEYS, layer_norm: bool = False):
         super().__init__()
         self.check = GraphInputCheck(obs_map, keys)
         self.flat = FlatNodeFeatures(obs_map)
         self.bounds = BoundedOutput(low, high)
-        self.net = mlp(self.flat.out_features + len(low), tuple(hidden_sizes), 1, activation=ACTIVATIONS[activation])
+        self.net = mlp(self.flat.out_features + len(low), tuple(hidden_sizes), 1, activation=ACTIVATIONS[activation],
+                       layer_norm=layer_norm)
 
     def forward(self, *inputs):
         *graph_inputs, action = inputs
@@ -136,6 +138,7 @@ def make_td3_actor_critic(
     output_stage: str = "tanh",
     activation: str = "tanh",
     critic: str = "ggnn",
+    critic_layer_norm: bool = False,
     in_keys: Sequence[str] = GRAPH_KEYS,
 ) -> tuple[TensorDictModule, ValueOperator]:
     """A deterministic actor and a Q-value network for ``torchrl.objectives.TD3Loss``.
@@ -149,6 +152,7 @@ def make_td3_actor_critic(
     network uses ReLU as in Fujimoto's TD3) are Rusinov's ablation switches. ``critic="mlp"``
     with ``model="ggnn"``: a GGNN actor beside MLP Q networks of ``hidden_sizes`` on the flattened
     node features and the action (NerveNet's pairing for PPO; a Q network of one robot's size).
+    ``critic_layer_norm``: a LayerNorm after each hidden layer of the MLP Q networks.
 
     Example:
         >>> import gnnpolicy
@@ -162,6 +166,8 @@ def make_td3_actor_critic(
     """
     if model not in MODELS:
         raise ValueError(f"unknown model {model!r}; allowed: {MODELS}")
+    if critic_layer_norm and model == "ggnn" and critic != "mlp":
+        raise ValueError("critic_layer_norm applies to MLP Q networks: pass critic='mlp' (or model='mlp')")
     if activation not in ACTIVATIONS:
         raise ValueError(f"unknown activation {activation!r}; allowed: {tuple(ACTIVATIONS)}")
     obs_map = _graph_env(env, "make_td3_actor_critic")
@@ -173,7 +179,7 @@ def make_td3_actor_critic(
         actor_net = GGNNDeterministicNet(obs_map, low, high, output_stage=output_stage, keys=keys,
                                          num_steps=num_steps, **sizes)
         if critic == "mlp":
-            q_net = MLPQNet(obs_map, low, high, hidden_sizes=hidden_sizes, keys=keys)
+            q_net = MLPQNet(obs_map, low, high, hidden_sizes=hidden_sizes, keys=keys, layer_norm=critic_layer_norm)
         elif critic == "ggnn":
             q_net = GGNNQNet(obs_map, low, high, keys=keys, num_steps=critic_steps, **sizes)
         else:
@@ -185,8 +191,10 @@ def make_td3_actor_critic(
     else:
         actor_net = MLPDeterministicNet(obs_map, low, high, hidden_sizes=hidden_sizes, output_stage=output_stage,
                                         activation=activation, keys=keys)
-        q_net = MLPQNet(obs_map, low, high, hidden_sizes=hidden_sizes, keys=keys)
+        q_net = MLPQNet(obs_map, low, high, hidden_sizes=hidden_sizes, keys=keys, layer_norm=critic_layer_norm)
         kwargs = dict(hidden_sizes=tuple(hidden_sizes), activation=activation)
+    if critic_layer_norm:  # recorded only when on, so that earlier runs' specs stay as they were
+        kwargs |= dict(critic_layer_norm=True)
     actor = TensorDictModule(actor_net, in_keys=list(keys), out_keys=["action"])
     qvalue = ValueOperator(q_net, in_keys=[*keys, "action"], out_keys=["state_action_value"])
     kwargs |= dict(output_stage=output_stage, in_keys=keys)

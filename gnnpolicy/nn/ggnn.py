@@ -15,11 +15,13 @@ READOUTS = ("node", "mean")
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
 
 
-def mlp(in_features: int, hidden_sizes: tuple[int, ...], out_features: int, activation=nn.Tanh) -> nn.Sequential:
-    """``Linear -> activation`` for each hidden size, then a final ``Linear``."""
+def mlp(in_features: int, hidden_sizes: tuple[int, ...], out_features: int, activation=nn.Tanh, *,
+        layer_norm: bool = False) -> nn.Sequential:
+    """``Linear -> activation`` for each hidden size (``Linear -> LayerNorm -> activation`` with
+    ``layer_norm``), then a final ``Linear``."""
     layers: list[nn.Module] = []
     for size in hidden_sizes:
-        layers += [nn.Linear(in_features, size), activation()]
+        layers += [nn.Linear(in_features, size), *([nn.LayerNorm(size)] if layer_norm else []), activation()]
         in_features = size
     layers.append(nn.Linear(in_features, out_features))
     return nn.Sequential(*layers)

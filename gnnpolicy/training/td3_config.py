@@ -35,6 +35,8 @@ def td3_agent_spec(cfg: DictConfig) -> dict:
     """The robot and networks of ``cfg``, as the agent spec that checkpoints keep."""
     env_id, env_kwargs, _ = td3_robot(cfg)
     stages = {"output_stage": cfg.td3.output_stage, "activation": cfg.td3.activation}
+    if cfg.td3.critic_layer_norm:  # recorded only when on, so that earlier runs' specs stay as they were
+        stages["critic_layer_norm"] = True
     if cfg.model == "ggnn":
         sizes = {"hidden_size": cfg.ggnn.hidden_size, "num_steps": cfg.ggnn.num_steps, "critic_steps": cfg.ggnn.critic_steps}
         if cfg.critic == "mlp":
@@ -65,6 +67,9 @@ def prepare_td3_config(cfg: DictConfig, argv: list[str]) -> DictConfig:
          f"{cfg.td3.noise_clip}, {cfg.td3.exploration_noise})"),
         (cfg.optim.lr > 0 and cfg.optim.updates_per_frame > 0,
          f"optim.lr={cfg.optim.lr} and optim.updates_per_frame={cfg.optim.updates_per_frame} must be positive"),
+        (cfg.optim.actor_lr is None or cfg.optim.actor_lr > 0, f"optim.actor_lr={cfg.optim.actor_lr}: must be positive (or null: optim.lr)"),
+        (not cfg.td3.critic_layer_norm or cfg.critic == "mlp",
+         f"td3.critic_layer_norm=true applies to MLP Q networks; critic={cfg.critic!r}: pass critic=mlp"),
         (cfg.td3.output_stage in OUTPUT_STAGES, f"td3.output_stage={cfg.td3.output_stage!r}; allowed: {', '.join(OUTPUT_STAGES)}"),
         (cfg.td3.activation in ACTIVATIONS, f"td3.activation={cfg.td3.activation!r}; allowed: {', '.join(ACTIVATIONS)}"),
         (cfg.optim.precision in PRECISIONS, f"optim.precision={cfg.optim.precision!r}; allowed: {', '.join(PRECISIONS)}"),
