@@ -54,7 +54,7 @@ from gnnpolicy.training.logger import log_scalars, make_logger
 from gnnpolicy.training.ppo import first_losses, lr_schedule, PPOIteration, PPOParts, explained_variance, minibatch_entries
 from gnnpolicy.training.ppo_config import PPO_RESUME_KEYS, ppo_agent_spec, prepare_ppo_config, robot, run_folder_name
 from gnnpolicy.training import seeds
-from gnnpolicy.training.run import RunStart, TrainingLoop, exit_status, start_run
+from gnnpolicy.training.run import RunStart, TrainingLoop, run_command, start_run
 
 
 # ----------------------------------------------------------------------------- config
@@ -278,4 +278,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    sys.exit(exit_status(main()))
+    sys.exit(run_command(main))

@@ -58,7 +58,7 @@ from gnnpolicy.training.reach_config import (REACH_RESUME_KEYS, check_reach_chec
 from gnnpolicy.training.reach_encoder import (EncoderStep, EncoderTraining, HeldLinearDecay, ReachParts, reach_evaluation,
                                               target_radius)
 from gnnpolicy.training import seeds
-from gnnpolicy.training.run import RunStart, TrainingLoop, exit_status, start_run
+from gnnpolicy.training.run import RunStart, TrainingLoop, run_command, start_run
 from gnnpolicy.transforms import ImageFeatures
 
 
@@ -280,4 +280,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    sys.exit(exit_status(main()))
+    sys.exit(run_command(main))

@@ -35,12 +35,13 @@ from omegaconf import DictConfig
 
 import numpy as np
 
-from gnnpolicy.training.config import exit_if_checked
+from gnnpolicy.training.config import exit_if_checked, refusing
 from gnnpolicy.training.launch import check_recipe, keep_or_resume
 from gnnpolicy.training.study import last_frames_mean, mean_curve
 from gnnpolicy.training.reach_config import TASKS
 from gnnpolicy.training.scalars import strict_json
 from gnnpolicy.training import parse_overrides, plot_reward_curves
+from gnnpolicy.training.run import run_command
 
 #: The recipe each run is, run as a child process.
 REACH_RECIPE = Path(__file__).resolve().with_name("ppo_reach.py")
@@ -86,7 +87,8 @@ def config(argv) -> DictConfig:
 
 
 def main(argv=None) -> dict:
-    cfg = config(sys.argv[1:] if argv is None else list(argv))
+    with refusing():  # every check, before the first run: a command prints a refusal's one line
+        cfg = config(sys.argv[1:] if argv is None else list(argv))
     root, rows, figures = Path(cfg.dir), [], []
     for task in cfg.tasks:
         curves = {}
@@ -152,4 +154,4 @@ def table(rows: list[dict], last_frames: int) -> str:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_command(main))

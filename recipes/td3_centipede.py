@@ -70,7 +70,7 @@ from gnnpolicy.training.guard import check_finite
 from gnnpolicy.training.hooks import BestPolicy, Checkpointer, CollectorState, EnvState, EpisodeLog, Evaluation, FirstCritic, FrameRate, RNGState
 from gnnpolicy.training.logger import log_scalars, make_logger
 from gnnpolicy.training import seeds
-from gnnpolicy.training.run import RunStart, TrainingLoop, exit_status, start_run
+from gnnpolicy.training.run import RunStart, TrainingLoop, run_command, start_run
 from gnnpolicy.training.precision import autocast_dtype
 from gnnpolicy.training.td3 import TD3Parts, TD3Stepper
 from gnnpolicy.training.td3_config import TD3_RESUME_KEYS, prepare_td3_config, td3_agent_spec, td3_robot, td3_run_folder_name
@@ -284,4 +284,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    sys.exit(exit_status(main()))
+    sys.exit(run_command(main))

@@ -52,9 +52,9 @@ from typing import Any, Dict
 from omegaconf import OmegaConf
 
 from gnnpolicy.training import CRITIC_RULES, centipede, load_run
-from gnnpolicy.training.config import CHECK_FLAG, check_counts, exit_if_checked, EvalConfig as SharedEvalConfig, LoggerConfig as SharedLoggerConfig
+from gnnpolicy.training.config import CHECK_FLAG, check_counts, exit_if_checked, refusing, EvalConfig as SharedEvalConfig, LoggerConfig as SharedLoggerConfig
 from gnnpolicy.training import seeds
-from gnnpolicy.training.run import exit_status
+from gnnpolicy.training.run import run_command
 from gnnpolicy.training.launch import STOPPED_STATUSES, RecipeFailed, check_recipe, run_recipe
 from gnnpolicy.training.logger import check_video, close_logger, make_logger
 from gnnpolicy.training.scalars import strict_json
@@ -184,31 +184,33 @@ def finetune_overrides(cfg, run_dir: Path) -> list[str]:
 
 def main(argv=None) -> dict:
     argv = sys.argv[1:] if argv is None else list(argv)
-    cfg, resumed = load_config(argv)
+    with refusing():  # every check, before anything is written: a command prints a refusal's one line
+        cfg, resumed = load_config(argv)
 
-    # ---------------------- the source; the fine-tuning's overrides checked before anything is written
+        # ---------------------- the source; the fine-tuning's overrides checked before anything is written
+        if resumed is None:
+            cfg.checkpoint = str(Path(cfg.checkpoint).resolve())  # a resume from another folder finds it
+            source = load_run(cfg.checkpoint)
+            spec = source.checkpoint["agent"]
+            if cfg.finetune.frames > 0 and spec.get("algorithm", "ppo") != "ppo":
+                raise ValueError(f"{cfg.checkpoint} is a {spec['algorithm'].upper()} run and the fine-tuning is PPO's: "
+                                 "pass finetune.frames=0 for the zero-shot evaluation alone")
+            # the fine-tuning's losses are the source's (its critic learnt that value scale), unless given now
+            cfg.loss = {**(source.config.get("loss") or {}), **OmegaConf.to_container(cfg.loss)}
+            env_id, env_kwargs, target = centipede(cfg.env.legs, cfg.env.disabled)
+            if cfg.env.normalize and cfg.env.normalize != (spec["normalize"] or "none"):
+                raise ValueError(f"{cfg.checkpoint} was trained with env.normalize={spec['normalize'] or 'none'}, and its "
+                                 f"weights need it; env.normalize={cfg.env.normalize} was given")
+            source_robot = source.env.robot_name  # CpCentipede-8, Centipede-4+6+8, ...
+            source_robots = getattr(source.env.base_env, "names", [source_robot])  # several: each robot's name
+            source.env.close()
+            run_dir = new_run_dir(cfg.logger.dir or
+                                  f"runs/transfer_centipede/{spec['model']}-{source_robot}-to-{target}-s{cfg.seed}")
+            if cfg.finetune.frames > 0:
+                check_recipe(PPO_RECIPE, finetune_overrides(cfg, run_dir))
+            exit_if_checked(argv, cfg, f"start {run_dir}")  # --check: every check passed, nothing written
+
     if resumed is None:
-        cfg.checkpoint = str(Path(cfg.checkpoint).resolve())  # a resume from another folder finds it
-        source = load_run(cfg.checkpoint)
-        spec = source.checkpoint["agent"]
-        if cfg.finetune.frames > 0 and spec.get("algorithm", "ppo") != "ppo":
-            raise ValueError(f"{cfg.checkpoint} is a {spec['algorithm'].upper()} run and the fine-tuning is PPO's: "
-                             "pass finetune.frames=0 for the zero-shot evaluation alone")
-        # the fine-tuning's losses are the source's (its critic learnt that value scale), unless given now
-        cfg.loss = {**(source.config.get("loss") or {}), **OmegaConf.to_container(cfg.loss)}
-        env_id, env_kwargs, target = centipede(cfg.env.legs, cfg.env.disabled)
-        if cfg.env.normalize and cfg.env.normalize != (spec["normalize"] or "none"):
-            raise ValueError(f"{cfg.checkpoint} was trained with env.normalize={spec['normalize'] or 'none'}, and its "
-                             f"weights need it; env.normalize={cfg.env.normalize} was given")
-        source_robot = source.env.robot_name  # CpCentipede-8, Centipede-4+6+8, ...
-        source_robots = getattr(source.env.base_env, "names", [source_robot])  # several: each robot's name
-        source.env.close()
-        run_dir = new_run_dir(cfg.logger.dir or
-                              f"runs/transfer_centipede/{spec['model']}-{source_robot}-to-{target}-s{cfg.seed}")
-        if cfg.finetune.frames > 0:
-            check_recipe(PPO_RECIPE, finetune_overrides(cfg, run_dir))
-        exit_if_checked(argv, cfg, f"start {run_dir}")  # --check: every check passed, nothing written
-
         # -------------------------------------------------------- the zero-shot evaluation
         print(f"zero-shot: {cfg.zero_shot.episodes} deterministic episodes of {spec['model']} from {source_robot} "
               f"on {target}{' and on ' + source_robot if cfg.zero_shot.source else ''}", flush=True)
@@ -284,4 +286,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    sys.exit(exit_status(main()))
+    sys.exit(run_command(main))

@@ -38,12 +38,13 @@ from omegaconf import DictConfig
 
 import numpy as np
 
-from gnnpolicy.training.config import exit_if_checked
+from gnnpolicy.training.config import exit_if_checked, refusing
 from gnnpolicy.training.launch import check_recipe, keep_or_resume
 from gnnpolicy.training.study import mean_curve
 from gnnpolicy.training.zero_shot import frames_to_reach
 from gnnpolicy.training.scalars import strict_json
 from gnnpolicy.training import parse_overrides, plot_reward_curves
+from gnnpolicy.training.run import run_command
 
 #: The recipes each run is, run as child processes.
 HERE = Path(__file__).resolve().parent
@@ -117,7 +118,8 @@ def transfer_extra(cfg) -> list[str]:
 
 
 def main(argv=None) -> dict:
-    cfg = config(sys.argv[1:] if argv is None else list(argv))
+    with refusing():  # every check, before the first run: a command prints a refusal's one line
+        cfg = config(sys.argv[1:] if argv is None else list(argv))
     root, rows, figures = Path(cfg.dir), [], []
     for name in cfg.experiments:
         source_legs, legs, disabled = EXPERIMENTS[name]
@@ -196,4 +198,4 @@ def table(rows: list[dict], target: float) -> str:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_command(main))

@@ -99,7 +99,7 @@ def test_a_damaged_checkpoint_is_refused_everywhere_and_nothing_is_written(runs,
                                        (TRANSFER, f"checkpoint={run}", "finetune.frames=0", f"logger.dir={tmp_path / 'zs'}"))
     status, out = resumed
     assert status == 1 and f"{run / 'checkpoint.pt'}" in out and "DamagedCheckpoint" in out
-    assert re.search(message, out)
+    assert re.search(message, out) and "Traceback" not in out  # refused before anything was written: its one line
     status, out = init
     assert status == 1 and "DamagedCheckpoint" in out and not (tmp_path / "init").exists()
     status, out = transfer
@@ -159,7 +159,7 @@ def test_bad_counts_and_keys_are_refused_before_anything_is_written(tmp_path):
     done = commands(*((script, *args, f"logger.dir={tmp_path / 'run'}") for script, args, _ in cases))
     for (_, _, message), (status, out) in zip(cases, done, strict=True):
         assert status == 1 and message in out.strip().splitlines()[-1] and not (tmp_path / "run").exists()
-        assert out.strip().splitlines()[-1].startswith("ValueError: ")
+        assert out.strip().splitlines()[-1].startswith("ValueError: ") and "Traceback" not in out  # its one line
     # every case, through the recipes' own start (what the command runs first)
     for script, args, message in BAD_INPUT:
         with pytest.raises(ValueError, match=re.escape(message)):
@@ -174,6 +174,7 @@ def test_a_run_of_the_other_algorithm_is_named_as_such(runs, tmp_path):
         (TRANSFER, f"checkpoint={runs / 'td3'}", "finetune.frames=2048", f"logger.dir={tmp_path / 't'}"))
     assert status == 1 and "is a TD3 run; this recipe trains PPO and resumes PPO runs only" in out
     assert transfer == 1 and "is a TD3 run and the fine-tuning is PPO's" in transfer_out and not (tmp_path / "t").exists()
+    assert "Traceback" not in out + transfer_out
     assert tree(runs / "td3") == before
 
 

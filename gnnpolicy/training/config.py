@@ -8,12 +8,13 @@ import inspect
 import io
 import sys
 import tokenize
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import ConfigKeyError, OmegaConfBaseException
 
-__all__ = ["EvalConfig", "LoggerConfig", "PPOLossConfig", "exit_if_checked", "check_all", "check_counts", "ppo_checks", "parse_overrides", "flat_keys", "config_help", "field_docs"]
+__all__ = ["refusing", "is_refusal", "EvalConfig", "LoggerConfig", "PPOLossConfig", "exit_if_checked", "check_all", "check_counts", "ppo_checks", "parse_overrides", "flat_keys", "config_help", "field_docs"]
 
 HELP_FLAGS = ("-h", "--help")
 #: Run every check of the overrides, print the config that would run, write nothing, exit 0.
@@ -50,6 +51,26 @@ class PPOLossConfig:
     critic_coeff: float = 0.5  # weight of the value loss
     entropy_coeff: float = 0.0  # weight of the entropy bonus
     reward_scale: float = 1.0  # rewards times this for the critic and GAE, logged returns unscaled
+
+
+_REFUSAL = "gnnpolicy_refused_before_writing"
+
+
+@contextmanager
+def refusing() -> Iterator[None]:
+    """Mark what is raised inside as a refusal of a command's input, made before anything was
+    written: a recipe's command (:func:`gnnpolicy.training.run.run_command`) prints its last line
+    (``ValueError: <what was wrong and what is allowed>``) without the traceback above it."""
+    try:
+        yield
+    except Exception as err:
+        setattr(err, _REFUSAL, True)
+        raise
+
+
+def is_refusal(err: BaseException) -> bool:
+    """Whether ``err`` was raised inside :func:`refusing`."""
+    return getattr(err, _REFUSAL, False)
 
 
 def exit_if_checked(argv: Sequence[str], cfg: DictConfig, would: str) -> None:

@@ -6,6 +6,8 @@ the run folder and the device; and the exit status that tells a run stopped by a
 from __future__ import annotations
 
 import signal
+import sys
+import traceback
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,12 +19,12 @@ from tqdm import tqdm
 
 from gnnpolicy.training.agent import check_resumable
 from gnnpolicy.training.checkpoint import load_checkpoint
-from gnnpolicy.training.config import CHECK_FLAG, exit_if_checked, parse_overrides
+from gnnpolicy.training.config import CHECK_FLAG, exit_if_checked, is_refusal, parse_overrides, refusing
 from gnnpolicy.training.guard import NonFiniteError, check_finite, check_finite_batch, first_non_finite
 from gnnpolicy.training.logger import check_video, log_scalars
 from gnnpolicy.training.run_dir import check_logger, new_run_dir, resolve_device, resumed_run_dir
 
-__all__ = ["CollectorFailed", "RunStart", "start_run", "TrainingLoop", "dead_workers", "exit_status"]
+__all__ = ["CollectorFailed", "RunStart", "start_run", "TrainingLoop", "dead_workers", "exit_status", "run_command"]
 
 
 @dataclass
@@ -57,39 +59,40 @@ def start_run(config: type, argv: Sequence[str], *, algorithm: str, resume_keys:
     run's folder is ``logger.dir`` or ``run_dir(cfg)`` and must be empty. With ``--check`` in
     ``argv`` it prints the config that would run and exits with 0 once every check has passed.
     """
-    given, argv = list(argv), [arg for arg in argv if arg != CHECK_FLAG]
-    cfg = parse_overrides(config, argv)
-    checkpoint = None
-    if cfg.resume:
-        checkpoint = load_checkpoint(cfg.resume)
-        _check_training_state(checkpoint, cfg.resume, algorithm, resume_keys)
-        bad = first_non_finite(checkpoint)  # before anything is checked against it, loaded or written
-        if bad is not None:
-            raise NonFiniteError(f"the checkpoint's {bad} has non-finite entries: the run cannot go on from it; start it "
-                                 "again (or from a copy of an earlier checkpoint)")
-        cfg = OmegaConf.merge(parse_overrides(config, []), checkpoint["config"], OmegaConf.from_dotlist(argv))
-    cfg = prepare(cfg, argv)
-    total, batch = cfg.collector.total_frames, cfg.collector.frames_per_batch
-    trained = -(-total // batch) * batch  # the collector collects whole batches
-    if trained != total and any(arg.startswith("collector.total_frames=") for arg in argv):  # said when given
-        print(f"collector.total_frames={total} is not a multiple of collector.frames_per_batch={batch}: the run "
-              f"trains {trained} frames ({trained // batch} batches)", flush=True)
-    if checkpoint is not None and check_checkpoint is not None:
-        check_checkpoint(cfg, checkpoint)
-    check_logger(cfg.logger.backend)
-    if cfg.eval.video:
-        check_video(cfg.logger.backend)
-    device = resolve_device(cfg.device)
-    if checkpoint is not None:
-        folder = resumed_run_dir(cfg.resume)
-        check_resumable(checkpoint, agent(cfg), trained, finished=(folder / "summary.json").exists())
-        planned = OmegaConf.select(OmegaConf.create(checkpoint["config"]), "collector.total_frames")
-        if planned is not None and planned != total:  # said: a resume that changes where the run ends
-            print(f"resumed at {checkpoint['frames']} frames: the run now ends at {trained} frames "
-                  f"(collector.total_frames={total}; it was {planned})", flush=True)
-    else:
-        folder = new_run_dir(cfg.logger.dir or run_dir(cfg))
-    exit_if_checked(given, cfg, f"{'resume' if checkpoint is not None else 'start'} {folder}")
+    with refusing():  # every check: a command prints its one line
+        given, argv = list(argv), [arg for arg in argv if arg != CHECK_FLAG]
+        cfg = parse_overrides(config, argv)
+        checkpoint = None
+        if cfg.resume:
+            checkpoint = load_checkpoint(cfg.resume)
+            _check_training_state(checkpoint, cfg.resume, algorithm, resume_keys)
+            bad = first_non_finite(checkpoint)  # before anything is checked against it, loaded or written
+            if bad is not None:
+                raise NonFiniteError(f"the checkpoint's {bad} has non-finite entries: the run cannot go on from it; start it "
+                                     "again (or from a copy of an earlier checkpoint)")
+            cfg = OmegaConf.merge(parse_overrides(config, []), checkpoint["config"], OmegaConf.from_dotlist(argv))
+        cfg = prepare(cfg, argv)
+        total, batch = cfg.collector.total_frames, cfg.collector.frames_per_batch
+        trained = -(-total // batch) * batch  # the collector collects whole batches
+        if trained != total and any(arg.startswith("collector.total_frames=") for arg in argv):  # said when given
+            print(f"collector.total_frames={total} is not a multiple of collector.frames_per_batch={batch}: the run "
+                  f"trains {trained} frames ({trained // batch} batches)", flush=True)
+        if checkpoint is not None and check_checkpoint is not None:
+            check_checkpoint(cfg, checkpoint)
+        check_logger(cfg.logger.backend)
+        if cfg.eval.video:
+            check_video(cfg.logger.backend)
+        device = resolve_device(cfg.device)
+        if checkpoint is not None:
+            folder = resumed_run_dir(cfg.resume)
+            check_resumable(checkpoint, agent(cfg), trained, finished=(folder / "summary.json").exists())
+            planned = OmegaConf.select(OmegaConf.create(checkpoint["config"]), "collector.total_frames")
+            if planned is not None and planned != total:  # said: a resume that changes where the run ends
+                print(f"resumed at {checkpoint['frames']} frames: the run now ends at {trained} frames "
+                      f"(collector.total_frames={total}; it was {planned})", flush=True)
+        else:
+            folder = new_run_dir(cfg.logger.dir or run_dir(cfg))
+        exit_if_checked(given, cfg, f"{'resume' if checkpoint is not None else 'start'} {folder}")
     return RunStart(cfg, folder, checkpoint, device)
 
 
@@ -234,3 +237,18 @@ def exit_status(summary: dict) -> int:
         return 0
     name = str(stopped).split()[-1]
     return 128 + int(getattr(signal.Signals, name, signal.SIGTERM))
+
+
+def run_command(main: Callable[[], dict]) -> int:
+    """A recipe's command: the exit status of ``main()``'s summary (:func:`exit_status`). An
+    input it refuses before anything is written (raised inside
+    :func:`~gnnpolicy.training.config.refusing`: every check of :func:`start_run`) prints its
+    last line alone, ``ValueError: <what was wrong and what is allowed>``, and exits 1; any other
+    error keeps its traceback."""
+    try:
+        return exit_status(main())
+    except Exception as err:
+        if not is_refusal(err):
+            raise
+        print(traceback.format_exception_only(err)[-1].rstrip(), file=sys.stderr)
+        return 1
