@@ -7,6 +7,8 @@ import sys
 
 import gymnasium as gym
 import mujoco
+from pathlib import Path
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -413,6 +415,14 @@ def test_evaluate_episodes_measures_the_share_of_actions_at_their_bounds():
 class _Payload:
     def __reduce__(self):
         return (print, ("this ran",))
+
+
+def test_a_state_that_would_not_load_back_is_never_written(tmp_path):
+    save_checkpoint({"frames": 3}, tmp_path / "c.pt")
+    before = (tmp_path / "c.pt").read_bytes()
+    with pytest.raises(TypeError, match="would not load back: it holds a pathlib.PosixPath .*str for a path"):
+        save_checkpoint({"frames": 4, "dir": Path("runs/x")}, tmp_path / "c.pt")
+    assert (tmp_path / "c.pt").read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["c.pt"]
 
 
 def test_a_checkpoint_that_would_run_code_is_refused(tmp_path):

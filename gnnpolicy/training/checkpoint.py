@@ -16,6 +16,7 @@ import hashlib
 import os
 import pickle
 import random
+import re
 import tempfile
 import warnings
 from pathlib import Path
@@ -64,7 +65,10 @@ def save_checkpoint(state: dict, path: str | os.PathLike) -> Path:
     """``torch.save`` to a temporary file in the same folder, its checksum after it, fsync, then
     rename over ``path``.
 
-    The rename is atomic on POSIX: readers see the old or the new checkpoint, never half of one.
+    The rename is atomic on POSIX: readers see the old or the new checkpoint, never half of one. A
+    state that ``torch.load(weights_only=True)`` would refuse (a ``Path``, an object of a class of
+    one's own) raises a ``TypeError`` naming the value, and nothing is written: a checkpoint that
+    cannot be loaded back is never made.
     """
     if not isinstance(state, dict):
         raise TypeError(f"a checkpoint's state is a dict of tensors and plain values, got {type(state).__name__}")
@@ -77,6 +81,13 @@ def save_checkpoint(state: dict, path: str | os.PathLike) -> Path:
             f.flush()
             size = f.tell()
             f.seek(0)
+            try:  # what load_checkpoint will do with it
+                torch.load(f, weights_only=True, map_location="cpu")
+            except pickle.UnpicklingError as err:
+                raise TypeError(f"the checkpoint's state holds a value that a weights-only load refuses, so {path} "
+                                f"would not load back: {_refused_global(err)} (save tensors and plain values: str for a "
+                                "path)") from None
+            f.seek(0)
             digest = _sha256(f, size)
             f.seek(size)
             f.write(CHECKSUM_MARK + digest)
@@ -87,6 +98,12 @@ def save_checkpoint(state: dict, path: str | os.PathLike) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def _refused_global(err: Exception) -> str:
+    """The part of a weights-only load's error that names what it refused."""
+    found = re.search(r"Unsupported global: GLOBAL (\S+)", str(err))
+    return f"it holds a {found.group(1)}" if found else str(err).strip().splitlines()[-1]
 
 
 def verify_checkpoint(path: str | os.PathLike) -> bool:
