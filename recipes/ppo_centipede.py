@@ -273,7 +273,8 @@ def main(argv=None) -> dict:
             video=cfg.eval.video, title=f"PPO {cfg.model} on {parts.robot}", build_env=build_env,
             summary={"eval_episodes_during_training": cfg.env.eval_envs, "model": cfg.model, "critic": cfg.critic,
                      "robot": parts.robot, "env": env.env_id, "env_kwargs": parts.spec["env_kwargs"], "seed": cfg.seed,
-                     "device": str(run.device), "first_losses": losses},
+                     "device": str(run.device),
+                     "precision": "bf16" if parts.update.autocast_dtype is not None else "fp32", "first_losses": losses},
         )
 
 

@@ -268,7 +268,8 @@ def main(argv=None) -> dict:
             finally:
                 held_out.close()
             return {"success_rate": reach["success_rate"], "held_out": reach, "model": cfg.model, "task": cfg.env.task,
-                    "env": env.env_id, "seed": cfg.seed, "device": str(run.device), "first_losses": losses,
+                    "env": env.env_id, "seed": cfg.seed, "device": str(run.device),
+                    "precision": "bf16" if parts.update.autocast_dtype is not None else "fp32", "first_losses": losses,
                     "eval_episodes_during_training": cfg.env.eval_envs}
 
         return finish_run(

@@ -279,7 +279,8 @@ def main(argv=None) -> dict:
                      "update_seconds": stepper.seconds, "first_updates": stepper.first_updates,
                      "first_updates_seconds": stepper.first_updates_seconds, "model": cfg.model, "critic": cfg.critic,
                      "robot": parts.robot, "env": env.env_id, "env_kwargs": parts.spec["env_kwargs"], "seed": cfg.seed,
-                     "device": str(run.device)},
+                     "device": str(run.device),
+                     "precision": "bf16" if stepper.autocast_dtype is not None else "fp32"},
         )
 
 

@@ -72,6 +72,7 @@ def test_the_recipes_train_in_bf16_and_refuse_an_unknown_precision(tmp_path):
     assert math.isfinite(ppo["eval_return_mean"]) and all(math.isfinite(v) for v in ppo["first_losses"])
     td3 = import_recipe(TD3_RECIPE).main(td3_tiny(tmp_path / "td3", 512, "optim.precision=bf16", "model=ggnn"))
     assert math.isfinite(td3["eval_return_mean"])
+    assert ppo["precision"] == td3["precision"] == "bf16"  # what ran, as auto would resolve it too
     for recipe in (RECIPE, TD3_RECIPE):
         with pytest.raises(ValueError, match="optim.precision='half'; allowed: auto, fp32, bf16"):
             import_recipe(recipe).start(["optim.precision=half", f"logger.dir={tmp_path / 'no'}"])
@@ -104,6 +105,7 @@ def test_the_reaching_recipe_takes_the_switch_for_its_update_and_its_encoder(gl,
         parts.env.close(), parts.eval_env.close()
     summary = reach().main(reach_tiny(tmp_path / "bf16", 64, "optim.precision=bf16"))
     assert math.isfinite(summary["eval_return_mean"]) and math.isfinite(summary["held_out"]["encoder_mse"])
+    assert summary["precision"] == "bf16"
     with pytest.raises(ValueError, match="optim.precision='half'; allowed: auto, fp32, bf16"):
         reach().start(reach_tiny(tmp_path / "no", 64, "optim.precision=half"))
     assert not (tmp_path / "no").exists()
