@@ -73,7 +73,7 @@ from gnnpolicy.training import seeds
 from gnnpolicy.training.run import RunStart, TrainingLoop, run_command, start_run
 from gnnpolicy.training.precision import autocast_dtype
 from gnnpolicy.training.td3 import TD3Parts, TD3Stepper
-from gnnpolicy.training.td3_config import TD3_RESUME_KEYS, prepare_td3_config, td3_agent_spec, td3_robot, td3_run_folder_name
+from gnnpolicy.training.td3_config import TD3_RESUME_KEYS, check_td3_checkpoint, prepare_td3_config, td3_agent_spec, td3_robot, td3_run_folder_name
 
 
 # ----------------------------------------------------------------------------- config
@@ -200,7 +200,8 @@ def config(argv) -> DictConfig:
 def start(argv) -> RunStart:
     """The config with ``argv``'s overrides, checked, and the run folder and checkpoint (nothing written yet)."""
     return start_run(Config, argv, algorithm="td3", resume_keys=TD3_RESUME_KEYS, prepare=prepare_td3_config,
-                     agent=td3_agent_spec, run_dir=td3_run_folder_name)
+                     agent=td3_agent_spec, run_dir=td3_run_folder_name,
+                     check_checkpoint=check_td3_checkpoint)
 
 
 def main(argv=None) -> dict:
@@ -239,6 +240,7 @@ def main(argv=None) -> dict:
     }, constants)
     if run.checkpoint is not None:  # after the collector's first reset: the saved state replaces it
         checkpointer.restore(run.checkpoint)
+        stepper.set_learning_rates(actor=cfg.optim.actor_lr or cfg.optim.lr, critic=cfg.optim.lr)  # given now, or the run's
         collector.update_policy_weights_()
 
     # --------------------------------------------------------------------- training

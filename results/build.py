@@ -62,6 +62,25 @@ def ppo_table() -> str:
                      "frames"], rows)
 
 
+def precision_table() -> str:
+    """The main job in bf16 mixed precision beside its float32 seeds: learning, not speed."""
+    def at(curve: list, frames: int) -> str:
+        return f"{min(curve, key=lambda point: abs(point[0] - frames))[1]:.0f}"
+
+    groups = [("float32 (`optim.precision=fp32`, the default), an earlier build", "ppo_centipede6", range(5)),
+              ("float32, the current recipe", "ppo_centipede6_current", (0, 1)),
+              ("bf16 mixed (`optim.precision=bf16`)", "ppo_centipede6_bf16", (0, 1))]
+    rows = []
+    for name, folder, seeds in groups:
+        runs = [(seed, load(f"{folder}/ggnn-s{seed}.json")) for seed in seeds if (DATA / folder / f"ggnn-s{seed}.json").exists()]
+        finals = [run["eval_return_mean"] for _, run in runs]
+        rows.append([name, ", ".join(str(seed) for seed, _ in runs), ", ".join(f"{v:.1f}" for v in finals), mean_std(finals),
+                     ", ".join(at(run["curve"], 500_000) for _, run in runs),
+                     ", ".join(at(run["curve"], 700_000) for _, run in runs)])
+    return markdown(["GGNN main job, 1M frames", "seeds", "final return per seed (20 episodes)", "mean +- std",
+                     "evaluation at 500k frames", "at 700k"], rows)
+
+
 # ---------------------------------------------------------------------------------- TD3
 def lowest_after(curve: list, level: float) -> float | None:
     """The lowest evaluation after the first that reached ``level`` (None if none did)."""
@@ -272,7 +291,7 @@ def benchmark_table(name: str, index: int = 0) -> str:
 
 TABLES = {
     "ppo": ppo_table, "td3": td3_table, "td3_ablation": td3_ablation_table, "transfer": transfer_table,
-    "mixed": mixed_table, "study": study_table, "table_one": table_one, "glance": glance_table, "candidates": candidates_table,
+    "precision": precision_table, "mixed": mixed_table, "study": study_table, "table_one": table_one, "glance": glance_table, "candidates": candidates_table,
     "speed_train": lambda: benchmark_table("train_speed"), "speed_td3": lambda: benchmark_table("td3_speed"),
     "speed_update": lambda: benchmark_table("update_rate"), "speed_env": lambda: benchmark_table("env_speed"),
     "speed_layers": lambda: benchmark_table("gnn_layers-2026-12-13"), "speed_reach": lambda: benchmark_table("reach_speed"),

@@ -48,9 +48,15 @@ def commands(*invocations, timeout=300):
     procs = [subprocess.Popen([sys.executable, str(script), *map(str, args)], cwd=ROOT, stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True) for script, *args in invocations]
     done = []
-    for proc in procs:
-        out, err = proc.communicate(timeout=timeout)
-        done.append((proc.returncode, out + err))
+    try:
+        for proc in procs:
+            out, err = proc.communicate(timeout=timeout)
+            done.append((proc.returncode, out + err))
+    finally:  # one that timed out leaves none of the others running
+        for proc in procs:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
     return done
 
 
@@ -283,7 +289,24 @@ def test_a_run_sigkilled_at_random_points_resumes_each_time_to_the_result_of_a_r
     # the run never killed, beside the killed one
     whole = subprocess.Popen([sys.executable, str(PPO), *args, f"logger.dir={tmp_path / 'whole'}"], cwd=ROOT,
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    run, rng, kills = tmp_path / "killed", random.Random(0), 0
+    try:
+        killed_and_resumed(tmp_path / "killed", args)
+        assert whole.wait(timeout=300) == 0
+    finally:
+        if whole.poll() is None:
+            whole.kill()
+            whole.wait()
+    whole, killed = (json.loads((tmp_path / name / "summary.json").read_text()) for name in ("whole", "killed"))
+    assert killed["frames"] == whole["frames"] == 1280
+    assert killed["curve"] == whole["curve"] and killed["eval_return_mean"] == whole["eval_return_mean"]
+    losses = lambda name: (tmp_path / name / "logs" / "scalars" / "train" / "loss_critic.csv").read_text()  # noqa: E731
+    assert losses("killed") == losses("whole")
+
+
+def killed_and_resumed(run, args):
+    """The PPO command SIGKILLed at random moments after its first checkpoint and resumed each
+    time, then run to its end."""
+    rng, kills = random.Random(0), 0
     start = [*args, f"logger.dir={run}"]
     for _ in range(3):
         proc = subprocess.Popen([sys.executable, str(PPO), *start], cwd=ROOT, stdout=subprocess.DEVNULL,
@@ -305,12 +328,6 @@ def test_a_run_sigkilled_at_random_points_resumes_each_time_to_the_result_of_a_r
     if not (run / "summary.json").exists():
         status, _ = command(PPO, f"resume={run}")
         assert status == 0
-    assert whole.wait(timeout=300) == 0
-    whole, killed = (json.loads((tmp_path / name / "summary.json").read_text()) for name in ("whole", "killed"))
-    assert killed["frames"] == whole["frames"] == 1280
-    assert killed["curve"] == whole["curve"] and killed["eval_return_mean"] == whole["eval_return_mean"]
-    losses = lambda name: (tmp_path / name / "logs" / "scalars" / "train" / "loss_critic.csv").read_text()  # noqa: E731
-    assert losses("killed") == losses("whole")
 
 
 def test_the_distributed_port_choice_checks_every_port_it_will_use(monkeypatch):

@@ -545,6 +545,25 @@ def test_a_collected_batch_that_goes_non_finite_stops_the_run_before_anything_of
     assert [frames for frames, _ in scalars(tmp_path, "train/loss_critic")] == [128]
 
 
+def test_a_command_prints_a_refusal_alone_and_a_bug_with_its_traceback(capsys):
+    from gnnpolicy.training.config import refusing
+    from gnnpolicy.training.run import run_command
+
+    def refused():
+        with refusing():
+            raise ValueError("env.num_envs=0: must be at least 1")
+
+    assert run_command(refused) == 1
+    assert capsys.readouterr().err.strip() == "ValueError: env.num_envs=0: must be at least 1"
+
+    def bug():
+        with refusing():
+            return {}["no such key"]
+
+    with pytest.raises(KeyError):  # not a refusal: Python prints its traceback
+        run_command(bug)
+
+
 def test_an_evaluation_that_goes_non_finite_stops_the_run_before_it_is_logged(tmp_path, monkeypatch):
     from gnnpolicy.training.guard import NonFiniteError
     from gnnpolicy.training.hooks import Evaluation

@@ -116,6 +116,14 @@ def test_the_remedies_layer_norm_in_the_q_networks_and_the_actors_own_rate(tmp_p
     with pytest.raises(ValueError, match="td3.critic_layer_norm=true applies to MLP Q networks; critic='ggnn'"):
         recipe().main(tiny(tmp_path / "no", 384, "model=ggnn", "td3.critic_layer_norm=true"))
     assert not (tmp_path / "no").exists()
+    with pytest.raises(ValueError, match="td3.critic_layer_norm: True, now False"):  # a key recorded only when on
+        recipe().start([f"resume={tmp_path}", "collector.total_frames=512", "td3.critic_layer_norm=false"])
+    # a rate given on resume is the one the resumed run trains at (Adam's saved state brings the old one back)
+    resumed = recipe().main([f"resume={tmp_path}", "collector.total_frames=512", "optim.actor_lr=5e-5"])
+    assert resumed["frames"] == 512
+    rates = load_checkpoint(tmp_path)["stepper"]
+    assert [g["lr"] for g in rates["optimizer_actor"]["param_groups"]] == [5e-5]
+    assert [g["lr"] for g in rates["optimizer_critic"]["param_groups"]] == [3e-4]
 
 
 def test_the_compiled_td3_steps_match_the_eager_steps(tmp_path):

@@ -400,6 +400,17 @@ def test_evaluate_episodes_sets_a_value_estimate_beside_the_discounted_return_th
     torch.testing.assert_close(undiscounted["discounted_return"], torch.ones(3))
     with pytest.raises(ValueError, match="gamma must be in"):
         return_horizon(1.5)
+    # a non-finite value after an episode's end (in the next, uncounted episode) leaves the counted steps alone
+    calls = []
+
+    def later(td):  # env 0's first episode is its first 3 steps
+        calls.append(1)
+        value = td["t"].clone()
+        value[0] = float("inf") if len(calls) > 3 else value[0]
+        return td.set("state_action_value", value)
+
+    episodes = evaluate_episodes(env, RandomPolicy(env.action_spec), max_steps=20, value=later, gamma=0.5)
+    assert episodes["value_estimate"][0] == 1.0
 
 
 def test_evaluate_episodes_measures_the_share_of_actions_at_their_bounds():
@@ -410,6 +421,15 @@ def test_evaluate_episodes_measures_the_share_of_actions_at_their_bounds():
     torch.testing.assert_close(episodes["action_saturation"], torch.full((2,), 0.5))  # every other motor at its bound
     episodes = evaluate_episodes(env, lambda td: td.set("action", torch.zeros(*td.batch_size, high.numel())), max_steps=4)
     assert episodes["action_saturation"].eq(0).all() and "value_estimate" not in episodes
+    low = env.action_spec_unbatched.space.low
+    episodes = evaluate_episodes(env, lambda td: td.set("action", low.expand(*td.batch_size, -1)), max_steps=4)
+    assert episodes["action_saturation"].eq(1).all()  # the low bound too
+    # a mixed batch: each robot's share over its own motors (its action row is padded past them)
+    mixed = gnnpolicy.make_mixed_env("gnnpolicy/Centipede-v0", [{"num_legs": 4}, {"num_legs": 6}], num_envs=2, seed=0)
+    top = mixed.action_spec_unbatched.space.high
+    episodes = evaluate_episodes(mixed, lambda td: td.set("action", torch.where(td["action_mask"], top, 0.0)), max_steps=4)
+    torch.testing.assert_close(episodes["action_saturation"], torch.ones(2))
+    mixed.close()
 
 # ---------------------------------------------------------------------------- checkpoints
 class _Payload:

@@ -56,15 +56,23 @@ class PPOLossConfig:
 _REFUSAL = "gnnpolicy_refused_before_writing"
 
 
+#: What a check raises to refuse an input (``DamagedCheckpoint`` is a ``ValueError``); ``NonFiniteError``
+#: (a ``RuntimeError``) is added by name, this module being below the guard's.
+REFUSAL_TYPES: tuple[type[BaseException], ...] = (ValueError, FileNotFoundError)
+
+
 @contextmanager
 def refusing() -> Iterator[None]:
-    """Mark what is raised inside as a refusal of a command's input, made before anything was
-    written: a recipe's command (:func:`gnnpolicy.training.run.run_command`) prints its last line
-    (``ValueError: <what was wrong and what is allowed>``) without the traceback above it."""
+    """Mark a refusal raised inside (a ``ValueError``, a ``FileNotFoundError``, a
+    ``NonFiniteError``) as a refusal of a command's input, made before anything was written: a
+    recipe's command (:func:`gnnpolicy.training.run.run_command`) prints its message
+    (``ValueError: <what was wrong and what is allowed>``) without the traceback above it. Other
+    errors (a bug) keep their traceback."""
     try:
         yield
     except Exception as err:
-        setattr(err, _REFUSAL, True)
+        if isinstance(err, REFUSAL_TYPES) or type(err).__name__ == "NonFiniteError":
+            setattr(err, _REFUSAL, True)
         raise
 
 

@@ -88,8 +88,12 @@ def evaluate_episodes(env: EnvBase, policy, max_steps: int = 1000, *,
             td = td.to(env.device)
             if low is not None:
                 action = td["action"].reshape(*env.batch_size, -1).cpu().float()
-                near = (action <= low + SATURATION_MARGIN * (high - low) / 2) | (action >= high - SATURATION_MARGIN * (high - low) / 2)
-                saturated += near.float().mean(-1) * ~finished
+                margin = SATURATION_MARGIN * (high - low) / 2
+                near = (action <= low + margin) | (action >= high - margin)
+                # a robot of a mixed batch drives the first entries of its action row (``action_mask``)
+                own = td["action_mask"].reshape(near.shape).cpu() if "action_mask" in td.keys() else torch.ones_like(near)
+                share = (near & own).sum(-1) / own.sum(-1).clamp(min=1)
+                saturated += torch.where(finished, 0.0, share)
             out, td = env.step_and_maybe_reset(td)
             lengths += ~finished
             rewards.append(out["next", "reward"].reshape(env.batch_size).float().cpu())
@@ -111,10 +115,10 @@ def evaluate_episodes(env: EnvBase, policy, max_steps: int = 1000, *,
     return episodes
 
 
-def return_horizon(gamma: float) -> int:
-    """Steps after which the discount ``gamma`` weighs less than 1% (0 for ``gamma`` 0): a step at
-    least this far before an episode's cut has a known discounted return, within 1% of the rewards'
-    scale."""
+def return_horizon(gamma: float) -> float:
+    """Steps after which the discount ``gamma`` weighs less than 1% (an int; 0 for ``gamma`` 0,
+    ``math.inf`` for 1): a step at least this far before an episode's cut has a known discounted
+    return, short of the whole by at most 1% of the value at the cut."""
     if not 0 <= gamma <= 1:
         raise ValueError(f"gamma must be in [0, 1], got {gamma}")
     if gamma == 0:
@@ -130,12 +134,12 @@ def _value_against_return(values: torch.Tensor, rewards: torch.Tensor, lengths: 
     in_episode = steps < lengths
     to_go = torch.zeros_like(rewards)
     following = torch.zeros_like(rewards[0])
-    for t in range(rewards.shape[0] - 1, -1, -1):
-        following = rewards[t] * in_episode[t] + gamma * following * in_episode[t]
+    for t in range(rewards.shape[0] - 1, -1, -1):  # a step outside the first episode adds nothing, whatever its values
+        following = torch.where(in_episode[t], rewards[t] + gamma * following, 0.0)
         to_go[t] = following
     known = in_episode & (terminated | (steps + return_horizon(gamma) <= lengths))
     count = known.sum(0)
-    mean = lambda x: torch.where(count > 0, (x * known).sum(0) / count.clamp(min=1), float("nan"))
+    mean = lambda x: torch.where(count > 0, torch.where(known, x, 0.0).sum(0) / count.clamp(min=1), float("nan"))
     return {"value_estimate": mean(values), "discounted_return": mean(to_go)}
 
 

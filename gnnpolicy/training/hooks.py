@@ -180,8 +180,9 @@ class Evaluation(TrainerHookBase):
         env = self.env if env is None else env
         if env.normalizer is not None:
             env.normalizer.load_state_dict(self.statistics() if statistics is None else statistics)
+        own = env is self.env and policy is None  # a training evaluation; the final ones log the return alone
         episodes = evaluate_episodes(env, self.policy if policy is None else policy, max_steps=self.max_steps,
-                                     value=self.value if policy is None else None, gamma=self.gamma)
+                                     value=self.value if own else None, gamma=self.gamma)
         returns = episodes["returns"]
         self.diagnostics = {f"eval/{self.terminated_name}": episodes["terminated"].float().mean().item()}
         for key in ("action_saturation", "value_estimate", "discounted_return"):

@@ -250,5 +250,5 @@ def run_command(main: Callable[[], dict]) -> int:
     except Exception as err:
         if not is_refusal(err):
             raise
-        print(traceback.format_exception_only(err)[-1].rstrip(), file=sys.stderr)
+        print("".join(traceback.format_exception_only(err)).rstrip(), file=sys.stderr)
         return 1

@@ -90,7 +90,7 @@ class TD3Stepper(OptimizationStepper):
         def critic_terms(batch):
             value_loss, metadata = loss_module.value_loss(batch)
             return {self.critic_loss_key: value_loss, "td_error": metadata["td_error"].max(0)[0],
-                    "q_value": metadata["pred_value"].mean(), "target_value": metadata["target_value"].mean()}
+                    "q_value": metadata["pred_value"].float().mean(), "target_value": metadata["target_value"].float().mean()}
 
         def actor_terms(batch):
             return {self.actor_loss_key: loss_module.actor_loss(batch)[0]}
@@ -142,6 +142,17 @@ class TD3Stepper(OptimizationStepper):
             self.first_updates += 1
             self.first_updates_seconds += seconds
         return out
+
+    def set_learning_rates(self, *, actor: float, critic: float) -> None:
+        """Set the actor's and the critics' rates (a resumed run's optimiser state brings the saved
+        ones back); a change is said."""
+        for name, optimizer, rate in (("actor", self.optimizer_actor, actor), ("critic", self.optimizer_critic, critic)):
+            before = {group["lr"] for group in optimizer.param_groups}
+            if before != {rate}:
+                print(f"the {name}'s learning rate is now {rate:g} (it was {', '.join(f'{r:g}' for r in sorted(before))})",
+                      flush=True)
+            for group in optimizer.param_groups:
+                group["lr"] = rate
 
     def state_dict(self) -> dict:
         return {"update_counter": self.critic_updates, "optimizer_actor": self.optimizer_actor.state_dict(),

@@ -13,7 +13,7 @@ from gnnpolicy.training.agent import centipede
 from gnnpolicy.training.config import check_all, check_counts
 from gnnpolicy.training.precision import PRECISIONS
 
-__all__ = ["TD3_RESUME_KEYS", "td3_robot", "td3_agent_spec", "prepare_td3_config", "td3_run_folder_name"]
+__all__ = ["TD3_RESUME_KEYS", "td3_robot", "td3_agent_spec", "prepare_td3_config", "td3_run_folder_name", "check_td3_checkpoint"]
 
 #: What a TD3 training checkpoint holds for an exact resume (the replay buffer is refilled instead).
 TD3_RESUME_KEYS = ("config", "agent", "actor", "critic", "loss", "stepper", "env", "collector", "evaluation",
@@ -95,3 +95,15 @@ def prepare_td3_config(cfg: DictConfig, argv: list[str]) -> DictConfig:
          f"({cfg.buffer.batch_size}): the first update samples that many transitions"),
     ])
     return cfg
+
+
+def check_td3_checkpoint(cfg: DictConfig, checkpoint: dict) -> None:
+    """What the agent spec's comparison cannot see on resume: its keys recorded only when on
+    (``critic="mlp"`` beside a GGNN actor, ``critic_layer_norm``) turned off now."""
+    saved = checkpoint["agent"].get("actor_kwargs", {})
+    if checkpoint["agent"].get("model") == "ggnn" and saved.get("critic", "ggnn") != cfg.critic:
+        raise ValueError(f"the run's robot and networks cannot change on resume: critic: {saved.get('critic', 'ggnn')!r}, "
+                         f"now {cfg.critic!r}")
+    if bool(saved.get("critic_layer_norm", False)) != bool(cfg.td3.critic_layer_norm):
+        raise ValueError("the run's robot and networks cannot change on resume: td3.critic_layer_norm: "
+                         f"{bool(saved.get('critic_layer_norm', False))}, now {bool(cfg.td3.critic_layer_norm)}")
