@@ -320,6 +320,33 @@ def test_transfer_help_lists_every_key(capsys):
     assert all("  " in line.strip() for line in keys if line.strip())  # a doc on every key
 
 
+def test_the_study_tables_every_normalisation_and_seed_of_finished_runs(tmp_path):
+    """train=false over finished runs copied in (summaries written here): one row per
+    normalisation, its seeds' numbers in order, and a figure of both."""
+    study = import_recipe(ROOT / "recipes" / "transfer_study.py")
+    for normalize, base in (("element", 100.0), ("none", 200.0)):
+        for seed in (0, 1):
+            scratch = tmp_path / "scratch" / f"ggnn-CpCentipede-8-{normalize}-s{seed}"
+            moved = tmp_path / "transfer" / f"ggnn-6toCp8-{normalize}-s{seed}"
+            for folder in (scratch, moved):
+                folder.mkdir(parents=True)
+            (scratch / "summary.json").write_text(json.dumps(
+                {"curve": [[1000, base + seed, 1.0], [2000, base + 50 + seed, 1.0]], "eval_return_mean": base + 50 + seed}))
+            (moved / "summary.json").write_text(json.dumps(
+                {"zero_shot": {"return_mean": base + 10 + seed}, "source_zero_shot": {"return_mean": base + 20 + seed},
+                 "curve": [[1000, base + 60 + seed, 1.0]], "eval_return_mean": base + 60 + seed}))
+    out = study.main(["experiments=[6toCp8]", "normalize=[element,none]", "seeds=[0,1]", "train=false",
+                      f"target_return={150 + 50}", f"dir={tmp_path}"])
+    rows = {r["normalize"]: r for r in out["rows"]}
+    assert list(rows) == ["element", "none"] and all(r["seeds"] == [0, 1] for r in rows.values())
+    assert rows["none"]["zero_shot"] == [210.0, 211.0] and rows["none"]["source_own"] == [220.0, 221.0]
+    assert rows["none"]["frames_to_target_scratch"] == [1000, 1000] and rows["none"]["frames_to_target_finetuned"] == [0, 0]
+    assert rows["element"]["final_scratch"] == [150.0, 151.0] and rows["element"]["frames_to_target_scratch"] == [None, None]
+    table = (tmp_path / "study.md").read_text()
+    assert "| 6toCp8 | element | 0, 1 | 110, 111 |" in table and "| 6toCp8 | none | 0, 1 | 210, 211 |" in table
+    assert out["figures"] == [str(tmp_path / "6toCp8.png")] and (tmp_path / "6toCp8.png").stat().st_size > 1000
+
+
 def test_the_transfer_study_runs_end_to_end_and_continues(tmp_path):
     study = import_recipe(ROOT / "recipes" / "transfer_study.py")
     extra = ["collector.frames_per_batch=128", "env.num_envs=2", "optim.minibatch_size=64", "optim.epochs=1",
