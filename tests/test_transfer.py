@@ -347,6 +347,39 @@ def test_the_study_tables_every_normalisation_and_seed_of_finished_runs(tmp_path
     assert out["figures"] == [str(tmp_path / "6toCp8.png")] and (tmp_path / "6toCp8.png").stat().st_size > 1000
 
 
+def test_the_zero_shot_study_trains_moves_and_tables_each_seed(tmp_path):
+    study = import_recipe(ROOT / "recipes" / "zero_shot_study.py")
+    source = [arg for arg in _ppo_tiny(tmp_path) if not arg.startswith("logger.dir")] + ["env.legs=4"]
+    args = [f"source=[{','.join(source)}]", "name=tiny", "seeds=[0]", "targets=[Cp6]", "episodes=2", "max_steps=20",
+            f"dir={tmp_path / 'study'}"]
+    out = study.main(args)
+    own, cp6 = out["rows"]  # the source's own robot (Centipede-4), evaluated with the first target
+    assert own["robot"] == "own" and own["seeds"] == [0] and own["falls"][0] is not None
+    assert cp6["robot"] == "CpCentipede-6" and cp6["nervenet"] is None
+    assert cp6["shares"] == [cp6["returns"][0] / own["returns"][0]]
+    root = tmp_path / "study" / "tiny"
+    summary = json.loads((root / "to-Cp6-s0" / "summary.json").read_text())
+    assert summary["robot"] == "CpCentipede-6" and summary["zero_shot"]["episodes"] == 2
+    assert "| CpCentipede-6 | 0 |" in (root / "study.md").read_text() and (root / "zero_shot.png").stat().st_size > 1000
+    assert study.main([*args, "train=false"])["rows"] == out["rows"]  # the same table from the finished runs
+    with pytest.raises(ValueError, match=r"targets=\['9x'\]: each is N \(Centipede-N\) or CpN"):
+        study.main(["targets=[9x]"])
+    with pytest.raises(ValueError, match="seed, logger.dir and resume are the study's to set"):
+        study.main(["source=[seed=3]"])
+
+
+def test_the_zero_shot_table_counts_the_seeds_at_nervenets_number():
+    from gnnpolicy.training.study import zero_shot_rows, zero_shot_table
+
+    own = {0: {"return_mean": 2000.0, "terminated_episodes": 1}, 1: {"return_mean": 3000.0, "terminated_episodes": 0}}
+    moved = {"Centipede-8": {0: {"return_mean": 1800.0, "terminated_episodes": 5},
+                             1: {"return_mean": 1500.0, "terminated_episodes": 40}}}
+    own_row, eight = zero_shot_rows(own, moved)
+    assert own_row["median"] == 2500.0 and eight["seeds_at_nervenet"] == 1 and eight["nervenet"] == 1674.9
+    assert eight["mean_share"] == pytest.approx((0.9 + 0.5) / 2)
+    assert "| Centipede-8 | 0, 1 | 1800 (5) / 1500 (40) | 0.70 | 1 of 2 | 1674.9 |" in zero_shot_table([own_row, eight])
+
+
 def test_the_transfer_study_runs_end_to_end_and_continues(tmp_path):
     study = import_recipe(ROOT / "recipes" / "transfer_study.py")
     extra = ["collector.frames_per_batch=128", "env.num_envs=2", "optim.minibatch_size=64", "optim.epochs=1",
