@@ -35,7 +35,7 @@ from omegaconf import DictConfig
 
 import numpy as np
 
-from gnnpolicy.training.config import exit_if_checked, refusing
+from gnnpolicy.training.config import check_extra, exit_if_checked, refusing
 from gnnpolicy.training.launch import check_recipe, keep_or_resume
 from gnnpolicy.training.study import last_frames_mean, mean_curve
 from gnnpolicy.training.reach_config import TASKS
@@ -79,6 +79,7 @@ def config(argv) -> DictConfig:
         raise ValueError("seeds=[]: give at least one seed")
     if cfg.frames < 1 or cfg.last_frames < 1:
         raise ValueError(f"frames={cfg.frames}, last_frames={cfg.last_frames}: both at least 1")
+    check_extra(cfg.extra, ("model", "env.task", "seed", "collector.total_frames", "logger.dir", "resume"))
     with tempfile.TemporaryDirectory() as empty:  # every override checked now, by the recipe, not after hours of runs
         check_recipe(REACH_RECIPE, [f"model={cfg.models[0]}", f"env.task={cfg.tasks[0]}",
                                     f"collector.total_frames={cfg.frames}", *cfg.extra, f"logger.dir={empty}"])

@@ -38,7 +38,7 @@ from omegaconf import DictConfig
 
 import numpy as np
 
-from gnnpolicy.training.config import exit_if_checked, refusing
+from gnnpolicy.training.config import check_extra, exit_if_checked, refusing
 from gnnpolicy.training.launch import check_recipe, keep_or_resume
 from gnnpolicy.training.study import mean_curve
 from gnnpolicy.training.zero_shot import frames_to_reach
@@ -87,6 +87,8 @@ def config(argv) -> DictConfig:
         raise ValueError("seeds=[]: give at least one seed")
     if cfg.source_frames < 1 or cfg.finetune_frames < 1:
         raise ValueError(f"source_frames={cfg.source_frames}, finetune_frames={cfg.finetune_frames}: both at least 1")
+    check_extra(cfg.extra, ("model", "env.legs", "env.disabled", "env.normalize", "seed", "collector.total_frames",
+                            "eval.interval", "logger.dir", "resume", "init", "checkpoint", "finetune.", "zero_shot."))
     # every override is checked now, not after hours of runs, by the PPO recipe (the transfer
     # recipe passes its share of them on to it)
     with tempfile.TemporaryDirectory() as empty:

@@ -27,6 +27,8 @@ ROOT = Path(__file__).resolve().parents[1]
 PPO = ROOT / "recipes" / "ppo_centipede.py"
 TD3 = ROOT / "recipes" / "td3_centipede.py"
 TRANSFER = ROOT / "recipes" / "transfer_centipede.py"
+REACH = ROOT / "recipes" / "ppo_reach.py"
+TRANSFER_STUDY, REACH_STUDY = ROOT / "recipes" / "transfer_study.py", ROOT / "recipes" / "reach_study.py"
 PPO_TINY = ["env.legs=4", "collector.frames_per_batch=128", "env.num_envs=2", "optim.minibatch_size=64", "optim.epochs=1",
             "eval.interval=128", "env.eval_envs=2", "eval.max_steps=20", "eval.final_episodes=2",
             "logger.checkpoint_interval=128", "optim.compile=false"]
@@ -156,6 +158,13 @@ BAD_INPUT = [
     (PPO, ["eval.max_steps=0"], "eval.max_steps=0: must be at least 1"),
     (TD3, ["eval.max_steps=-5"], "eval.max_steps=-5: must be at least 1"),
     (PPO, ["optim.lr=-1"], "optim.lr=-1.0: must be positive"),
+    (PPO, ["optim=3"], "optim is a section of keys, not a value: give optim.KEY=VALUE (its keys: optim.lr,"),
+    (PPO, ["seed=abc"], "bad override value for 'seed': 'abc' is not an integer (default 0)"),
+    (TD3, ["mlp.hidden_sizes=64"], "mlp.hidden_sizes is a list, written in brackets (mlp.hidden_sizes=[a,b]); got '64'"),
+    (REACH, ["env.image_size=7"], "env.image_size=7: the image encoder's two 5x5 convolutions and poolings need at least 16"),
+    (REACH, ["env.threads=-1"], "env.threads=-1: 0 (one per core) or more"),
+    (TRANSFER_STUDY, ["extra=[env.legs=8]"], "extra=['env.legs=8'] sets env.legs, which the study sets itself for each run"),
+    (REACH_STUDY, ["extra=[seed=2]"], "extra=['seed=2'] sets seed, which the study sets itself for each run"),
 ]
 
 
@@ -166,11 +175,21 @@ def test_bad_counts_and_keys_are_refused_before_anything_is_written(tmp_path):
     for (_, _, message), (status, out) in zip(cases, done, strict=True):
         assert status == 1 and message in out.strip().splitlines()[-1] and not (tmp_path / "run").exists()
         assert out.strip().splitlines()[-1].startswith("ValueError: ") and "Traceback" not in out  # its one line
-    # every case, through the recipes' own start (what the command runs first)
+    # every case, through the recipes' own start (what the command runs first; a study's config), in one line
     for script, args, message in BAD_INPUT:
-        with pytest.raises(ValueError, match=re.escape(message)):
-            import_recipe(script).start([*args, f"logger.dir={tmp_path / 'run'}"])
-        assert not (tmp_path / "run").exists()
+        recipe = import_recipe(script)
+        with pytest.raises(ValueError, match=re.escape(message)) as refused:
+            recipe.start([*args, f"logger.dir={tmp_path / 'run'}"]) if hasattr(recipe, "start") else recipe.config(
+                [*args, f"dir={tmp_path / 'run'}"])
+        assert "\n" not in str(refused.value) and not (tmp_path / "run").exists()
+
+
+def test_a_resume_with_another_number_of_envs_is_refused_before_anything(runs):
+    before = tree(runs / "ppo")
+    for script, run in ((PPO, runs / "ppo"), (TD3, runs / "td3")):
+        with pytest.raises(ValueError, match="env.num_envs cannot change on resume: the run steps 2 envs"):
+            import_recipe(script).start([f"resume={run}", "env.num_envs=4", "collector.total_frames=100000"])
+    assert tree(runs / "ppo") == before
 
 
 def test_a_run_of_the_other_algorithm_is_named_as_such(runs, tmp_path):

@@ -11,10 +11,10 @@ import tokenize
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import ConfigKeyError, OmegaConfBaseException
 
-__all__ = ["refusing", "is_refusal", "EvalConfig", "LoggerConfig", "PPOLossConfig", "exit_if_checked", "check_all", "check_counts", "ppo_checks", "parse_overrides", "flat_keys", "config_help", "field_docs"]
+__all__ = ["refusing", "is_refusal", "check_extra", "EvalConfig", "LoggerConfig", "PPOLossConfig", "exit_if_checked", "check_all", "check_counts", "ppo_checks", "parse_overrides", "flat_keys", "config_help", "field_docs"]
 
 HELP_FLAGS = ("-h", "--help")
 #: Run every check of the overrides, print the config that would run, write nothing, exit 0.
@@ -158,7 +158,26 @@ def parse_overrides(defaults, argv: Sequence[str]) -> DictConfig:
             f"unknown override key {err.full_key!r}; allowed keys: {', '.join(flat_keys(cfg, wildcards=True))}"
         ) from None
     except OmegaConfBaseException as err:
-        raise ValueError(f"bad override value for {err.full_key!r}: {err.msg}") from None
+        raise ValueError(_bad_value(cfg, argv, err)) from None
+
+
+def _bad_value(cfg: DictConfig, argv: Sequence[str], err: OmegaConfBaseException) -> str:
+    """One line for an override OmegaConf refused: the key, the value given, what the key takes."""
+    key = err.full_key
+    if key is None:  # a whole section given one value (``optim=3``)
+        sections = [arg.split("=", 1)[0] for arg in argv if isinstance(OmegaConf.select(cfg, arg.split("=", 1)[0]), DictConfig)]
+        if sections:
+            return f"{sections[0]} is a section of keys, not a value: give {sections[0]}.KEY=VALUE (its keys: " \
+                   f"{', '.join(k for k in flat_keys(cfg) if k.startswith(sections[0] + '.'))})"
+        return f"bad override value: {str(err.msg).splitlines()[0]}"
+    given = next((arg.split("=", 1)[1] for arg in argv if arg.split("=", 1)[0] == key), None)
+    default = OmegaConf.select(cfg, key)
+    if isinstance(default, ListConfig):
+        return f"bad override value for {key!r}: {key} is a list, written in brackets ({key}=[a,b]); got {given!r}"
+    kind = {"int": "an integer", "float": "a number", "bool": "true or false", "str": "a string"}.get(
+        type(default).__name__, f"a {type(default).__name__}")
+    return f"bad override value for {key!r}: {given!r} is not {kind} (default {default!r})" \
+        if default is not None else f"bad override value for {key!r}: {str(err.msg).splitlines()[0]}"
 
 
 def field_docs(cls, prefix: str = "") -> dict[str, str]:
@@ -215,6 +234,16 @@ def check_counts(cfg: DictConfig, keys: Sequence[str]) -> None:
         value = OmegaConf.select(cfg, key)
         if value < 1:
             raise ValueError(f"{key}={value}: must be at least 1")
+
+
+def check_extra(extra: Sequence[str], reserved: Sequence[str], name: str = "extra") -> None:
+    """Refuse the overrides of ``extra`` (a study's, passed on to each run) that set a key the study
+    sets itself (``reserved``: keys, or sections ending in ``.``): appended last, they would win,
+    and a run would train another robot or budget than its folder and the table say."""
+    taken = [arg for arg in extra if arg.split("=", 1)[0] in reserved or arg.startswith(tuple(k for k in reserved if k.endswith(".")))]
+    if taken:
+        raise ValueError(f"{name}={list(extra)} sets {', '.join(a.split('=', 1)[0] for a in taken)}, which the study sets "
+                         f"itself for each run ({', '.join(reserved)}); use the study's own keys")
 
 
 def check_all(checks: Sequence[tuple[bool, str]]) -> None:

@@ -57,5 +57,8 @@ def prepare_reach_config(cfg: DictConfig, argv: list[str]) -> DictConfig:
         (cfg.encoder.lr > 0, f"encoder.lr={cfg.encoder.lr}: must be positive"),
         (cfg.encoder.epochs >= 0, f"encoder.epochs={cfg.encoder.epochs}: must be at least 0"),
         (cfg.optim.precision in PRECISIONS, f"optim.precision={cfg.optim.precision!r}; allowed: {', '.join(PRECISIONS)}"),
+        (cfg.model not in IMAGE_MODELS or cfg.env.image_size >= 16,
+         f"env.image_size={cfg.env.image_size}: the image encoder's two 5x5 convolutions and poolings need at least 16 pixels"),
+        (cfg.env.threads >= 0, f"env.threads={cfg.env.threads}: 0 (one per core) or more"),
     ])
     return cfg

@@ -71,6 +71,10 @@ def start_run(config: type, argv: Sequence[str], *, algorithm: str, resume_keys:
                 raise NonFiniteError(f"the checkpoint's {bad} has non-finite entries: the run cannot go on from it; start it "
                                      "again (or from a copy of an earlier checkpoint)")
             cfg = OmegaConf.merge(parse_overrides(config, []), checkpoint["config"], OmegaConf.from_dotlist(argv))
+            copies = OmegaConf.select(OmegaConf.create(checkpoint["config"]), "env.num_envs")
+            if copies is not None and copies != cfg.env.num_envs:  # the envs' physics are saved copy by copy
+                raise ValueError(f"env.num_envs cannot change on resume: the run steps {copies} envs, whose physics and "
+                                 f"episodes its checkpoint holds (env.num_envs={cfg.env.num_envs} was given)")
         cfg = prepare(cfg, argv)
         total, batch = cfg.collector.total_frames, cfg.collector.frames_per_batch
         trained = -(-total // batch) * batch  # the collector collects whole batches
