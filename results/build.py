@@ -292,7 +292,7 @@ def benchmark_table(name: str, index: int = 0) -> str:
 TABLES = {
     "ppo": ppo_table, "td3": td3_table, "td3_ablation": td3_ablation_table, "transfer": transfer_table,
     "precision": precision_table, "mixed": mixed_table, "study": study_table, "table_one": table_one, "glance": glance_table, "candidates": candidates_table,
-    "speed_train": lambda: benchmark_table("train_speed"), "speed_td3": lambda: benchmark_table("td3_speed"),
+    "speed_train": lambda: benchmark_table("train_speed"), "speed_ppo_bf16": lambda: benchmark_table("ppo_bf16_speed"), "speed_td3": lambda: benchmark_table("td3_speed"),
     "speed_update": lambda: benchmark_table("update_rate"), "speed_env": lambda: benchmark_table("env_speed"),
     "speed_layers": lambda: benchmark_table("gnn_layers-2026-12-13"), "speed_reach": lambda: benchmark_table("reach_speed"),
 }
