@@ -110,7 +110,7 @@ def test_a_checkpoint_holds_what_resuming_needs_and_old_ones_are_refused(tmp_pat
 def test_resume_refuses_to_change_the_networks(tmp_path):
     r = recipe()
     r.main(tiny(tmp_path, 128))
-    with pytest.raises(ValueError, match=r"cannot change on resume: actor_kwargs: .*'hidden_size': 64.*now .*'hidden_size': 32"):
+    with pytest.raises(ValueError, match=r"cannot change on resume: actor_kwargs.hidden_size: 64, now 32$"):  # the entry, by name
         r.main([f"resume={tmp_path}", "collector.total_frames=256", "optim.lr=0.0001", "ggnn.hidden_size=32"])
 
 

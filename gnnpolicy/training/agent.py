@@ -93,9 +93,14 @@ def check_resumable(checkpoint: dict, agent_now: dict, total_frames: int, *, fin
     up to ``total_frames``. A run stopped after its last batch's checkpoint but before its end
     (``finished=False``: no ``summary.json``) may resume at its own total, to finish."""
     now, saved = to_plain(agent_now), checkpoint["agent"]
-    changed = [f"{key}: {saved.get(key)!r}, now {value!r}" for key, value in now.items()
-               if (value != saved.get(key) if not isinstance(value, dict) else
-                   any(v != (saved.get(key) or {}).get(k) for k, v in value.items()))]
+    changed = []
+    for key, value in now.items():
+        if not isinstance(value, dict):
+            if value != saved.get(key):
+                changed.append(f"{key}: {saved.get(key)!r}, now {value!r}")
+            continue
+        old = saved.get(key) or {}  # a section (actor_kwargs): the entries that differ, by name
+        changed += [f"{key}.{k}: {old.get(k)!r}, now {v!r}" for k, v in value.items() if v != old.get(k)]
     if changed:
         raise ValueError("the run's robot and networks cannot change on resume: " + "; ".join(changed))
     if checkpoint["frames"] > total_frames or (checkpoint["frames"] == total_frames and finished):
