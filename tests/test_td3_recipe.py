@@ -102,7 +102,7 @@ def assert_same_state(loss, reference, **tolerance):
         torch.testing.assert_close(ours[key], theirs[key], **tolerance, msg=lambda m: f"{key}: {m}")
 
 
-def test_the_remedies_layer_norm_in_the_q_networks_and_the_actors_own_rate(tmp_path):
+def test_the_remedies_layer_norm_in_the_q_networks_and_the_actors_own_rate(tmp_path, capsys):
     summary = recipe().main(tiny(tmp_path, 384, "td3.critic_layer_norm=true", "optim.actor_lr=1e-4"))
     assert summary["updates"] == 16
     saved = load_checkpoint(tmp_path)
@@ -119,8 +119,11 @@ def test_the_remedies_layer_norm_in_the_q_networks_and_the_actors_own_rate(tmp_p
     with pytest.raises(ValueError, match="td3.critic_layer_norm: True, now False"):  # a key recorded only when on
         recipe().start([f"resume={tmp_path}", "collector.total_frames=512", "td3.critic_layer_norm=false"])
     # a rate given on resume is the one the resumed run trains at (Adam's saved state brings the old one back)
-    resumed = recipe().main([f"resume={tmp_path}", "collector.total_frames=512", "optim.actor_lr=5e-5"])
+    resumed = recipe().main([f"resume={tmp_path}", "collector.total_frames=512", "optim.actor_lr=5e-5", "td3.tau=0.01"])
     assert resumed["frames"] == 512
+    out = capsys.readouterr().out
+    assert "resumed with td3.tau: 0.005 -> 0.01; optim.actor_lr: 0.0001 -> 5e-05" in out  # every changed key is said
+    assert "the actor's learning rate is now 5e-05 (it was 0.0001)" in out
     rates = load_checkpoint(tmp_path)["stepper"]
     assert [g["lr"] for g in rates["optimizer_actor"]["param_groups"]] == [5e-5]
     assert [g["lr"] for g in rates["optimizer_critic"]["param_groups"]] == [3e-4]

@@ -24,7 +24,7 @@ from gnnpolicy.training.guard import NonFiniteError, check_finite, check_finite_
 from gnnpolicy.training.logger import check_video, log_scalars
 from gnnpolicy.training.run_dir import check_logger, new_run_dir, resolve_device, resumed_run_dir
 
-__all__ = ["CollectorFailed", "RunStart", "start_run", "TrainingLoop", "dead_workers", "exit_status", "run_command"]
+__all__ = ["CollectorFailed", "RunStart", "start_run", "changed_keys", "TrainingLoop", "dead_workers", "exit_status", "run_command"]
 
 
 @dataclass
@@ -94,6 +94,9 @@ def start_run(config: type, argv: Sequence[str], *, algorithm: str, resume_keys:
             if planned is not None and planned != total:  # said: a resume that changes where the run ends
                 print(f"resumed at {checkpoint['frames']} frames: the run now ends at {trained} frames "
                       f"(collector.total_frames={total}; it was {planned})", flush=True)
+            changed = changed_keys(checkpoint["config"], cfg, ignore=("resume", "collector.total_frames"))
+            if changed:  # said: what else the overrides change from here on (a discount, a noise, ...)
+                print(f"resumed with {'; '.join(changed)}", flush=True)
         else:
             folder = new_run_dir(cfg.logger.dir or run_dir(cfg))
         exit_if_checked(given, cfg, f"{'resume' if checkpoint is not None else 'start'} {folder}")
@@ -241,6 +244,26 @@ def exit_status(summary: dict) -> int:
         return 0
     name = str(stopped).split()[-1]
     return 128 + int(getattr(signal.Signals, name, signal.SIGTERM))
+
+
+def changed_keys(saved: dict, cfg: DictConfig, ignore: Sequence[str] = ()) -> list[str]:
+    """``key: old -> new`` for each key of the saved config whose value ``cfg`` changes (a resume's
+    overrides), ``ignore``d keys left out.
+
+    Example:
+        >>> changed_keys({"td3": {"gamma": 0.99, "tau": 0.005}}, OmegaConf.create({"td3": {"gamma": 0.9, "tau": 0.005}}))
+        ['td3.gamma: 0.99 -> 0.9']
+    """
+    def leaves(tree, prefix=""):
+        for key, value in tree.items():
+            if isinstance(value, dict):
+                yield from leaves(value, f"{prefix}{key}.")
+            else:
+                yield f"{prefix}{key}", value
+
+    now = dict(leaves(OmegaConf.to_container(cfg, resolve=True)))
+    return [f"{key}: {old!r} -> {now[key]!r}" for key, old in leaves(saved)
+            if key in now and key not in ignore and now[key] != old]
 
 
 def run_command(main: Callable[[], dict]) -> int:
