@@ -14,6 +14,8 @@ from contextlib import contextmanager
 from omegaconf import DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import ConfigKeyError, OmegaConfBaseException
 
+from gnnpolicy.training.guard import NonFiniteError
+
 __all__ = ["refusing", "is_refusal", "check_extra", "EvalConfig", "LoggerConfig", "PPOLossConfig", "exit_if_checked", "check_all", "check_counts", "ppo_checks", "parse_overrides", "flat_keys", "config_help", "field_docs"]
 
 HELP_FLAGS = ("-h", "--help")
@@ -56,9 +58,8 @@ class PPOLossConfig:
 _REFUSAL = "gnnpolicy_refused_before_writing"
 
 
-#: What a check raises to refuse an input (``DamagedCheckpoint`` is a ``ValueError``); ``NonFiniteError``
-#: (a ``RuntimeError``) is added by name, this module being below the guard's.
-REFUSAL_TYPES: tuple[type[BaseException], ...] = (ValueError, FileNotFoundError)
+#: What a check raises to refuse an input (``DamagedCheckpoint`` is a ``ValueError``).
+REFUSAL_TYPES: tuple[type[BaseException], ...] = (ValueError, FileNotFoundError, NonFiniteError)
 
 
 @contextmanager
@@ -71,7 +72,7 @@ def refusing() -> Iterator[None]:
     try:
         yield
     except Exception as err:
-        if isinstance(err, REFUSAL_TYPES) or type(err).__name__ == "NonFiniteError":
+        if isinstance(err, REFUSAL_TYPES):
             setattr(err, _REFUSAL, True)
         raise
 

@@ -11,6 +11,8 @@ from torchrl.data import Bounded
 from tqdm.auto import tqdm
 from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
 
+from gnnpolicy.modules.actor_critic import action_bounds
+
 __all__ = ["evaluate", "evaluate_episodes", "return_horizon"]
 
 #: An action entry within this share of its half range from a bound counts as saturated.
@@ -145,7 +147,6 @@ def _value_against_return(values: torch.Tensor, rewards: torch.Tensor, lengths: 
 
 def _bounds(env: EnvBase) -> tuple[torch.Tensor | None, torch.Tensor | None]:
     """The action spec's bounds, flat, or ``(None, None)`` for an unbounded spec."""
-    spec = env.action_spec_unbatched
-    if not isinstance(spec, Bounded):
+    if not isinstance(env.action_spec, Bounded):
         return None, None
-    return spec.space.low.reshape(-1).cpu().float(), spec.space.high.reshape(-1).cpu().float()
+    return action_bounds(env.action_spec)
