@@ -36,7 +36,7 @@ from omegaconf import DictConfig
 import numpy as np
 
 from gnnpolicy.training.config import check_extra, exit_if_checked, refusing
-from gnnpolicy.training.launch import check_recipe, keep_or_resume
+from gnnpolicy.training.launch import all_finished, check_recipe, keep_or_resume
 from gnnpolicy.training.study import last_frames_mean, mean_curve
 from gnnpolicy.training.reach_config import TASKS
 from gnnpolicy.training.scalars import strict_json
@@ -80,11 +80,17 @@ def config(argv) -> DictConfig:
     if cfg.frames < 1 or cfg.last_frames < 1:
         raise ValueError(f"frames={cfg.frames}, last_frames={cfg.last_frames}: both at least 1")
     check_extra(cfg.extra, ("model", "env.task", "seed", "collector.total_frames", "logger.dir", "resume"))
-    with tempfile.TemporaryDirectory() as empty:  # every override checked now, by the recipe, not after hours of runs
-        check_recipe(REACH_RECIPE, [f"model={cfg.models[0]}", f"env.task={cfg.tasks[0]}",
-                                    f"collector.total_frames={cfg.frames}", *cfg.extra, f"logger.dir={empty}"])
+    runs = [run_dir(cfg, task, model, seed) for task in cfg.tasks for model in cfg.models for seed in cfg.seeds]
+    if cfg.train and not all_finished(runs):  # every override checked now, by the recipe, not after hours of runs
+        with tempfile.TemporaryDirectory() as empty:
+            check_recipe(REACH_RECIPE, [f"model={cfg.models[0]}", f"env.task={cfg.tasks[0]}",
+                                        f"collector.total_frames={cfg.frames}", *cfg.extra, f"logger.dir={empty}"])
     exit_if_checked(argv, cfg, f"run the study in {cfg.dir}")  # --check: every check passed, nothing written
     return cfg
+
+
+def run_dir(cfg, task: str, model: str, seed: int) -> Path:
+    return Path(cfg.dir) / task / f"{model}-s{seed}"
 
 
 def main(argv=None) -> dict:
@@ -96,13 +102,13 @@ def main(argv=None) -> dict:
         for model in cfg.models:
             summaries, seeds = [], []
             for seed in cfg.seeds:
-                run_dir = root / task / f"{model}-s{seed}"
+                folder = run_dir(cfg, task, model, seed)
                 if cfg.train:
-                    summaries.append(keep_or_resume(REACH_RECIPE, run_dir, [
+                    summaries.append(keep_or_resume(REACH_RECIPE, folder, [
                         f"model={model}", f"env.task={task}", f"seed={seed}", f"collector.total_frames={cfg.frames}",
                         *cfg.extra]))
-                elif (run_dir / "summary.json").exists():
-                    summaries.append(json.loads((run_dir / "summary.json").read_text()))
+                elif (folder / "summary.json").exists():
+                    summaries.append(json.loads((folder / "summary.json").read_text()))
                 else:
                     continue
                 seeds.append(seed)

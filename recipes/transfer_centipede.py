@@ -140,6 +140,7 @@ def load_config(argv):
     check_counts(cfg, ("zero_shot.episodes", "zero_shot.max_steps", "env.num_envs", "env.eval_envs", "eval.interval",
                        "eval.max_steps", "eval.final_episodes", "logger.checkpoint_interval"))
     checks = [
+        (cfg.env.legs >= 4, f"env.legs={cfg.env.legs}: the target Centipede has 4 legs or more"),
         (cfg.finetune.frames >= 0, f"finetune.frames={cfg.finetune.frames}: 0 or more"),
         (cfg.finetune.critic in CRITIC_RULES, f"finetune.critic={cfg.finetune.critic!r}; allowed: {', '.join(CRITIC_RULES)}"),
         ("total_frames" not in cfg.collector, "collector.total_frames: the fine-tuning's frames are finetune.frames"),

@@ -39,7 +39,7 @@ from omegaconf import DictConfig
 import numpy as np
 
 from gnnpolicy.training.config import check_extra, exit_if_checked, refusing
-from gnnpolicy.training.launch import check_recipe, keep_or_resume
+from gnnpolicy.training.launch import all_finished, check_recipe, keep_or_resume
 from gnnpolicy.training.study import mean_curve
 from gnnpolicy.training.zero_shot import frames_to_reach
 from gnnpolicy.training.scalars import strict_json
@@ -90,12 +90,24 @@ def config(argv) -> DictConfig:
     check_extra(cfg.extra, ("model", "env.legs", "env.disabled", "env.normalize", "seed", "collector.total_frames",
                             "eval.interval", "logger.dir", "resume", "init", "checkpoint", "finetune.", "zero_shot."))
     # every override is checked now, not after hours of runs, by the PPO recipe (the transfer
-    # recipe passes its share of them on to it)
-    with tempfile.TemporaryDirectory() as empty:
-        check_recipe(PPO_RECIPE, [*ppo_args(cfg, 6, False, cfg.normalize[0], cfg.seeds[0], cfg.source_frames),
-                                  f"logger.dir={empty}"])
+    # recipe passes its share of them on to it); not when no run would start
+    runs = [d for name in cfg.experiments for normalize in cfg.normalize for seed in cfg.seeds
+            for d in run_dirs(cfg, name, normalize, seed)]
+    if cfg.train and not all_finished(runs):
+        with tempfile.TemporaryDirectory() as empty:
+            check_recipe(PPO_RECIPE, [*ppo_args(cfg, 6, False, cfg.normalize[0], cfg.seeds[0], cfg.source_frames),
+                                      f"logger.dir={empty}"])
     exit_if_checked(argv, cfg, f"run the study in {cfg.dir}")  # --check: every check passed, nothing written
     return cfg
+
+
+def run_dirs(cfg, name: str, normalize: str, seed: int) -> tuple[Path, Path, Path]:
+    """The folders of one experiment's source, from-scratch and transfer runs."""
+    source_legs, legs, disabled = EXPERIMENTS[name]
+    root, target = Path(cfg.dir), f"{'Cp' if disabled else ''}Centipede-{legs}"
+    return (root / "sources" / f"{cfg.model}-Centipede-{source_legs}-{normalize}-s{seed}",
+            root / "scratch" / f"{cfg.model}-{target}-{normalize}-s{seed}",
+            root / "transfer" / f"{cfg.model}-{name}-{normalize}-s{seed}")
 
 
 def run(cfg, script: Path, run_dir: Path, args: list[str]) -> dict | None:
@@ -130,15 +142,14 @@ def main(argv=None) -> dict:
         for normalize in cfg.normalize:
             finetuned, scratch, seeds = [], [], []
             for seed in cfg.seeds:
-                source_dir = root / "sources" / f"{cfg.model}-Centipede-{source_legs}-{normalize}-s{seed}"
+                source_dir, scratch_dir, transfer_dir = run_dirs(cfg, name, normalize, seed)
                 run(cfg, PPO_RECIPE, source_dir, ppo_args(cfg, source_legs, False, normalize, seed, cfg.source_frames))
-                from_scratch = run(cfg, PPO_RECIPE, root / "scratch" / f"{cfg.model}-{target}-{normalize}-s{seed}",
-                                   ppo_args(cfg, legs, disabled, normalize, seed, cfg.finetune_frames))
+                from_scratch = run(cfg, PPO_RECIPE, scratch_dir, ppo_args(cfg, legs, disabled, normalize, seed, cfg.finetune_frames))
                 moved = [f"checkpoint={source_dir}", f"env.legs={legs}", f"env.disabled={disabled}", f"seed={seed}",
                          f"finetune.frames={cfg.finetune_frames}", f"finetune.target_return={cfg.target_return}",
                          f"zero_shot.episodes={cfg.zero_shot_episodes}", "zero_shot.source=true",
                          f"eval.interval={cfg.eval_interval}", *transfer_extra(cfg)]
-                transferred = run(cfg, TRANSFER_RECIPE, root / "transfer" / f"{cfg.model}-{name}-{normalize}-s{seed}", moved)
+                transferred = run(cfg, TRANSFER_RECIPE, transfer_dir, moved)
                 if from_scratch is None or transferred is None:  # train=false, not finished
                     continue
                 scratch.append(from_scratch)

@@ -37,7 +37,7 @@ from omegaconf import DictConfig
 
 from gnnpolicy.training import parse_overrides
 from gnnpolicy.training.config import exit_if_checked, refusing
-from gnnpolicy.training.launch import check_recipe, keep_or_resume
+from gnnpolicy.training.launch import all_finished, check_recipe, keep_or_resume
 from gnnpolicy.training.run import run_command
 from gnnpolicy.training.scalars import strict_json
 from gnnpolicy.training.study import plot_zero_shot, zero_shot_rows, zero_shot_table
@@ -75,11 +75,21 @@ def config(argv) -> DictConfig:
         raise ValueError(f"name={cfg.name!r}: letters, digits and . _ + - only (it names a folder)")
     if any(arg.split("=", 1)[0] in ("seed", "logger.dir", "resume") for arg in cfg.source):
         raise ValueError(f"source={list(cfg.source)}: seed, logger.dir and resume are the study's to set")
-    if cfg.train:  # the sources' overrides, by the PPO recipe, before hours of runs
+    runs = [d for seed in cfg.seeds for d in (source_dir(cfg, seed), *(target_dir(cfg, t, seed) for t in cfg.targets))]
+    if cfg.train and not all_finished(runs):  # the sources' overrides, by the PPO recipe, before hours of runs
         with tempfile.TemporaryDirectory() as empty:
             check_recipe(PPO_RECIPE, [*cfg.source, f"seed={cfg.seeds[0]}", f"logger.dir={empty}/run"])
     exit_if_checked(argv, cfg, f"run the study in {Path(cfg.dir) / cfg.name}")
     return cfg
+
+
+def source_dir(cfg, seed: int) -> Path:
+    return Path(cfg.dir) / cfg.name / f"source-s{seed}"
+
+
+def target_dir(cfg, target: str, seed: int) -> Path:
+    """The folder of a source's zero-shot run on ``target``."""
+    return Path(cfg.dir) / cfg.name / f"to-{target}-s{seed}"
 
 
 def robot(target: str) -> tuple[str, int, bool]:
@@ -110,12 +120,12 @@ def main(argv=None) -> dict:
     root = Path(cfg.dir) / cfg.name
     own, moved = {}, {robot(t)[0]: {} for t in cfg.targets}
     for seed in cfg.seeds:
-        source = root / f"source-s{seed}"
+        source = source_dir(cfg, seed)
         if run(cfg, PPO_RECIPE, source, [*cfg.source, f"seed={seed}"]) is None:
             continue  # train=false: not finished
         for index, target in enumerate(cfg.targets):
             name, legs, disabled = robot(target)
-            summary = run(cfg, TRANSFER_RECIPE, root / f"to-{target}-s{seed}", [
+            summary = run(cfg, TRANSFER_RECIPE, target_dir(cfg, target, seed), [
                 f"checkpoint={source}", f"env.legs={legs}", f"env.disabled={str(disabled).lower()}", "finetune.frames=0",
                 f"zero_shot.episodes={cfg.episodes}", f"zero_shot.max_steps={cfg.max_steps}",
                 f"zero_shot.source={str(index == 0).lower()}", f"seed={seed}"])

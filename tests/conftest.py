@@ -10,6 +10,17 @@ import pytest
 import torch
 
 
+def last_wins(*overrides: str) -> list[str]:
+    """A test's overrides after its helper's defaults: a key given again replaces the default in
+    place (a recipe refuses a key given twice)."""
+    merged: dict[str, str] = {}
+    for arg in overrides:
+        key = arg.split("=", 1)[0]
+        merged.pop(key, None)
+        merged[key] = arg
+    return list(merged.values())
+
+
 @pytest.fixture(autouse=True)
 def _seed():
     torch.manual_seed(0)

@@ -22,6 +22,7 @@ from gnnpolicy.training.checkpoint import DamagedCheckpoint, save_checkpoint
 from gnnpolicy.training.guard import NonFiniteError
 from gnnpolicy.training.hooks import Checkpointer
 from gnnpolicy.training.run import CollectorFailed, TrainingLoop, dead_workers
+from conftest import last_wins
 
 ROOT = Path(__file__).resolve().parents[1]
 PPO = ROOT / "recipes" / "ppo_centipede.py"
@@ -102,16 +103,19 @@ def damaged_copy(run: Path, where: Path, how: str) -> Path:
 def test_a_damaged_checkpoint_is_refused_everywhere_and_nothing_is_written(runs, tmp_path, how, message):
     run = damaged_copy(runs / "ppo", tmp_path / "damaged", how)
     before = tree(run)
-    resumed, init, transfer = commands((PPO, f"resume={run}", "collector.total_frames=512"),
-                                       (PPO, *PPO_TINY, "env.legs=6", f"init={run}", f"logger.dir={tmp_path / 'init'}"),
-                                       (TRANSFER, f"checkpoint={run}", "finetune.frames=0", f"logger.dir={tmp_path / 'zs'}"))
-    status, out = resumed
-    assert status == 1 and f"{run / 'checkpoint.pt'}" in out and "DamagedCheckpoint" in out
-    assert re.search(message, out) and "Traceback" not in out  # refused before anything was written: its one line
-    status, out = init
-    assert status == 1 and "DamagedCheckpoint" in out and not (tmp_path / "init").exists()
-    status, out = transfer
-    assert status == 1 and "DamagedCheckpoint" in out and not (tmp_path / "zs").exists()
+    resume = (PPO, f"resume={run}", "collector.total_frames=512")
+    init = (PPO, *last_wins(*PPO_TINY, "env.legs=6"), f"init={run}", f"logger.dir={tmp_path / 'init'}")
+    transfer = (TRANSFER, f"checkpoint={run}", "finetune.frames=0", f"logger.dir={tmp_path / 'zs'}")
+    if how == "changed":  # as commands: each prints its one line
+        for status, out in commands(resume, init, transfer):
+            assert status == 1 and f"{run / 'checkpoint.pt'}" in out and "DamagedCheckpoint" in out
+            assert re.search(message, out) and "Traceback" not in out  # refused before anything was written
+    else:  # through the recipes' own start, as the commands run it
+        for script, *args in (resume, init, transfer):
+            recipe = import_recipe(script)
+            with pytest.raises(DamagedCheckpoint, match=message):
+                recipe.start(args) if hasattr(recipe, "start") else recipe.main(args)
+    assert not (tmp_path / "init").exists() and not (tmp_path / "zs").exists()
     with pytest.raises(DamagedCheckpoint, match=message):
         load_run(run)
     assert tree(run) == before
@@ -125,7 +129,7 @@ def test_a_checkpoint_with_a_nan_weight_stops_the_resumed_run_and_keeps_the_file
     checkpoint["frames"] = 128  # the logs hold rows after it, which a resume would drop
     save_checkpoint(checkpoint, run / "checkpoint.pt")  # a NaN that training made: its checksum holds
     before = tree(run)  # refused before anything loads or is checked against it: nothing is written, logs included
-    init = [PPO, *PPO_TINY, "env.legs=6", f"init={run}", f"logger.dir={tmp_path / 'init'}"]
+    init = [PPO, *last_wins(*PPO_TINY, "env.legs=6"), f"init={run}", f"logger.dir={tmp_path / 'init'}"]
     done = commands((PPO, f"resume={run}", "collector.total_frames=384"),
                     (PPO, f"resume={run}", "collector.total_frames=384", "--check"), init, (*init, "--check"),
                     (TRANSFER, f"checkpoint={run}", "finetune.frames=0", f"logger.dir={tmp_path / 'zs'}"))
@@ -152,7 +156,8 @@ BAD_INPUT = [
     (PPO, ["env.num_envs=0"], "env.num_envs=0: must be at least 1"),
     (PPO, ["optim.minibatch_size=0"], "optim.minibatch_size=0: must be at least 1"),
     (PPO, ["collector.frames_per_batch=0"], "collector.frames_per_batch=0: must be at least 1"),
-    (PPO, ["optim.epoch=2"], "unknown override key 'optim.epoch'"),
+    (PPO, ["optim.epoch=2"], "unknown override key 'optim.epoch'; did you mean optim.epochs?"),
+    (TD3, ["seed=1", "seed=2"], "seed given 2 times (seed=1 seed=2): give each key once"),
     (TD3, ["collector.total_frames=2048"], "collector.total_frames=2048 is below collector.init_random_frames (10000)"),
     (TD3, ["buffer.batch_size=0"], "buffer.batch_size=0: must be at least 1"),
     (PPO, ["eval.max_steps=0"], "eval.max_steps=0: must be at least 1"),
@@ -205,9 +210,9 @@ def test_a_run_of_the_other_algorithm_is_named_as_such(runs, tmp_path):
 
 def test_a_dead_collector_worker_ends_the_run_with_its_checkpoint_intact_and_resume_continues(tmp_path):
     run = tmp_path / "run"
-    args = [*PPO_TINY, "env.num_envs=4", "collector.frames_per_batch=256", "collector.workers=2",
-            "collector.total_frames=2560000", "eval.interval=2560000", "logger.checkpoint_interval=256",
-            f"logger.dir={run}"]
+    args = last_wins(*PPO_TINY, "env.num_envs=4", "collector.frames_per_batch=256", "collector.workers=2",
+                     "collector.total_frames=2560000", "eval.interval=2560000", "logger.checkpoint_interval=256",
+                     f"logger.dir={run}")
     # A worker killed in the instant the learner sends it weights is seen dead only after TorchRL's
     # wait for its acknowledgement (WEIGHT_SYNC_TIMEOUT, 60 s by default): shortened here to bound the test.
     proc = subprocess.Popen([sys.executable, str(PPO), *args], cwd=ROOT, stdout=subprocess.PIPE,
@@ -232,22 +237,31 @@ def test_a_dead_collector_worker_ends_the_run_with_its_checkpoint_intact_and_res
     assert status == 0 and json.loads((run / "summary.json").read_text())["frames"] == frames + 512
 
 
-def test_ctrl_c_reaches_the_workers_too_and_the_run_still_stops_with_its_checkpoint(tmp_path):
-    """A Ctrl-C at a terminal signals the whole process group: the workers ignore it, the learner
-    ends its batch, checkpoints and exits 130."""
+def test_the_workers_are_started_with_the_stop_signals_blocked():
+    from gnnpolicy.training.collectors import _started_ignoring_stop_signals
+
+    with _started_ignoring_stop_signals():  # what a worker started here inherits through spawn's exec
+        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, set())
+    assert {signal.SIGINT, signal.SIGTERM} <= blocked
+    assert not {signal.SIGINT, signal.SIGTERM} & signal.pthread_sigmask(signal.SIG_BLOCK, set())  # the learner's own
+
+
+def test_a_stop_signal_to_the_whole_group_reaches_the_workers_too_and_the_run_still_stops_with_its_checkpoint(tmp_path):
+    """A scheduler's SIGTERM to every process of the job (as a Ctrl-C at a terminal signals the
+    whole process group): the workers ignore it, the learner ends its batch, checkpoints and exits 143."""
     run = tmp_path / "run"
-    args = [*PPO_TINY, "env.num_envs=4", "collector.frames_per_batch=256", "collector.workers=2",
-            "collector.total_frames=2560000", "eval.interval=2560000", "logger.checkpoint_interval=2560000",
-            f"logger.dir={run}"]
+    args = last_wins(*PPO_TINY, "env.num_envs=4", "collector.frames_per_batch=256", "collector.workers=2",
+                     "collector.total_frames=2560000", "eval.interval=2560000", "logger.checkpoint_interval=2560000",
+                     f"logger.dir={run}")
     proc = subprocess.Popen([sys.executable, str(PPO), *args], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, start_new_session=True)
     deadline = time.monotonic() + 180
     while not (run / "logs" / "scalars" / "train" / "loss_critic.csv").exists():  # a first batch trained
         assert proc.poll() is None and time.monotonic() < deadline
         time.sleep(0.2)
-    os.killpg(proc.pid, signal.SIGINT)
+    os.killpg(proc.pid, signal.SIGTERM)
     out, _ = proc.communicate(timeout=120)
-    assert proc.returncode == 130 and "stopped (received SIGINT)" in out, out[-2000:]
+    assert proc.returncode == 143 and "stopped (received SIGTERM)" in out, out[-2000:]
     frames = load_checkpoint(run)["frames"]
     assert frames >= 256 and f"continue with resume={run}" in out
 
@@ -304,7 +318,7 @@ def test_a_value_error_while_collecting_is_a_collector_failure_only_when_a_worke
 
 
 def test_a_run_sigkilled_at_random_points_resumes_each_time_to_the_result_of_a_run_never_killed(tmp_path):
-    args = [*PPO_TINY, "collector.total_frames=1280", "eval.interval=256", "optim.anneal_lr=false"]
+    args = last_wins(*PPO_TINY, "collector.total_frames=1280", "eval.interval=256", "optim.anneal_lr=false")
     # the run never killed, beside the killed one
     whole = subprocess.Popen([sys.executable, str(PPO), *args, f"logger.dir={tmp_path / 'whole'}"], cwd=ROOT,
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

@@ -14,6 +14,7 @@ from gnnpolicy.training import import_recipe, load_checkpoint
 
 from test_recipe import scalars
 from test_td3_recipe import CANNOT_RECORD
+from conftest import last_wins
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -23,12 +24,12 @@ def recipe():
 
 
 def tiny(run_dir, total=128, *extra):
-    return [
+    return last_wins(
         f"collector.total_frames={total}", "collector.frames_per_batch=64", "env.num_envs=2", "env.image_size=32",
         "env.threads=1", "optim.minibatch_size=32", "optim.epochs=2", "encoder.minibatch_size=32",
         "eval.interval=64", "env.eval_envs=2", "eval.max_steps=20", "eval.final_episodes=2",
         "logger.checkpoint_interval=64", f"logger.dir={run_dir}", *extra,
-    ]
+    )
 
 
 def test_cnn_gn_runs_trains_its_encoder_and_writes_its_outputs(gl, tmp_path):
@@ -107,7 +108,7 @@ def test_the_table_study_runs_end_to_end_and_keeps_finished_runs(gl, tmp_path):
     study.main(args)  # again: every run finished, none trained again
     assert (tmp_path / "study" / "planar" / "gn-s0" / "summary.json").stat().st_mtime == written
     # train=false: the finished runs only; a model without one is left out.
-    partial = study.main([*args[:2], "seeds=[0,7]", *args[3:], "train=false", "models=[cnn-gn,gn,mlp]"])
+    partial = study.main(last_wins(*args, "seeds=[0,7]", "train=false", "models=[cnn-gn,gn,mlp]"))
     assert [(r["model"], r["seeds"]) for r in partial["rows"]] == [("cnn-gn", [0]), ("gn", [0])]
     assert not (tmp_path / "study" / "planar" / "gn-s7").exists()
     with pytest.raises(ValueError, match=r"models=\['ggnn'\]: allowed values are cnn-gn"):

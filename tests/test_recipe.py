@@ -20,6 +20,7 @@ from gnnpolicy.training import hooks
 from gnnpolicy.training import import_recipe, load_checkpoint
 from gnnpolicy.training.checkpoint import save_checkpoint
 from gnnpolicy.training.ppo_config import PPO_RESUME_KEYS
+from conftest import last_wins
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "ppo_centipede.py"
@@ -30,18 +31,19 @@ def recipe():
 
 
 def tiny(run_dir, total=256, *extra):
-    return [
+    return last_wins(
         f"collector.total_frames={total}", "collector.frames_per_batch=128", "env.num_envs=2",
         "optim.minibatch_size=64", "optim.epochs=2", "eval.interval=128", "env.eval_envs=2",
         "eval.max_steps=20", "logger.checkpoint_interval=128", f"logger.dir={run_dir}",
         "optim.compile=false",  # compiling takes 30-60 s; tests/test_update.py checks the compiled step
         *extra,
-    ]
+    )
 
 
 def scalars(run_dir, name):
     """Rows (frames, value) of a logged scalar such as ``eval/return_mean``."""
-    path = next((Path(run_dir) / "logs" / "scalars").rglob(f"{name.split('/')[-1]}.csv"))
+    root = Path(run_dir) / "logs" / "scalars"
+    path = root / f"{name}.csv" if (root / f"{name}.csv").exists() else next(root.rglob(f"{name.split('/')[-1]}.csv"))
     with open(path) as f:
         return [(int(float(r[0])), float(r[1])) for r in csv.reader(f)]
 
@@ -58,6 +60,9 @@ def test_recipe_runs_and_writes_its_outputs(tmp_path, model, critic):
     assert (tmp_path / "checkpoint.pt").exists()
     assert [f for f, _ in scalars(tmp_path, "eval/return_mean")] == [128, 256]
     assert len(scalars(tmp_path, "train/loss_objective")) == 2
+    # the final evaluation logs its falls and saturation as the training ones do, and the summary keeps them
+    assert sorted(saved["eval_diagnostics"]) == ["action_saturation", "falls"]
+    assert scalars(tmp_path, "eval/falls")[-1] == (256, saved["eval_diagnostics"]["falls"])
 
 
 def test_resume_with_more_frames_goes_on_without_an_lr_jump(tmp_path):
@@ -78,6 +83,18 @@ def test_resume_with_more_frames_goes_on_without_an_lr_jump(tmp_path):
     assert lrs[3] == pytest.approx(1e-4) and lrs[3:] == sorted(lrs[3:], reverse=True)
     assert [f for f, _, _ in summary["curve"]] == [128, 256, 384, 512, 640, 768]
     assert load_checkpoint(tmp_path)["frames"] == 768
+
+
+def test_a_moved_run_resumes_in_its_new_folder_and_says_so(tmp_path, capsys):
+    r = recipe()
+    r.main(tiny(tmp_path / "old", 256, "optim.anneal_lr=false"))
+    (tmp_path / "old").rename(tmp_path / "new")
+    with pytest.raises(SystemExit) as checked:
+        r.main([f"resume={tmp_path / 'new'}", "collector.total_frames=384", "--check"])
+    assert checked.value.code == 0 and f"dir: {tmp_path / 'new'}\n" in capsys.readouterr().out
+    assert r.main([f"resume={tmp_path / 'new'}", "collector.total_frames=384"])["frames"] == 384
+    assert load_checkpoint(tmp_path / "new")["config"]["logger"]["dir"] == str(tmp_path / "new")
+    assert not (tmp_path / "old").exists()
 
 
 def test_a_killed_and_resumed_run_logs_what_an_uninterrupted_run_logs(tmp_path, killed_after_checkpoint):
@@ -292,30 +309,6 @@ def test_same_seed_same_first_losses(tmp_path):
     assert a["first_losses"] != c["first_losses"]
 
 
-def test_sigkill_loses_at_most_one_checkpoint_interval(tmp_path):
-    run = tmp_path / "killed"
-    args = tiny(run, 100_000) + ["eval.interval=1000000"]
-    proc = subprocess.Popen([sys.executable, str(RECIPE), *args], cwd=ROOT,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    checkpoint = run / "checkpoint.pt"
-    deadline = time.time() + 240
-    while time.time() < deadline:
-        if proc.poll() is not None:
-            pytest.fail(f"the recipe exited early ({proc.returncode}): {proc.stderr.read()[-2000:]}")
-        if checkpoint.exists() and load_checkpoint(checkpoint)["frames"] >= 256:
-            break
-        time.sleep(0.5)
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-    saved = load_checkpoint(checkpoint)["frames"]
-    assert saved >= 256
-    summary = recipe().main([f"resume={run}", f"collector.total_frames={saved + 128}"])
-    assert summary["frames"] == saved + 128
-    steps = [f for f, _ in scalars(run, "train/loss_objective")]
-    assert steps == sorted(set(steps)), "each step is logged once, also across the kill"
-    assert steps[-1] == saved + 128
-
-
 def test_drop_scalars_after(tmp_path):
     from gnnpolicy.training import drop_scalars_after
 
@@ -333,8 +326,15 @@ def test_bad_overrides_are_clear(tmp_path):
         r.main(tiny(tmp_path, 128, "model=gcn"))
     with pytest.raises(ValueError, match="critic='gcn' is not a model; allowed: ggnn, mlp"):
         r.main(tiny(tmp_path, 128, "critic=gcn"))
-    with pytest.raises(ValueError, match="unknown override key 'env.legz'; allowed keys: .*env.legs"):
+    with pytest.raises(ValueError, match="unknown override key 'env.legz'; did you mean env.legs\\? \\(every key: the recipe's --help\\)"):
         r.main(["env.legz=8"])
+    with pytest.raises(ValueError, match="unknown override key 'envs.legs'; did you mean env.legs\\?"):
+        r.main(["envs.legs=8"])
+    with pytest.raises(ValueError, match="unknown override key 'wheels'; allowed keys: .*env.legs"):
+        r.main(["wheels=8"])
+    with pytest.raises(ValueError, match="seed given 2 times \\(seed=1 seed=2\\): give each key once"):
+        r.main(["seed=1", "seed=2", f"logger.dir={tmp_path}"])
+    assert not any(tmp_path.iterdir())  # each refused before anything was written
     with pytest.raises(ValueError, match="bad override value for 'collector.total_frames'"):
         r.main(["collector.total_frames=lots"])
     with pytest.raises(ValueError, match="overrides are key=value"):

@@ -12,6 +12,7 @@ import torch
 import gnnpolicy
 from gnnpolicy.training.logger import check_video
 from gnnpolicy.training import import_recipe, load_checkpoint
+from conftest import last_wins
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "td3_centipede.py"
@@ -22,12 +23,12 @@ def recipe():
 
 
 def tiny(run_dir, total=512, *extra):
-    return [
+    return last_wins(
         f"collector.total_frames={total}", "collector.frames_per_batch=128", "collector.init_random_frames=256",
         "env.num_envs=2", "buffer.batch_size=32", "optim.updates_per_frame=0.0625", "eval.interval=256",
         "env.eval_envs=2", "eval.max_steps=20", "eval.final_episodes=2", "logger.checkpoint_interval=256",
         "model=mlp", "mlp.hidden_sizes=[32,32]", "optim.compile=false", f"logger.dir={run_dir}", *extra,
-    ]
+    )
 
 
 def scalars(run_dir, name):
@@ -50,8 +51,11 @@ def test_td3_recipe_trains_writes_its_outputs_and_resumes(tmp_path):
     # beside their discounted return, the gradient norms, the evaluation's falls and saturation
     for name in ("q_value", "target_value", "grad_norm_qvalue", "grad_norm_actor"):
         assert [f for f, _ in scalars(tmp_path, name)] == [256, 384, 512], name
-    for name in ("falls", "action_saturation", "value_estimate", "discounted_return"):
-        assert [f for f, _ in scalars(tmp_path, f"eval/{name}")] == [256], name  # the final evaluation is the summary's
+    for name in ("falls", "action_saturation"):  # the final evaluation's too, as the summary's eval_diagnostics
+        assert [f for f, _ in scalars(tmp_path, f"eval/{name}")] == [256, 512], name
+    assert scalars(tmp_path, "eval/falls")[-1][1] == summary["eval_diagnostics"]["falls"]
+    for name in ("value_estimate", "discounted_return"):  # the training evaluations' only
+        assert [f for f, _ in scalars(tmp_path, f"eval/{name}")] == [256], name
     assert all(0 <= v <= 1 for _, v in scalars(tmp_path, "eval/action_saturation"))
     assert summary["eval_episodes"] == 2 and "best_eval_return_mean" in summary
     assert load_checkpoint(tmp_path)["frames"] == 512

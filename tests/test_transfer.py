@@ -13,6 +13,7 @@ from gnnpolicy.training.zero_shot import frames_to_reach
 from gnnpolicy.training import import_recipe
 from gnnpolicy.training.launch import RecipeFailed
 from test_td3_recipe import CANNOT_RECORD
+from conftest import last_wins
 
 ROOT = Path(__file__).resolve().parents[1]
 TARGETS = [(4, False, 10), (8, False, 22), (10, False, 28), (8, True, 18)]
@@ -156,9 +157,9 @@ def test_frames_to_reach():
 
 # ------------------------------------------------------------------------------- the recipes
 def _ppo_tiny(run_dir, *extra):
-    return ["collector.total_frames=256", "collector.frames_per_batch=128", "env.num_envs=2", "optim.minibatch_size=64",
+    return last_wins("collector.total_frames=256", "collector.frames_per_batch=128", "env.num_envs=2", "optim.minibatch_size=64",
             "optim.epochs=1", "eval.interval=128", "env.eval_envs=2", "eval.max_steps=20", "eval.final_episodes=2",
-            "logger.checkpoint_interval=128", "optim.compile=false", f"logger.dir={run_dir}", *extra]
+            "logger.checkpoint_interval=128", "optim.compile=false", f"logger.dir={run_dir}", *extra)
 
 
 @pytest.fixture(scope="module")
@@ -175,10 +176,10 @@ def sources(tmp_path_factory):
 
 def transfer(source, run_dir, *extra):
     recipe = import_recipe(ROOT / "recipes" / "transfer_centipede.py")
-    return recipe.main([*([f"checkpoint={source}"] if source else []), "env.legs=6", "zero_shot.episodes=3", "zero_shot.max_steps=20",
+    return recipe.main(last_wins(*([f"checkpoint={source}"] if source else []), "env.legs=6", "zero_shot.episodes=3", "zero_shot.max_steps=20",
                         "collector.frames_per_batch=128", "env.num_envs=2", "optim.minibatch_size=64", "optim.epochs=1",
                         "eval.interval=128", "env.eval_envs=2", "eval.max_steps=20", "eval.final_episodes=2",
-                        "logger.checkpoint_interval=128", "optim.compile=false", f"logger.dir={run_dir}", *extra])
+                        "logger.checkpoint_interval=128", "optim.compile=false", f"logger.dir={run_dir}", *extra))
 
 
 def test_transfer_recipe_zero_shot_then_finetune_then_resume(sources, tmp_path):
@@ -297,8 +298,12 @@ def test_transfer_errors_name_what_differs(sources, tmp_path):
     with pytest.raises(ValueError, match="holds no zero_shot.json"):
         transfer(sources / "ggnn", tmp_path / "e4", f"resume={sources / 'ggnn'}")
     # the fine-tuning's keys are the PPO recipe's, and it refuses a wrong one before the zero-shot starts
-    with pytest.raises(ValueError, match="ppo_centipede.py refuses .*unknown override key 'optim.epoch'"):
+    with pytest.raises(ValueError, match="ppo_centipede.py refuses the .* overrides passed to it: ValueError: unknown "
+                                         "override key 'optim.epoch'; did you mean optim.epochs") as refused:
         transfer(sources / "ggnn", tmp_path / "e5", "optim.epoch=2", "finetune.frames=256")
+    assert len(str(refused.value)) < 250  # one line a reader takes in (not the PPO recipe's every key)
+    with pytest.raises(ValueError, match="env.legs=2: the target Centipede has 4 legs or more"):
+        transfer(sources / "ggnn", tmp_path / "e8", "env.legs=2")
     with pytest.raises(ValueError, match="collector.total_frames: the fine-tuning's frames are finetune.frames"):
         transfer(sources / "ggnn", tmp_path / "e6", "collector.total_frames=256")
     with pytest.raises(SystemExit) as checked:  # --check: every check, the fine-tuning's included, and nothing written
@@ -380,7 +385,7 @@ def test_the_zero_shot_table_counts_the_seeds_at_nervenets_number():
     assert "| Centipede-8 | 0, 1 | 1800 (5) / 1500 (40) | 0.70 | 1 of 2 | 1674.9 |" in zero_shot_table([own_row, eight])
 
 
-def test_the_transfer_study_runs_end_to_end_and_continues(tmp_path):
+def test_the_transfer_study_runs_end_to_end_and_continues(tmp_path, monkeypatch):
     study = import_recipe(ROOT / "recipes" / "transfer_study.py")
     extra = ["collector.frames_per_batch=128", "env.num_envs=2", "optim.minibatch_size=64", "optim.epochs=1",
              "env.eval_envs=2", "eval.max_steps=20", "eval.final_episodes=2", "logger.checkpoint_interval=128",
@@ -395,17 +400,22 @@ def test_the_transfer_study_runs_end_to_end_and_continues(tmp_path):
     assert (tmp_path / "6toCp8.png").stat().st_size > 0 and "| 6toCp8 | element |" in (tmp_path / "study.md").read_text()
     assert json.loads((tmp_path / "transfer" / "ggnn-6toCp8-element-s0" / "summary.json").read_text())["robot"] == "CpCentipede-8"
     mtime = (tmp_path / "sources" / "ggnn-Centipede-6-element-s0" / "summary.json").stat().st_mtime
+
+    def no_check(*_):
+        raise AssertionError("every run finished: nothing starts, so nothing is checked")
+
+    monkeypatch.setattr(study, "check_recipe", no_check)
     assert study.main(args)["rows"] == out["rows"]  # finished runs are kept, not run again
     assert (tmp_path / "sources" / "ggnn-Centipede-6-element-s0" / "summary.json").stat().st_mtime == mtime
     # the table of the same finished runs for another target: frames from the curves, none reached
     rows = study.main([arg if not arg.startswith("target_return") else "target_return=1e9" for arg in args])["rows"]
     assert all(r["frames_to_target_finetuned"] == [None] and r["frames_to_target_scratch"] == [None] for r in rows)
     # train=false: only the seeds whose runs all finished (seed 1 never ran), and nothing trains
-    rows = study.main([*args, "seeds=[0,1]", "train=false"])["rows"]
+    rows = study.main(last_wins(*args, "seeds=[0,1]", "train=false"))["rows"]
     assert [r["seeds"] for r in rows] == [[0]] and not (tmp_path / "sources" / "ggnn-Centipede-6-element-s1").exists()
     table = (tmp_path / "study.md").read_text()
     with pytest.raises(ValueError, match="train=false: no finished runs under"):
-        study.main([*args, "seeds=[1]", "train=false"])
+        study.main(last_wins(*args, "seeds=[1]", "train=false"))
     assert (tmp_path / "study.md").read_text() == table  # the table of finished runs is kept
     with pytest.raises(ValueError, match="experiments=\\['6to10'\\]: allowed values are 6to8, 8to6, 6toCp8"):
         study.main(["experiments=[6to10]"])

@@ -191,7 +191,7 @@ def make_collector(env: GraphEnv, policy, *, frames_per_batch: int, total_frames
         raise ValueError(f"backend={backend!r} with {workers} workers needs the env's spec (gnnpolicy.training.env_spec) "
                          "to build the workers' envs")
     if backend != "local":
-        with _started_ignoring_sigint():
+        with _started_ignoring_stop_signals():
             return _remote_collector(env, policy, backend=backend, launcher=launcher, ray_address=ray_address,
                                      slurm_kwargs=slurm_kwargs, workers=workers, seed=seed, spec=spec, append=append,
                                      device=device, init_random_frames=init_random_frames, common=common,
@@ -205,7 +205,7 @@ def make_collector(env: GraphEnv, policy, *, frames_per_batch: int, total_frames
         lock = multiprocessing.get_context("spawn").Lock()
     factories = [WorkerEnv(spec, num_envs // workers, worker_seed(seed, k), statistics=statistics, lock=lock,
                            append=append, num_threads=_cores_per_worker(workers)) for k in range(workers)]
-    with _started_ignoring_sigint():
+    with _started_ignoring_stop_signals():
         collector = MultiSyncCollector(
             factories, policy, cat_results=0,
             # atomic: the workers act with the weights of the last update_policy_weights_(), never a mix.
@@ -224,15 +224,17 @@ def make_collector(env: GraphEnv, policy, *, frames_per_batch: int, total_frames
 
 
 @contextlib.contextmanager
-def _started_ignoring_sigint():
-    """Worker processes started inside the block never see SIGINT (it is blocked while they start,
-    and a blocked signal stays blocked through spawn's exec): a Ctrl-C at a terminal reaches the
-    whole process group, and only the learner is to act on it, finishing its batch, checkpointing
-    and shutting the workers down. A Ctrl-C during the start reaches the learner when the block ends."""
+def _started_ignoring_stop_signals():
+    """Worker processes started inside the block never see SIGINT or SIGTERM (they are blocked
+    while they start, and a blocked signal stays blocked through spawn's exec): a Ctrl-C at a
+    terminal reaches the whole process group, as a scheduler's SIGTERM reaches every process of a
+    job, and only the learner is to act on it, finishing its batch (with the workers), checkpointing
+    and shutting the workers down (TorchRL's shutdown ends a worker that does not stop with SIGKILL).
+    A signal during the start reaches the learner when the block ends."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
     try:
         yield
     finally:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import difflib
 from dataclasses import dataclass
 import inspect
 import io
@@ -122,8 +123,9 @@ def parse_overrides(defaults, argv: Sequence[str]) -> DictConfig:
     """Merge ``key=value`` overrides into a structured (dataclass) config.
 
     Values are typed by the dataclass: ``collector.total_frames=1e6`` is an error,
-    ``collector.total_frames=1000000`` is not. Unknown keys and badly typed values raise a
-    ``ValueError`` that lists what is allowed. ``-h`` or ``--help`` prints the script's docstring
+    ``collector.total_frames=1000000`` is not. Unknown keys (with the nearest keys when some are
+    close), badly typed values and a key given twice raise a ``ValueError`` that says what is
+    allowed. ``-h`` or ``--help`` prints the script's docstring
     (up to its examples) and :func:`config_help`, and exits. ``--check`` is left to the caller
     (``start_run`` acts on it); a field typed ``dict`` takes any key (a section passed on to
     another recipe, which checks it).
@@ -152,14 +154,29 @@ def parse_overrides(defaults, argv: Sequence[str]) -> DictConfig:
     for arg in argv:
         if "=" not in arg or arg.startswith("="):
             raise ValueError(f"overrides are key=value, got {arg!r}; keys: {', '.join(flat_keys(cfg))}")
+    given: dict[str, list[str]] = {}
+    for arg in argv:
+        given.setdefault(arg.split("=", 1)[0], []).append(arg)
+    twice = next((args for args in given.values() if len(args) > 1), None)
+    if twice is not None:  # OmegaConf would keep the last without a word
+        raise ValueError(f"{twice[0].split('=', 1)[0]} given {len(twice)} times ({' '.join(twice)}): give each key once")
     try:
         return OmegaConf.merge(cfg, OmegaConf.from_dotlist(list(argv)))
     except ConfigKeyError as err:
-        raise ValueError(
-            f"unknown override key {err.full_key!r}; allowed keys: {', '.join(flat_keys(cfg, wildcards=True))}"
-        ) from None
+        key = next((k for k in given if k == err.full_key or k.startswith(f"{err.full_key}.")), err.full_key)
+        raise ValueError(_unknown_key(cfg, key)) from None
     except OmegaConfBaseException as err:
         raise ValueError(_bad_value(cfg, argv, err)) from None
+
+
+def _unknown_key(cfg: DictConfig, key: str) -> str:
+    """One line for an unknown key: the keys it is closest to when some are close (a typo), else
+    every key."""
+    keys = flat_keys(cfg, wildcards=True)
+    close = difflib.get_close_matches(key, keys, n=3, cutoff=0.75)
+    if close:
+        return f"unknown override key {key!r}; did you mean {' or '.join(close)}? (every key: the recipe's --help)"
+    return f"unknown override key {key!r}; allowed keys: {', '.join(keys)}"
 
 
 def _bad_value(cfg: DictConfig, argv: Sequence[str], err: OmegaConfBaseException) -> str:

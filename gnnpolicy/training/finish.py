@@ -24,13 +24,15 @@ def final_evaluation(evaluation: Evaluation, best: BestPolicy | None, make_env: 
     one episode per sub-env, seeded ``seed`` for both), record the final point in
     ``evaluation.curve``, and keep in ``best`` (``best.pt``) whichever scored higher, the final
     policy on a tie. The final point goes to ``logger`` (a TorchRL logger) as the evaluations
-    during training do. Returns the summary's evaluation entries. A run killed after the
-    checkpoint that holds its final evaluation is not evaluated again: that evaluation is
-    returned as it was recorded."""
+    during training do, with the final policy's falls and action saturation on those episodes
+    (``eval_diagnostics`` in the summary; the Q estimate is left to the training evaluations).
+    Returns the summary's evaluation entries. A run killed after the checkpoint that holds its
+    final evaluation is not evaluated again: that evaluation is returned as it was recorded."""
     env = make_env()
 
     def entries(mean: float, std: float) -> dict:
-        out = {"eval_return_mean": mean, "eval_return_std": std, "eval_episodes": int(env.batch_size[0])}
+        out = {"eval_return_mean": mean, "eval_return_std": std, "eval_episodes": int(env.batch_size[0]),
+               "eval_diagnostics": {k.removeprefix("eval/"): v for k, v in evaluation.final_diagnostics.items()}}
         return out if best is None else {**out, "best_eval_return_mean": best.best["return_mean"],
                                          "best_eval_return_std": best.best["return_std"],
                                          "best_eval_frames": best.best["frames"]}
@@ -43,7 +45,8 @@ def final_evaluation(evaluation: Evaluation, best: BestPolicy | None, make_env: 
         mean, std = evaluation.run(env)
         by_robot = {f"eval/return_mean_{name}": value for name, value in evaluation.by_robot.items()}
         check_finite({"final eval/return_mean": mean, "final eval/return_std": std, **by_robot}, frames=frames)
-        for name, value in {**evaluation.record(frames, mean, std), **by_robot}.items():
+        evaluation.final_diagnostics = dict(evaluation.diagnostics)  # before the best policy's run replaces them
+        for name, value in {**evaluation.record(frames, mean, std), **by_robot, **evaluation.final_diagnostics}.items():
             if logger is not None:
                 logger.log_scalar(name, value, step=frames)
         evaluation.final_at = frames

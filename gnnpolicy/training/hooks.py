@@ -172,6 +172,7 @@ class Evaluation(TrainerHookBase):
         self.by_robot: dict[str, float] = {}
         self.diagnostics: dict[str, float] = {}  # the last evaluation's falls, saturation and value check
         self.final_at: int | None = None  # the frames of the run's final evaluation, once recorded
+        self.final_diagnostics: dict[str, float] = {}  # the final policy's falls and saturation on its final episodes
         self._trainer: Trainer | None = None
 
     def run(self, env=None, policy: nn.Module | None = None, statistics: dict | None = None) -> tuple[float, float]:
@@ -215,6 +216,7 @@ class Evaluation(TrainerHookBase):
 
     def state_dict(self) -> dict:
         return {"curve": [list(point) for point in self.curve], "next_at": self.next_at, "final_at": self.final_at,
+                "final_diagnostics": dict(self.final_diagnostics),
                 "best": self.best.state_dict() if self.best is not None else {},
                 "env": env_state(self.env)}
 
@@ -222,6 +224,7 @@ class Evaluation(TrainerHookBase):
         self.curve = [tuple(point) for point in state_dict["curve"]]
         self.next_at = state_dict["next_at"]
         self.final_at = state_dict.get("final_at")  # absent from checkpoints written before it was kept
+        self.final_diagnostics = dict(state_dict.get("final_diagnostics", {}))
         if self.best is not None:
             self.best.load_state_dict(state_dict["best"])
         load_env_state(self.env, state_dict["env"])

@@ -10,13 +10,13 @@ import shutil
 import signal
 import subprocess
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 from gnnpolicy.training.checkpoint import BEFORE_FIRST_CHECKPOINT
 from gnnpolicy.training.config import CHECK_FLAG
 
-__all__ = ["RecipeFailed", "check_recipe", "run_recipe", "keep_or_resume"]
+__all__ = ["RecipeFailed", "all_finished", "check_recipe", "run_recipe", "keep_or_resume"]
 
 #: Exit statuses of a run stopped by a signal after its checkpoint (``exit_status``).
 STOPPED_STATUSES = (128 + signal.SIGINT, 128 + signal.SIGTERM)
@@ -28,13 +28,22 @@ class RecipeFailed(RuntimeError):
 
 def check_recipe(script: str | os.PathLike, overrides: Sequence[str]) -> None:
     """Run ``script``'s checks of ``overrides`` (its ``--check``: nothing is written) and raise a
-    ``ValueError`` with the recipe's own message when it refuses them."""
+    ``ValueError`` with the recipe's own message when it refuses them (the overrides themselves
+    only when short)."""
     done = subprocess.run([sys.executable, str(script), *overrides, CHECK_FLAG], capture_output=True, text=True)
     if done.returncode != 0:
         lines = [line for line in done.stderr.strip().splitlines() if line.strip()]
         errors = [line for line in lines if line.startswith(("ValueError:", "FileNotFoundError:", "KeyError:"))]
         message = (errors or lines or [f"exit status {done.returncode}"])[-1]
-        raise ValueError(f"{Path(script).name} refuses {' '.join(overrides)}: {message}")
+        given = " ".join(overrides)  # a long list (a fine-tuning's every key) would bury the message
+        shown = given if len(given) <= 200 else f"the {len(overrides)} overrides passed to it"
+        raise ValueError(f"{Path(script).name} refuses {shown}: {message}")
+
+
+def all_finished(run_dirs: Iterable[str | os.PathLike]) -> bool:
+    """Whether every one of a study's runs has finished (its ``summary.json``): then no run starts,
+    and the recipe's check of the study's overrides (a child process) is skipped."""
+    return all((Path(d) / "summary.json").exists() for d in run_dirs)
 
 
 def run_recipe(script: str | os.PathLike, overrides: Sequence[str]) -> int:

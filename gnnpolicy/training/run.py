@@ -90,6 +90,7 @@ def start_run(config: type, argv: Sequence[str], *, algorithm: str, resume_keys:
         if checkpoint is not None:
             folder = resumed_run_dir(cfg.resume)
             check_resumable(checkpoint, agent(cfg), trained, finished=(folder / "summary.json").exists())
+            cfg.logger.dir = str(folder)  # where it runs now (a moved or copied run's saved one is where it was)
             planned = OmegaConf.select(OmegaConf.create(checkpoint["config"]), "collector.total_frames")
             if planned is not None and planned != total:  # said: a resume that changes where the run ends
                 print(f"resumed at {checkpoint['frames']} frames: the run now ends at {trained} frames "
