@@ -129,18 +129,20 @@ def test_a_checkpoint_with_a_nan_weight_stops_the_resumed_run_and_keeps_the_file
     checkpoint["frames"] = 128  # the logs hold rows after it, which a resume would drop
     save_checkpoint(checkpoint, run / "checkpoint.pt")  # a NaN that training made: its checksum holds
     before = tree(run)  # refused before anything loads or is checked against it: nothing is written, logs included
-    init = [PPO, *last_wins(*PPO_TINY, "env.legs=6"), f"init={run}", f"logger.dir={tmp_path / 'init'}"]
-    done = commands((PPO, f"resume={run}", "collector.total_frames=384"),
-                    (PPO, f"resume={run}", "collector.total_frames=384", "--check"), init, (*init, "--check"),
+    init = [*last_wins(*PPO_TINY, "env.legs=6"), f"init={run}", f"logger.dir={tmp_path / 'init'}"]
+    done = commands((PPO, f"resume={run}", "collector.total_frames=384"), (PPO, *init),
                     (TRANSFER, f"checkpoint={run}", "finetune.frames=0", f"logger.dir={tmp_path / 'zs'}"))
-    (status, out), (checked, checked_out) = done[:2]
+    status, out = done[0]
     assert status == 1 and "NonFiniteError: the checkpoint's actor." in out and "cannot go on from it" in out
-    assert checked == 1 and "NonFiniteError: the checkpoint's actor." in checked_out
+    with pytest.raises(NonFiniteError, match="the checkpoint's actor."):  # --check too (what the command runs first)
+        import_recipe(PPO).start([f"resume={run}", "collector.total_frames=384", "--check"])
     # as the source of fine-tuning (run and --check), of a transfer, or of the API's loaders: refused
     # before anything runs or is written
     refused = f"NonFiniteError: {run / 'checkpoint.pt'}: its actor.{name} has non-finite entries"
-    for status, out in done[2:]:
+    for status, out in done[1:]:
         assert status == 1 and refused in out
+    with pytest.raises(NonFiniteError, match=re.escape(refused.split(": ", 1)[1])):
+        import_recipe(PPO).start([*init, "--check"])
     assert not (tmp_path / "init").exists() and not (tmp_path / "zs").exists()
     with pytest.raises(NonFiniteError, match=re.escape(refused.split(": ", 1)[1])):
         load_run(run)

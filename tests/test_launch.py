@@ -73,10 +73,13 @@ def test_a_failed_run_is_reported_and_a_finished_one_kept(tmp_path):
     assert not (tmp_path / "early").exists()
 
 
-@pytest.mark.parametrize("script", ["transfer_study.py", "reach_study.py"])
-def test_a_study_checks_its_command_with_check(script, tmp_path):
-    done = subprocess.run([sys.executable, str(ROOT / "recipes" / script), f"dir={tmp_path / 'study'}", "--check"],
-                          capture_output=True, text=True)
-    assert done.returncode == 0 and "# checked: would run the study in" in done.stdout, done.stderr[-2000:]
-    assert not (tmp_path / "study").exists()
+def test_each_study_checks_its_command_with_check(tmp_path):
+    scripts = ["transfer_study.py", "reach_study.py", "zero_shot_study.py"]
+    with ThreadPoolExecutor() as pool:  # side by side: each is mostly two imports of torch (the study's, its recipe's)
+        done = list(pool.map(lambda script: subprocess.run(
+            [sys.executable, str(ROOT / "recipes" / script), f"dir={tmp_path / script}", "--check"],
+            capture_output=True, text=True), scripts))
+    for script, result in zip(scripts, done):
+        assert result.returncode == 0 and "# checked: would run the study in" in result.stdout, (script, result.stderr[-2000:])
+        assert not (tmp_path / script).exists()
 

@@ -447,10 +447,10 @@ def test_a_run_stopped_after_its_last_checkpoint_finishes_on_resume(tmp_path):
         r.main([f"resume={tmp_path}"])
 
 
-@pytest.mark.parametrize("sig, status", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
-def test_a_signal_stops_after_the_batch_with_its_checkpoint_and_exits_128_plus_it(tmp_path, sig, status):
+def test_a_signal_stops_after_the_batch_with_its_checkpoint_and_exits_128_plus_it(tmp_path):
     """A stopped run is told apart from a finished one (128 + the signal, as a shell reports it),
-    its last batch is checkpointed, and resume= finishes it."""
+    its last batch is checkpointed, and resume= finishes it (SIGTERM, 143: tests/test_faults.py)."""
+    sig, status = signal.SIGINT, 130
     run = tmp_path / "stopped"
     args = tiny(run, 100_000, "eval.interval=1000000", "logger.checkpoint_interval=1000000")
     proc = subprocess.Popen([sys.executable, str(RECIPE), *args], cwd=ROOT, stdout=subprocess.PIPE,
