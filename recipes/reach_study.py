@@ -35,7 +35,7 @@ from omegaconf import DictConfig
 
 import numpy as np
 
-from gnnpolicy.training.config import check_extra, exit_if_checked, refusing
+from gnnpolicy.training.config import check_extra, CHECK_FLAG, exit_if_checked, refusing
 from gnnpolicy.training.launch import all_finished, check_recipe, keep_or_resume
 from gnnpolicy.training.study import last_frames_mean, mean_curve
 from gnnpolicy.training.reach_config import TASKS
@@ -81,7 +81,7 @@ def config(argv) -> DictConfig:
         raise ValueError(f"frames={cfg.frames}, last_frames={cfg.last_frames}: both at least 1")
     check_extra(cfg.extra, ("model", "env.task", "seed", "collector.total_frames", "logger.dir", "resume"))
     runs = [run_dir(cfg, task, model, seed) for task in cfg.tasks for model in cfg.models for seed in cfg.seeds]
-    if cfg.train and not all_finished(runs):  # every override checked now, by the recipe, not after hours of runs
+    if CHECK_FLAG in argv or (cfg.train and not all_finished(runs)):  # every override checked now, by the recipe, not after hours of runs
         with tempfile.TemporaryDirectory() as empty:
             check_recipe(REACH_RECIPE, [f"model={cfg.models[0]}", f"env.task={cfg.tasks[0]}",
                                         f"collector.total_frames={cfg.frames}", *cfg.extra, f"logger.dir={empty}"])

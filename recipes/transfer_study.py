@@ -38,7 +38,7 @@ from omegaconf import DictConfig
 
 import numpy as np
 
-from gnnpolicy.training.config import check_extra, exit_if_checked, refusing
+from gnnpolicy.training.config import check_extra, CHECK_FLAG, exit_if_checked, refusing
 from gnnpolicy.training.launch import all_finished, check_recipe, keep_or_resume
 from gnnpolicy.training.study import mean_curve
 from gnnpolicy.training.zero_shot import frames_to_reach
@@ -90,10 +90,10 @@ def config(argv) -> DictConfig:
     check_extra(cfg.extra, ("model", "env.legs", "env.disabled", "env.normalize", "seed", "collector.total_frames",
                             "eval.interval", "logger.dir", "resume", "init", "checkpoint", "finetune.", "zero_shot."))
     # every override is checked now, not after hours of runs, by the PPO recipe (the transfer
-    # recipe passes its share of them on to it); not when no run would start
+    # recipe passes its share of them on to it); not when no run would start, unless --check asks
     runs = [d for name in cfg.experiments for normalize in cfg.normalize for seed in cfg.seeds
             for d in run_dirs(cfg, name, normalize, seed)]
-    if cfg.train and not all_finished(runs):
+    if CHECK_FLAG in argv or (cfg.train and not all_finished(runs)):
         with tempfile.TemporaryDirectory() as empty:
             check_recipe(PPO_RECIPE, [*ppo_args(cfg, 6, False, cfg.normalize[0], cfg.seeds[0], cfg.source_frames),
                                       f"logger.dir={empty}"])

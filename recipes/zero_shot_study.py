@@ -36,7 +36,7 @@ from pathlib import Path
 from omegaconf import DictConfig
 
 from gnnpolicy.training import parse_overrides
-from gnnpolicy.training.config import exit_if_checked, refusing
+from gnnpolicy.training.config import CHECK_FLAG, exit_if_checked, refusing
 from gnnpolicy.training.launch import all_finished, check_recipe, keep_or_resume
 from gnnpolicy.training.run import run_command
 from gnnpolicy.training.scalars import strict_json
@@ -76,7 +76,7 @@ def config(argv) -> DictConfig:
     if any(arg.split("=", 1)[0] in ("seed", "logger.dir", "resume") for arg in cfg.source):
         raise ValueError(f"source={list(cfg.source)}: seed, logger.dir and resume are the study's to set")
     runs = [d for seed in cfg.seeds for d in (source_dir(cfg, seed), *(target_dir(cfg, t, seed) for t in cfg.targets))]
-    if cfg.train and not all_finished(runs):  # the sources' overrides, by the PPO recipe, before hours of runs
+    if CHECK_FLAG in argv or (cfg.train and not all_finished(runs)):  # the sources' overrides, by the PPO recipe, before hours of runs
         with tempfile.TemporaryDirectory() as empty:
             check_recipe(PPO_RECIPE, [*cfg.source, f"seed={cfg.seeds[0]}", f"logger.dir={empty}/run"])
     exit_if_checked(argv, cfg, f"run the study in {Path(cfg.dir) / cfg.name}")

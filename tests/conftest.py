@@ -11,8 +11,8 @@ import torch
 
 
 def last_wins(*overrides: str) -> list[str]:
-    """A test's overrides after its helper's defaults: a key given again replaces the default in
-    place (a recipe refuses a key given twice)."""
+    """A test's overrides after its helper's defaults: a key given again replaces the default
+    (moved to the end; a recipe refuses a key given twice)."""
     merged: dict[str, str] = {}
     for arg in overrides:
         key = arg.split("=", 1)[0]

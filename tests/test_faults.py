@@ -248,6 +248,23 @@ def test_the_workers_are_started_with_the_stop_signals_blocked():
     assert not {signal.SIGINT, signal.SIGTERM} & signal.pthread_sigmask(signal.SIG_BLOCK, set())  # the learner's own
 
 
+def test_a_repeated_sigterm_is_one_stop_request_and_a_second_ctrl_c_interrupts():
+    from gnnpolicy.training.run import StopRequest
+
+    stop = StopRequest(grace_seconds=3600.0)
+    stop(signal.SIGTERM, None)
+    stop(signal.SIGTERM, None)  # the scheduler's, passed on by a parent recipe: the same request
+    assert stop.requested and stop.signal_name == "SIGTERM"
+    late = StopRequest(grace_seconds=0.0)
+    late(signal.SIGTERM, None)
+    with pytest.raises(KeyboardInterrupt):  # a SIGTERM after the grace: interrupt
+        late(signal.SIGTERM, None)
+    ctrl_c = StopRequest()
+    ctrl_c(signal.SIGINT, None)
+    with pytest.raises(KeyboardInterrupt):  # pressed twice: interrupt
+        ctrl_c(signal.SIGINT, None)
+
+
 def test_a_stop_signal_to_the_whole_group_reaches_the_workers_too_and_the_run_still_stops_with_its_checkpoint(tmp_path):
     """A scheduler's SIGTERM to every process of the job (as a Ctrl-C at a terminal signals the
     whole process group): the workers ignore it, the learner ends its batch, checkpoints and exits 143."""

@@ -91,7 +91,10 @@ def test_a_moved_run_resumes_in_its_new_folder_and_says_so(tmp_path, capsys):
     (tmp_path / "old").rename(tmp_path / "new")
     with pytest.raises(SystemExit) as checked:
         r.main([f"resume={tmp_path / 'new'}", "collector.total_frames=384", "--check"])
-    assert checked.value.code == 0 and f"dir: {tmp_path / 'new'}\n" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert checked.value.code == 0 and f"dir: {tmp_path / 'new'}\n" in out and "resumed with" not in out
+    with pytest.raises(ValueError, match="a resumed run goes on in its own folder; give one of them"):
+        r.main([f"resume={tmp_path / 'new'}", f"logger.dir={tmp_path / 'other'}"])
     assert r.main([f"resume={tmp_path / 'new'}", "collector.total_frames=384"])["frames"] == 384
     assert load_checkpoint(tmp_path / "new")["config"]["logger"]["dir"] == str(tmp_path / "new")
     assert not (tmp_path / "old").exists()

@@ -404,8 +404,12 @@ def test_the_transfer_study_runs_end_to_end_and_continues(tmp_path, monkeypatch)
     def no_check(*_):
         raise AssertionError("every run finished: nothing starts, so nothing is checked")
 
-    monkeypatch.setattr(study, "check_recipe", no_check)
-    assert study.main(args)["rows"] == out["rows"]  # finished runs are kept, not run again
+    with monkeypatch.context() as patch:
+        patch.setattr(study, "check_recipe", no_check)
+        assert study.main(args)["rows"] == out["rows"]  # finished runs are kept, not run again
+        assert study.main([*args, "train=false"])["rows"] == out["rows"]
+    with pytest.raises(ValueError, match="unknown override key 'optim.epoch'"):  # unless --check asks for it
+        study.main([*last_wins(*args, "extra=[optim.epoch=2]"), "--check"])
     assert (tmp_path / "sources" / "ggnn-Centipede-6-element-s0" / "summary.json").stat().st_mtime == mtime
     # the table of the same finished runs for another target: frames from the curves, none reached
     rows = study.main([arg if not arg.startswith("target_return") else "target_return=1e9" for arg in args])["rows"]

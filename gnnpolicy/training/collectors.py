@@ -190,8 +190,8 @@ def make_collector(env: GraphEnv, policy, *, frames_per_batch: int, total_frames
     if spec is None:
         raise ValueError(f"backend={backend!r} with {workers} workers needs the env's spec (gnnpolicy.training.env_spec) "
                          "to build the workers' envs")
-    if backend != "local":
-        with _started_ignoring_stop_signals():
+    if backend != "local":  # SIGINT only: TorchRL's shutdown of remote workers has no kill to fall back on
+        with _started_ignoring_stop_signals(signal.SIGINT):
             return _remote_collector(env, policy, backend=backend, launcher=launcher, ray_address=ray_address,
                                      slurm_kwargs=slurm_kwargs, workers=workers, seed=seed, spec=spec, append=append,
                                      device=device, init_random_frames=init_random_frames, common=common,
@@ -224,17 +224,18 @@ def make_collector(env: GraphEnv, policy, *, frames_per_batch: int, total_frames
 
 
 @contextlib.contextmanager
-def _started_ignoring_stop_signals():
-    """Worker processes started inside the block never see SIGINT or SIGTERM (they are blocked
-    while they start, and a blocked signal stays blocked through spawn's exec): a Ctrl-C at a
-    terminal reaches the whole process group, as a scheduler's SIGTERM reaches every process of a
-    job, and only the learner is to act on it, finishing its batch (with the workers), checkpointing
-    and shutting the workers down (TorchRL's shutdown ends a worker that does not stop with SIGKILL).
-    A signal during the start reaches the learner when the block ends."""
+def _started_ignoring_stop_signals(*signals: int):
+    """Worker processes started inside the block never see ``signals`` (by default SIGINT and
+    SIGTERM; they are blocked while the workers start, and a blocked signal stays blocked through
+    spawn's exec): a Ctrl-C at a terminal reaches the whole process group, as a scheduler's SIGTERM
+    reaches every process of a job, and only the learner is to act on it, finishing its batch (with
+    the workers), checkpointing and shutting the workers down (``MultiSyncCollector``'s shutdown
+    ends a worker that does not stop with SIGKILL). A signal during the start reaches the learner
+    when the block ends."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, set(signals or (signal.SIGINT, signal.SIGTERM)))
     try:
         yield
     finally:

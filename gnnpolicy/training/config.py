@@ -256,8 +256,8 @@ def check_counts(cfg: DictConfig, keys: Sequence[str]) -> None:
 
 def check_extra(extra: Sequence[str], reserved: Sequence[str], name: str = "extra") -> None:
     """Refuse the overrides of ``extra`` (a study's, passed on to each run) that set a key the study
-    sets itself (``reserved``: keys, or sections ending in ``.``): appended last, they would win,
-    and a run would train another robot or budget than its folder and the table say."""
+    sets itself (``reserved``: keys, or sections ending in ``.``): the run would get the key twice
+    (and refuse it), and the study's own keys name its folders and its table."""
     taken = [arg for arg in extra if arg.split("=", 1)[0] in reserved or arg.startswith(tuple(k for k in reserved if k.endswith(".")))]
     if taken:
         raise ValueError(f"{name}={list(extra)} sets {', '.join(a.split('=', 1)[0] for a in taken)}, which the study sets "

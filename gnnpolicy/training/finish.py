@@ -31,8 +31,9 @@ def final_evaluation(evaluation: Evaluation, best: BestPolicy | None, make_env: 
     env = make_env()
 
     def entries(mean: float, std: float) -> dict:
-        out = {"eval_return_mean": mean, "eval_return_std": std, "eval_episodes": int(env.batch_size[0]),
-               "eval_diagnostics": {k.removeprefix("eval/"): v for k, v in evaluation.final_diagnostics.items()}}
+        out = {"eval_return_mean": mean, "eval_return_std": std, "eval_episodes": int(env.batch_size[0])}
+        if evaluation.final_diagnostics:  # absent from a checkpoint written before they were kept
+            out["eval_diagnostics"] = {k.removeprefix("eval/"): v for k, v in evaluation.final_diagnostics.items()}
         return out if best is None else {**out, "best_eval_return_mean": best.best["return_mean"],
                                          "best_eval_return_std": best.best["return_std"],
                                          "best_eval_frames": best.best["frames"]}

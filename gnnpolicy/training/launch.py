@@ -42,7 +42,8 @@ def check_recipe(script: str | os.PathLike, overrides: Sequence[str]) -> None:
 
 def all_finished(run_dirs: Iterable[str | os.PathLike]) -> bool:
     """Whether every one of a study's runs has finished (its ``summary.json``): then no run starts,
-    and the recipe's check of the study's overrides (a child process) is skipped."""
+    and the recipe's check of the study's overrides (a child process) is skipped unless
+    ``--check`` asks for it."""
     return all((Path(d) / "summary.json").exists() for d in run_dirs)
 
 

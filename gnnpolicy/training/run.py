@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import signal
 import sys
+import time
 import traceback
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -63,6 +64,9 @@ def start_run(config: type, argv: Sequence[str], *, algorithm: str, resume_keys:
         given, argv = list(argv), [arg for arg in argv if arg != CHECK_FLAG]
         cfg = parse_overrides(config, argv)
         checkpoint = None
+        if cfg.resume and any(arg.startswith("logger.dir=") for arg in argv):
+            raise ValueError(f"resume={cfg.resume} logger.dir={cfg.logger.dir}: a resumed run goes on in its own folder; "
+                             "give one of them (copy the run folder to continue it elsewhere)")
         if cfg.resume:
             checkpoint = load_checkpoint(cfg.resume)
             _check_training_state(checkpoint, cfg.resume, algorithm, resume_keys)
@@ -95,7 +99,7 @@ def start_run(config: type, argv: Sequence[str], *, algorithm: str, resume_keys:
             if planned is not None and planned != total:  # said: a resume that changes where the run ends
                 print(f"resumed at {checkpoint['frames']} frames: the run now ends at {trained} frames "
                       f"(collector.total_frames={total}; it was {planned})", flush=True)
-            changed = changed_keys(checkpoint["config"], cfg, ignore=("resume", "collector.total_frames"))
+            changed = changed_keys(checkpoint["config"], cfg, ignore=("resume", "collector.total_frames", "logger.dir"))
             if changed:  # said: what else the overrides change from here on (a discount, a noise, ...)
                 print(f"resumed with {'; '.join(changed)}", flush=True)
         else:
@@ -140,6 +144,25 @@ def _ended(dead: list[str]) -> str:
     return f"worker process {', '.join(dead)} ended"
 
 
+class StopRequest(StopOnSignal):
+    """TorchRL's ``StopOnSignal`` (the first SIGINT or SIGTERM asks for a stop at the next batch's
+    end, a second one interrupts), except that a SIGTERM repeated within ``grace_seconds`` of the
+    first is the same request: a scheduler signals every process of a job, and a recipe run by a
+    study or the transfer recipe receives it from the scheduler and, passed on, from its parent."""
+
+    def __init__(self, grace_seconds: float = 5.0) -> None:
+        super().__init__()
+        self.grace_seconds, self._first_at = grace_seconds, None
+
+    def __call__(self, signal_number: int, frame) -> None:
+        repeated = self.signal_name == "SIGTERM" and signal_number == signal.SIGTERM
+        if repeated and time.monotonic() - self._first_at < self.grace_seconds:
+            return
+        if self.signal_name is None:
+            self._first_at = time.monotonic()
+        super().__call__(signal_number, frame)
+
+
 class TrainingLoop:
     """What every recipe's loop does around its algorithm, the same in each: inside ``with loop:``
     SIGINT and SIGTERM request a stop (TorchRL's ``StopOnSignal``) instead of ending the process;
@@ -154,7 +177,7 @@ class TrainingLoop:
                  closing: Iterable = ()) -> None:
         self.collector, self.evaluation, self.checkpointer, self.logger = collector, evaluation, checkpointer, logger
         self.frames, self.total_frames, self.closing = frames, total_frames, tuple(closing)
-        self.stop, self.stopped, self.progress = StopOnSignal(), False, None
+        self.stop, self.stopped, self.progress = StopRequest(), False, None
 
     def __enter__(self) -> "TrainingLoop":
         self.progress = tqdm(total=self.total_frames, initial=self.frames)
