@@ -43,6 +43,7 @@ set_process_defaults()  # before torch and MuJoCo load: OpenMP's thread waiting,
 
 import json
 import shutil
+import tempfile
 import signal
 import sys
 from dataclasses import dataclass, field
@@ -169,6 +170,36 @@ def log_zero_shot(logger, result: dict) -> None:
             logger.log_scalar(f"{section}/{name}{suffix}", float(value[key]), step=0)
 
 
+def check_finetuning(overrides: list[str]) -> None:
+    """The PPO recipe's check of the fine-tuning's overrides, its refusal in this recipe's keys
+    (the fine-tuning's ``collector.total_frames`` is ``finetune.frames`` here)."""
+    try:
+        check_recipe(PPO_RECIPE, overrides)
+    except ValueError as err:
+        raise ValueError(f"the fine-tuning: {str(err).split(': ', 1)[1].replace('collector.total_frames=', 'finetune.frames=')}"
+                         ) from None
+
+
+def finetune_finished(cfg, run_dir: Path) -> bool:
+    summary = run_dir / "finetune" / "summary.json"
+    return summary.exists() and json.loads(summary.read_text())["frames"] >= cfg.finetune.frames
+
+
+def resumes_finetuning(run_dir: Path) -> bool:
+    """Whether the fine-tuning goes on from its checkpoint (it stopped after one)."""
+    return (run_dir / "finetune" / "checkpoint.pt").exists()
+
+
+def finetune_command(cfg, run_dir: Path, argv: list[str]) -> list[str]:
+    """The PPO recipe's overrides for the fine-tuning: a new run, or the stopped one resumed with
+    the shared keys given now."""
+    if not resumes_finetuning(run_dir):
+        return finetune_overrides(cfg, run_dir)
+    shared = ("loss.", "optim.", "eval.", "collector.", "logger.backend", "logger.checkpoint_interval")
+    return [f"resume={run_dir / 'finetune'}", f"collector.total_frames={cfg.finetune.frames}",
+            *[arg for arg in argv if arg.startswith(shared)]]
+
+
 def finetune_overrides(cfg, run_dir: Path) -> list[str]:
     """The PPO recipe's overrides for the fine-tuning run: ``init=`` the source, on the target
     robot, with this run's sections passed on."""
@@ -208,7 +239,7 @@ def main(argv=None) -> dict:
             run_dir = new_run_dir(cfg.logger.dir or
                                   f"runs/transfer_centipede/{spec['model']}-{source_robot}-to-{target}-s{cfg.seed}")
             if cfg.finetune.frames > 0:
-                check_recipe(PPO_RECIPE, finetune_overrides(cfg, run_dir))
+                check_finetuning(finetune_overrides(cfg, run_dir))
             exit_if_checked(argv, cfg, f"start {run_dir}")  # --check: every check passed, nothing written
 
     if resumed is None:
@@ -241,22 +272,19 @@ def main(argv=None) -> dict:
     else:
         run_dir = resumed
         result = json.loads((run_dir / "zero_shot.json").read_text())
-        exit_if_checked(argv, cfg, f"resume {run_dir}")
+        with refusing():  # the fine-tuning's resume, checked by its recipe before it starts
+            if cfg.finetune.frames > 0 and not finetune_finished(cfg, run_dir):
+                with tempfile.TemporaryDirectory() as empty:  # a fresh one: checked in an empty folder
+                    check_finetuning(finetune_command(cfg, run_dir, argv) if resumes_finetuning(run_dir)
+                                     else finetune_overrides(cfg, Path(empty)))
+            exit_if_checked(argv, cfg, f"resume {run_dir}")
 
     # ------------------------------------ fine-tuning on the target: the PPO recipe with init=
     finetuned, finetune_dir = {}, run_dir / "finetune"
-    finished = (finetune_dir / "summary.json").exists() and (
-        json.loads((finetune_dir / "summary.json").read_text())["frames"] >= cfg.finetune.frames)
-    if cfg.finetune.frames > 0 and not finished:  # (a run stopped between its end and this summary is finished)
-        overrides = finetune_overrides(cfg, run_dir)
-        if (finetune_dir / "checkpoint.pt").exists():
-            # the PPO run goes on from its checkpoint; the shared keys given now go with it
-            shared = ("loss.", "optim.", "eval.", "collector.", "logger.backend", "logger.checkpoint_interval")
-            overrides = [f"resume={finetune_dir}", f"collector.total_frames={cfg.finetune.frames}",
-                         *[arg for arg in argv if arg.startswith(shared)]]
-        elif finetune_dir.exists():  # stopped before its first checkpoint: under one interval lost
+    if cfg.finetune.frames > 0 and not finetune_finished(cfg, run_dir):  # (stopped between its end and this summary: finished)
+        if not resumes_finetuning(run_dir) and finetune_dir.exists():  # stopped before its first checkpoint: under one interval lost
             shutil.rmtree(finetune_dir)
-        status = run_recipe(PPO_RECIPE, overrides)
+        status = run_recipe(PPO_RECIPE, finetune_command(cfg, run_dir, argv))
         if status in STOPPED_STATUSES:
             print(f"continue the transfer with resume={run_dir} (the fine-tuning's own resume, above, would "
                   "leave this run's summary unwritten)", flush=True)

@@ -337,6 +337,10 @@ def test_bad_overrides_are_clear(tmp_path):
         r.main(["wheels=8"])
     with pytest.raises(ValueError, match="seed given 2 times \\(seed=1 seed=2\\): give each key once"):
         r.main(["seed=1", "seed=2", f"logger.dir={tmp_path}"])
+    with pytest.raises(ValueError, match="env.disabled=yes: write true or false"):  # YAML would read it as true
+        r.main(["env.disabled=yes", f"logger.dir={tmp_path}"])
+    with pytest.raises(ValueError, match="unknown flag '--chek'; did you mean --check\\?"):
+        r.main(["--chek"])
     assert not any(tmp_path.iterdir())  # each refused before anything was written
     with pytest.raises(ValueError, match="bad override value for 'collector.total_frames'"):
         r.main(["collector.total_frames=lots"])

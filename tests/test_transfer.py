@@ -224,6 +224,9 @@ def test_a_transfer_run_killed_while_fine_tuning_resumes_as_if_never_stopped(sou
     assert not (tmp_path / "killed" / "summary.json").exists()
     logs = lambda run, name: run / "finetune" / "logs" / "scalars" / "train" / f"{name}.csv"  # noqa: E731
     logs(tmp_path / "killed", "loss_objective").write_text("")  # a restart from frame 0 would log 128 and 256 again
+    with pytest.raises(SystemExit) as checked:  # --check: the fine-tuning's resume checked by its recipe
+        recipe.main([f"resume={tmp_path / 'killed'}", "--check"])
+    assert checked.value.code == 0
     resumed = recipe.main([f"resume={tmp_path / 'killed'}"])
     whole = json.loads((tmp_path / "whole" / "summary.json").read_text())
     assert resumed["frames"] == 384 and resumed["curve"] == whole["curve"]
@@ -298,10 +301,11 @@ def test_transfer_errors_name_what_differs(sources, tmp_path):
     with pytest.raises(ValueError, match="holds no zero_shot.json"):
         transfer(sources / "ggnn", tmp_path / "e4", f"resume={sources / 'ggnn'}")
     # the fine-tuning's keys are the PPO recipe's, and it refuses a wrong one before the zero-shot starts
-    with pytest.raises(ValueError, match="ppo_centipede.py refuses the .* overrides passed to it: ValueError: unknown "
-                                         "override key 'optim.epoch'; did you mean optim.epochs") as refused:
+    with pytest.raises(ValueError, match="^the fine-tuning: unknown override key 'optim.epoch'; did you mean optim.epochs") as refused:
         transfer(sources / "ggnn", tmp_path / "e5", "optim.epoch=2", "finetune.frames=256")
     assert len(str(refused.value)) < 250  # one line a reader takes in (not the PPO recipe's every key)
+    with pytest.raises(ValueError, match="^the fine-tuning: finetune.frames=100: must be at least one batch"):
+        transfer(sources / "ggnn", tmp_path / "e9", "finetune.frames=100")
     with pytest.raises(ValueError, match="env.legs=2: the target Centipede has 4 legs or more"):
         transfer(sources / "ggnn", tmp_path / "e8", "env.legs=2")
     with pytest.raises(ValueError, match="collector.total_frames: the fine-tuning's frames are finetune.frames"):

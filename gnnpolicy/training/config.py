@@ -20,6 +20,9 @@ from gnnpolicy.training.guard import NonFiniteError
 __all__ = ["refusing", "is_refusal", "check_extra", "EvalConfig", "LoggerConfig", "PPOLossConfig", "exit_if_checked", "check_all", "check_counts", "ppo_checks", "parse_overrides", "flat_keys", "config_help", "field_docs"]
 
 HELP_FLAGS = ("-h", "--help")
+#: Spellings that OmegaConf's YAML reads as a boolean: refused, so that ``env.disabled=yes`` is
+#: not taken for ``true`` without a word (and ``true``/``false`` stay the one way to write one).
+YAML_BOOLEANS = ("yes", "no", "on", "off")
 #: Run every check of the overrides, print the config that would run, write nothing, exit 0.
 CHECK_FLAG = "--check"
 
@@ -152,8 +155,18 @@ def parse_overrides(defaults, argv: Sequence[str]) -> DictConfig:
     for section in open_sections(cfg):
         OmegaConf.set_struct(section, False)
     for arg in argv:
+        if arg.startswith("-") and "=" not in arg:  # a flag: --help and --check are the only ones
+            flag = difflib.get_close_matches(arg, [*HELP_FLAGS, CHECK_FLAG], n=1, cutoff=0.6)
+            keys = [k for k in flat_keys(cfg) if k.split(".")[-1] == arg.lstrip("-")]
+            if flag:
+                raise ValueError(f"unknown flag {arg!r}; did you mean {flag[0]}?")
+            raise ValueError(f"overrides are key=value, got {arg!r}" + (f"; did you mean {keys[0]}=...?" if keys else
+                             "; the flags are --help and --check"))
         if "=" not in arg or arg.startswith("="):
             raise ValueError(f"overrides are key=value, got {arg!r}; keys: {', '.join(flat_keys(cfg))}")
+        key, value = arg.split("=", 1)
+        if value.lower() in YAML_BOOLEANS and not isinstance(OmegaConf.select(cfg, key, default=None), str):
+            raise ValueError(f"{arg}: write true or false")  # YAML 1.1 would read it as one
     given: dict[str, list[str]] = {}
     for arg in argv:
         given.setdefault(arg.split("=", 1)[0], []).append(arg)

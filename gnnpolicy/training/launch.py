@@ -34,10 +34,12 @@ def check_recipe(script: str | os.PathLike, overrides: Sequence[str]) -> None:
     if done.returncode != 0:
         lines = [line for line in done.stderr.strip().splitlines() if line.strip()]
         errors = [line for line in lines if line.startswith(("ValueError:", "FileNotFoundError:", "KeyError:"))]
-        message = (errors or lines or [f"exit status {done.returncode}"])[-1]
-        given = " ".join(overrides)  # a long list (a fine-tuning's every key) would bury the message
-        shown = given if len(given) <= 200 else f"the {len(overrides)} overrides passed to it"
-        raise ValueError(f"{Path(script).name} refuses {shown}: {message}")
+        message = (errors or lines or [f"exit status {done.returncode}"])[-1].removeprefix("ValueError: ")
+        # the overrides when short, without the folder a check is given (a temporary one); a long
+        # list (a fine-tuning's every key) would bury the message
+        given = " ".join(arg for arg in overrides if not arg.startswith("logger.dir="))
+        raise ValueError(f"{Path(script).name} refuses {given}: {message}" if len(given) <= 200
+                         else f"{Path(script).name} refuses: {message}")
 
 
 def all_finished(run_dirs: Iterable[str | os.PathLike]) -> bool:
