@@ -208,8 +208,11 @@ def main(argv=None) -> dict:
     logger = make_logger(cfg.logger.backend, run.dir, resumed_at=None if run.checkpoint is None else frames,
                          video=cfg.eval.video)
 
+    # the run's first losses (a resumed run's are its first process's, kept in its checkpoints)
+    losses = None if run.checkpoint is None else run.checkpoint.get("first_losses")
+
     def constants() -> dict:
-        return {"config": OmegaConf.to_container(cfg), "agent": agent_spec(env, actor, critic),
+        return {"config": OmegaConf.to_container(cfg), "agent": agent_spec(env, actor, critic), "first_losses": losses,
                 "lr_schedule": schedule.state(), "frames": frames,
                 **({} if env.normalizer is not None else {"normalizer": {}}),
                 **({} if exact else {"env_state": None, "collector_state": None})}
@@ -231,8 +234,8 @@ def main(argv=None) -> dict:
 
     # --------------------------------------------------------------------- training
     minibatches = cfg.collector.frames_per_batch // cfg.optim.minibatch_size
-    losses, loop = None, TrainingLoop(collector, evaluation=evaluation, checkpointer=checkpointer, logger=logger,
-                                      frames=frames, total_frames=total_frames, closing=(env, parts.eval_env))
+    loop = TrainingLoop(collector, evaluation=evaluation, checkpointer=checkpointer, logger=logger,
+                        frames=frames, total_frames=total_frames, closing=(env, parts.eval_env))
     rate.begin(frames)
     with loop:
         for batch in loop.batches():

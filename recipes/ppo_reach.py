@@ -200,9 +200,12 @@ def main(argv=None) -> dict:
     logger = make_logger(cfg.logger.backend, run.dir, resumed_at=None if run.checkpoint is None else frames,
                          video=cfg.eval.video)
 
+    # the run's first losses (a resumed run's are its first process's, kept in its checkpoints)
+    losses = None if run.checkpoint is None else run.checkpoint.get("first_losses")
+
     def constants() -> dict:
-        return {"config": OmegaConf.to_container(cfg), "agent": agent_spec(env, actor, critic), "normalizer": {},
-                "frames": frames}
+        return {"config": OmegaConf.to_container(cfg), "agent": agent_spec(env, actor, critic), "first_losses": losses,
+                "normalizer": {}, "frames": frames}
 
     best = BestPolicy(run.dir / "best.pt", {"actor": actor, "critic": critic}, constants)
     evaluation = Evaluation(parts.eval_env, actor, interval=cfg.eval.interval, max_steps=cfg.eval.max_steps, best=best,
@@ -223,8 +226,8 @@ def main(argv=None) -> dict:
 
     # --------------------------------------------------------------------- training
     minibatches = cfg.collector.frames_per_batch // cfg.optim.minibatch_size
-    losses, loop = None, TrainingLoop(collector, evaluation=evaluation, checkpointer=checkpointer, logger=logger,
-                                      frames=frames, total_frames=total_frames, closing=(env, parts.eval_env))
+    loop = TrainingLoop(collector, evaluation=evaluation, checkpointer=checkpointer, logger=logger,
+                        frames=frames, total_frames=total_frames, closing=(env, parts.eval_env))
     rate.begin(frames)
     with loop:
         for batch in loop.batches():

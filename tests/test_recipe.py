@@ -67,7 +67,7 @@ def test_recipe_runs_and_writes_its_outputs(tmp_path, model, critic):
 
 def test_resume_with_more_frames_goes_on_without_an_lr_jump(tmp_path):
     r = recipe()
-    r.main(tiny(tmp_path, 384, "collector.total_frames=384"))
+    first = r.main(tiny(tmp_path, 384, "collector.total_frames=384"))
     # A row logged after the checkpoint, as by a run killed before its next checkpoint.
     log = next((tmp_path / "logs" / "scalars").rglob("loss_objective.csv"))
     with open(log, "a") as f:
@@ -76,7 +76,7 @@ def test_resume_with_more_frames_goes_on_without_an_lr_jump(tmp_path):
     with pytest.raises(ValueError, match="learning rate reached 0 at its 384 frames; pass optim.lr=X"):
         r.main([f"resume={tmp_path}", "collector.total_frames=768"])
     summary = r.main([f"resume={tmp_path}", "collector.total_frames=768", "optim.lr=0.0001"])
-    assert summary["frames"] == 768
+    assert summary["frames"] == 768 and summary["first_losses"] == first["first_losses"]  # the run's, not the resume's
     rows = scalars(tmp_path, "train/loss_objective")
     assert [f for f, _ in rows] == [128, 256, 384, 512, 640, 768] and 999.0 not in [v for _, v in rows]
     lrs = [v for _, v in scalars(tmp_path, "train/lr")]
