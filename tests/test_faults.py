@@ -165,6 +165,8 @@ BAD_INPUT = [
     (PPO, ["eval.max_steps=0"], "eval.max_steps=0: must be at least 1"),
     (TD3, ["eval.max_steps=-5"], "eval.max_steps=-5: must be at least 1"),
     (PPO, ["optim.lr=-1"], "optim.lr=-1.0: must be positive"),
+    (PPO, ["optim.target_kl=-1"], "optim.target_kl=-1.0: 0 (off) or more"),
+    (TD3, ["optim.updates_per_frame=0"], "optim.updates_per_frame=0.0: must be positive"),
     (PPO, ["optim=3"], "optim is a section of keys, not a value: give optim.KEY=VALUE (its keys: optim.lr,"),
     (PPO, ["seed=abc"], "bad override value for 'seed': 'abc' is not an integer (default 0)"),
     (TD3, ["mlp.hidden_sizes=64"], "mlp.hidden_sizes is a list, written in brackets (mlp.hidden_sizes=[a,b]); got '64'"),

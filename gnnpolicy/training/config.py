@@ -287,7 +287,7 @@ def check_all(checks: Sequence[tuple[bool, str]]) -> None:
 def ppo_checks(cfg: DictConfig) -> list[tuple[bool, str]]:
     """The checks every PPO recipe's config shares: whole batches of whole minibatches, a discount
     and GAE lambda in range, positive scales and rates."""
-    batch = cfg.collector.frames_per_batch
+    batch, target_kl = cfg.collector.frames_per_batch, OmegaConf.select(cfg, "optim.target_kl")
     return [
         (cfg.collector.total_frames >= batch,
          f"collector.total_frames={cfg.collector.total_frames}: must be at least one batch (collector.frames_per_batch={batch})"),
@@ -300,4 +300,5 @@ def ppo_checks(cfg: DictConfig) -> list[tuple[bool, str]]:
          f"loss.gamma={cfg.loss.gamma} must be in (0, 1] and loss.gae_lambda={cfg.loss.gae_lambda} in [0, 1]"),
         *((OmegaConf.select(cfg, key) > 0, f"{key}={OmegaConf.select(cfg, key)}: must be positive")
           for key in ("loss.clip_epsilon", "optim.lr", "optim.max_grad_norm")),
+        (target_kl is None or target_kl >= 0, f"optim.target_kl={target_kl}: 0 (off) or more"),
     ]

@@ -65,8 +65,8 @@ def prepare_td3_config(cfg: DictConfig, argv: list[str]) -> DictConfig:
         (cfg.td3.policy_noise >= 0 and cfg.td3.noise_clip >= 0 and cfg.td3.exploration_noise >= 0,
          f"td3.policy_noise, td3.noise_clip and td3.exploration_noise must be at least 0 (got {cfg.td3.policy_noise}, "
          f"{cfg.td3.noise_clip}, {cfg.td3.exploration_noise})"),
-        (cfg.optim.lr > 0 and cfg.optim.updates_per_frame > 0,
-         f"optim.lr={cfg.optim.lr} and optim.updates_per_frame={cfg.optim.updates_per_frame} must be positive"),
+        (cfg.optim.lr > 0, f"optim.lr={cfg.optim.lr}: must be positive"),
+        (cfg.optim.updates_per_frame > 0, f"optim.updates_per_frame={cfg.optim.updates_per_frame}: must be positive"),
         (cfg.optim.actor_lr is None or cfg.optim.actor_lr > 0, f"optim.actor_lr={cfg.optim.actor_lr}: must be positive (or null: optim.lr)"),
         (not cfg.td3.critic_layer_norm or cfg.critic == "mlp",
          f"td3.critic_layer_norm=true applies to MLP Q networks; critic={cfg.critic!r}: pass critic=mlp"),
