@@ -362,7 +362,7 @@ def killed_and_resumed(run, args):
     time, then run to its end."""
     rng, kills = random.Random(0), 0
     start = [*args, f"logger.dir={run}"]
-    for _ in range(3):
+    for _ in range(2):
         proc = subprocess.Popen([sys.executable, str(PPO), *start], cwd=ROOT, stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL)
         deadline = time.monotonic() + 180

@@ -120,7 +120,7 @@ def test_a_checkpoint_holds_what_resuming_needs_and_old_ones_are_refused(tmp_pat
     r = recipe()
     r.main(tiny(tmp_path / "run", 128))
     checkpoint = load_checkpoint(tmp_path / "run")
-    assert set(checkpoint) == set(PPO_RESUME_KEYS)
+    assert set(checkpoint) == {*PPO_RESUME_KEYS, "first_losses"}  # the summary's, not needed to resume
     del checkpoint["env_state"]  # as in a checkpoint of the earlier format
     torch.save(checkpoint, tmp_path / "run" / "checkpoint.pt")
     with pytest.raises(ValueError, match=r"written by an older version of this recipe \(it has no \['env_state'\]\)"):

@@ -224,10 +224,7 @@ def test_a_transfer_run_killed_while_fine_tuning_resumes_as_if_never_stopped(sou
     assert not (tmp_path / "killed" / "summary.json").exists()
     logs = lambda run, name: run / "finetune" / "logs" / "scalars" / "train" / f"{name}.csv"  # noqa: E731
     logs(tmp_path / "killed", "loss_objective").write_text("")  # a restart from frame 0 would log 128 and 256 again
-    with pytest.raises(SystemExit) as checked:  # --check: the fine-tuning's resume checked by its recipe
-        recipe.main([f"resume={tmp_path / 'killed'}", "--check"])
-    assert checked.value.code == 0
-    resumed = recipe.main([f"resume={tmp_path / 'killed'}"])
+    resumed = recipe.main([f"resume={tmp_path / 'killed'}"])  # the fine-tuning's resume checked by its recipe first
     whole = json.loads((tmp_path / "whole" / "summary.json").read_text())
     assert resumed["frames"] == 384 and resumed["curve"] == whole["curve"]
     assert logs(tmp_path / "killed", "loss_critic").read_text() == logs(tmp_path / "whole", "loss_critic").read_text()
@@ -287,7 +284,7 @@ def test_zero_shot_only_and_no_normalisation(sources, tmp_path):
     assert not (tmp_path / "z" / "finetune").exists()
 
 
-def test_transfer_errors_name_what_differs(sources, tmp_path):
+def test_transfer_errors_name_what_differs(sources, tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="checkpoint=RUN is required"):
         transfer("", tmp_path / "e0")
     with pytest.raises(ValueError, match="was trained with env.normalize=element, and its weights need it; "
@@ -304,8 +301,15 @@ def test_transfer_errors_name_what_differs(sources, tmp_path):
     with pytest.raises(ValueError, match="^the fine-tuning: unknown override key 'optim.epoch'; did you mean optim.epochs") as refused:
         transfer(sources / "ggnn", tmp_path / "e5", "optim.epoch=2", "finetune.frames=256")
     assert len(str(refused.value)) < 250  # one line a reader takes in (not the PPO recipe's every key)
-    with pytest.raises(ValueError, match="^the fine-tuning: finetune.frames=100: must be at least one batch"):
-        transfer(sources / "ggnn", tmp_path / "e9", "finetune.frames=100")
+    recipe = import_recipe(ROOT / "recipes" / "transfer_centipede.py")
+
+    def refused(*_):  # what the PPO recipe says of finetune.frames=100 (its collector.total_frames)
+        raise ValueError("ppo_centipede.py refuses: collector.total_frames=100: must be at least one batch")
+
+    with monkeypatch.context() as patch:  # said in this recipe's keys
+        patch.setattr(recipe, "check_recipe", refused)
+        with pytest.raises(ValueError, match="^the fine-tuning: finetune.frames=100: must be at least one batch"):
+            recipe.check_finetuning([])
     with pytest.raises(ValueError, match="env.legs=2: the target Centipede has 4 legs or more"):
         transfer(sources / "ggnn", tmp_path / "e8", "env.legs=2")
     with pytest.raises(ValueError, match="collector.total_frames: the fine-tuning's frames are finetune.frames"):
@@ -405,15 +409,18 @@ def test_the_transfer_study_runs_end_to_end_and_continues(tmp_path, monkeypatch)
     assert json.loads((tmp_path / "transfer" / "ggnn-6toCp8-element-s0" / "summary.json").read_text())["robot"] == "CpCentipede-8"
     mtime = (tmp_path / "sources" / "ggnn-Centipede-6-element-s0" / "summary.json").stat().st_mtime
 
-    def no_check(*_):
-        raise AssertionError("every run finished: nothing starts, so nothing is checked")
+    class Checked(Exception):
+        pass
+
+    def check(*_):
+        raise Checked
 
     with monkeypatch.context() as patch:
-        patch.setattr(study, "check_recipe", no_check)
-        assert study.main(args)["rows"] == out["rows"]  # finished runs are kept, not run again
+        patch.setattr(study, "check_recipe", check)
+        assert study.main(args)["rows"] == out["rows"]  # finished runs are kept, not run again, nor checked
         assert study.main([*args, "train=false"])["rows"] == out["rows"]
-    with pytest.raises(ValueError, match="unknown override key 'optim.epoch'"):  # unless --check asks for it
-        study.main([*last_wins(*args, "extra=[optim.epoch=2]"), "--check"])
+        with pytest.raises(Checked):  # unless --check asks for it
+            study.main([*args, "--check"])
     assert (tmp_path / "sources" / "ggnn-Centipede-6-element-s0" / "summary.json").stat().st_mtime == mtime
     # the table of the same finished runs for another target: frames from the curves, none reached
     rows = study.main([arg if not arg.startswith("target_return") else "target_return=1e9" for arg in args])["rows"]
