@@ -132,6 +132,8 @@ def test_resume_refuses_to_change_the_networks(tmp_path):
     r.main(tiny(tmp_path, 128))
     with pytest.raises(ValueError, match=r"cannot change on resume: actor_kwargs.hidden_size: 64, now 32$"):  # the entry, by name
         r.main([f"resume={tmp_path}", "collector.total_frames=256", "optim.lr=0.0001", "ggnn.hidden_size=32"])
+    with pytest.raises(ValueError, match=r"env_kwargs.num_legs \(env.legs\): 6, now 8"):  # with the key that sets it
+        r.main([f"resume={tmp_path}", "collector.total_frames=256", "optim.lr=0.0001", "env.legs=8"])
 
 
 def test_the_benchmarks_run_on_a_recipe_run(tmp_path):

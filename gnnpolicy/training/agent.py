@@ -87,20 +87,29 @@ def centipede_mix(legs: Sequence[int], disabled: bool | Sequence[bool] = False) 
     return made[0][0], [kwargs for _, kwargs, _ in made], mixed_name([name for _, _, name in made])
 
 
+#: The recipes' config keys behind the agent spec's entries that a resume refuses to change.
+SPEC_KEYS = {"env_kwargs.num_legs": "env.legs", "env_kwargs.disabled_legs": "env.disabled",
+             "normalize": "env.normalize", "bodies": "env.legs"}
+
+
 def check_resumable(checkpoint: dict, agent_now: dict, total_frames: int, *, finished: bool = True) -> None:
     """Raise unless a run whose checkpoint is ``checkpoint`` can go on with the robot and
     networks ``agent_now`` (a recipe's agent spec: every key it gives must match the saved one)
     up to ``total_frames``. A run stopped after its last batch's checkpoint but before its end
     (``finished=False``: no ``summary.json``) may resume at its own total, to finish."""
     now, saved = to_plain(agent_now), checkpoint["agent"]
+
+    def named(entry: str) -> str:  # with the config key that sets it, where one does
+        return f"{entry} ({SPEC_KEYS[entry]})" if entry in SPEC_KEYS else entry
+
     changed = []
     for key, value in now.items():
         if not isinstance(value, dict):
             if value != saved.get(key):
-                changed.append(f"{key}: {saved.get(key)!r}, now {value!r}")
+                changed.append(f"{named(key)}: {saved.get(key)!r}, now {value!r}")
             continue
         old = saved.get(key) or {}  # a section (actor_kwargs): the entries that differ, by name
-        changed += [f"{key}.{k}: {old.get(k)!r}, now {v!r}" for k, v in value.items() if v != old.get(k)]
+        changed += [f"{named(f'{key}.{k}')}: {old.get(k)!r}, now {v!r}" for k, v in value.items() if v != old.get(k)]
     if changed:
         raise ValueError("the run's robot and networks cannot change on resume: " + "; ".join(changed))
     if checkpoint["frames"] > total_frames or (checkpoint["frames"] == total_frames and finished):
