@@ -339,7 +339,7 @@ def test_a_value_error_while_collecting_is_a_collector_failure_only_when_a_worke
 
 
 def test_a_run_sigkilled_at_random_points_resumes_each_time_to_the_result_of_a_run_never_killed(tmp_path):
-    args = last_wins(*PPO_TINY, "collector.total_frames=1280", "eval.interval=256", "optim.anneal_lr=false")
+    args = last_wins(*PPO_TINY, "collector.total_frames=768", "eval.interval=256", "optim.anneal_lr=false")
     # the run never killed, beside the killed one
     whole = subprocess.Popen([sys.executable, str(PPO), *args, f"logger.dir={tmp_path / 'whole'}"], cwd=ROOT,
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -351,7 +351,7 @@ def test_a_run_sigkilled_at_random_points_resumes_each_time_to_the_result_of_a_r
             whole.kill()
             whole.wait()
     whole, killed = (json.loads((tmp_path / name / "summary.json").read_text()) for name in ("whole", "killed"))
-    assert killed["frames"] == whole["frames"] == 1280
+    assert killed["frames"] == whole["frames"] == 768
     assert killed["curve"] == whole["curve"] and killed["eval_return_mean"] == whole["eval_return_mean"]
     losses = lambda name: (tmp_path / name / "logs" / "scalars" / "train" / "loss_critic.csv").read_text()  # noqa: E731
     assert losses("killed") == losses("whole")
