@@ -56,7 +56,7 @@ from gnnpolicy.training import CRITIC_RULES, centipede, load_run
 from gnnpolicy.training.config import CHECK_FLAG, check_counts, exit_if_checked, refusing, EvalConfig as SharedEvalConfig, LoggerConfig as SharedLoggerConfig
 from gnnpolicy.training import seeds
 from gnnpolicy.training.run import run_command
-from gnnpolicy.training.launch import STOPPED_STATUSES, RecipeFailed, check_recipe, run_recipe
+from gnnpolicy.training.launch import STOPPED_STATUSES, RecipeFailed, RecipeRefused, check_recipe, run_recipe
 from gnnpolicy.training.logger import check_video, close_logger, make_logger
 from gnnpolicy.training.scalars import strict_json
 from gnnpolicy.training.zero_shot import frames_to_reach, robot_spec, zero_shot, zero_shot_video
@@ -175,9 +175,8 @@ def check_finetuning(overrides: list[str]) -> None:
     (the fine-tuning's ``collector.total_frames`` is ``finetune.frames`` here)."""
     try:
         check_recipe(PPO_RECIPE, overrides)
-    except ValueError as err:
-        raise ValueError(f"the fine-tuning: {str(err).split(': ', 1)[1].replace('collector.total_frames=', 'finetune.frames=')}"
-                         ) from None
+    except RecipeRefused as err:
+        raise ValueError(f"the fine-tuning: {err.message.replace('collector.total_frames=', 'finetune.frames=')}") from None
 
 
 def finetune_finished(cfg, run_dir: Path) -> bool:

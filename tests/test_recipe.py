@@ -134,6 +134,9 @@ def test_resume_refuses_to_change_the_networks(tmp_path):
         r.main([f"resume={tmp_path}", "collector.total_frames=256", "optim.lr=0.0001", "ggnn.hidden_size=32"])
     with pytest.raises(ValueError, match=r"env_kwargs.num_legs \(env.legs\): 6, now 8"):  # with the key that sets it
         r.main([f"resume={tmp_path}", "collector.total_frames=256", "optim.lr=0.0001", "env.legs=8"])
+    r.main(tiny(tmp_path / "cp", 128, "env.disabled=true"))
+    with pytest.raises(ValueError, match=r"env_kwargs.disabled_legs \(env.disabled\): \[0, 1\], now None"):  # either way
+        r.main([f"resume={tmp_path / 'cp'}", "collector.total_frames=256", "optim.lr=0.0001", "env.disabled=false"])
 
 
 def test_the_benchmarks_run_on_a_recipe_run(tmp_path):
@@ -339,8 +342,11 @@ def test_bad_overrides_are_clear(tmp_path):
         r.main(["wheels=8"])
     with pytest.raises(ValueError, match="seed given 2 times \\(seed=1 seed=2\\): give each key once"):
         r.main(["seed=1", "seed=2", f"logger.dir={tmp_path}"])
-    with pytest.raises(ValueError, match="env.disabled=yes: write true or false"):  # YAML would read it as true
-        r.main(["env.disabled=yes", f"logger.dir={tmp_path}"])
+    for given in ("env.disabled=yes", "logger.backend=on", "env.normalize=off"):  # YAML would read each as a boolean
+        with pytest.raises(ValueError, match=f"{given}: YAML reads .* as a boolean; write true or false"):
+            r.main([given, f"logger.dir={tmp_path}"])
+    with pytest.raises(ValueError, match="optim is a section of keys"):  # not read as a boolean
+        r.main(["optim=off"])
     with pytest.raises(ValueError, match="unknown flag '--chek'; did you mean --check\\?"):
         r.main(["--chek"])
     assert not any(tmp_path.iterdir())  # each refused before anything was written

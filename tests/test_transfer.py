@@ -11,7 +11,7 @@ from gnnpolicy.modules.weight_transfer import graph_net, load_transferred, mlpaa
 from gnnpolicy.training import centipede, load_run, transfer_critic, transfer_policy
 from gnnpolicy.training.zero_shot import frames_to_reach
 from gnnpolicy.training import import_recipe
-from gnnpolicy.training.launch import RecipeFailed
+from gnnpolicy.training.launch import RecipeFailed, RecipeRefused
 from test_td3_recipe import CANNOT_RECORD
 from conftest import last_wins
 
@@ -224,7 +224,20 @@ def test_a_transfer_run_killed_while_fine_tuning_resumes_as_if_never_stopped(sou
     assert not (tmp_path / "killed" / "summary.json").exists()
     logs = lambda run, name: run / "finetune" / "logs" / "scalars" / "train" / f"{name}.csv"  # noqa: E731
     logs(tmp_path / "killed", "loss_objective").write_text("")  # a restart from frame 0 would log 128 and 256 again
-    resumed = recipe.main([f"resume={tmp_path / 'killed'}"])  # the fine-tuning's resume checked by its recipe first
+    checked = []
+
+    def refused(script, overrides):  # the PPO recipe refusing the fine-tuning's resume
+        checked.append(overrides)
+        raise RecipeRefused("ppo_centipede.py refuses: optim.lr=0.0: must be positive", "optim.lr=0.0: must be positive")
+
+    finetune = tmp_path / "killed" / "finetune"
+    before = sorted(p.name for p in finetune.iterdir())
+    with monkeypatch.context() as patch:
+        patch.setattr(recipe, "check_recipe", refused)
+        with pytest.raises(ValueError, match="^the fine-tuning: optim.lr=0.0: must be positive"):
+            recipe.main([f"resume={tmp_path / 'killed'}"])
+    assert checked[0][0] == f"resume={finetune}" and sorted(p.name for p in finetune.iterdir()) == before
+    resumed = recipe.main([f"resume={tmp_path / 'killed'}"])  # checked by the PPO recipe, then resumed
     whole = json.loads((tmp_path / "whole" / "summary.json").read_text())
     assert resumed["frames"] == 384 and resumed["curve"] == whole["curve"]
     assert logs(tmp_path / "killed", "loss_critic").read_text() == logs(tmp_path / "whole", "loss_critic").read_text()
@@ -304,7 +317,8 @@ def test_transfer_errors_name_what_differs(sources, tmp_path, monkeypatch):
     recipe = import_recipe(ROOT / "recipes" / "transfer_centipede.py")
 
     def refused(*_):  # what the PPO recipe says of finetune.frames=100 (its collector.total_frames)
-        raise ValueError("ppo_centipede.py refuses: collector.total_frames=100: must be at least one batch")
+        raise RecipeRefused("ppo_centipede.py refuses: collector.total_frames=100: must be at least one batch",
+                            "collector.total_frames=100: must be at least one batch")
 
     with monkeypatch.context() as patch:  # said in this recipe's keys
         patch.setattr(recipe, "check_recipe", refused)

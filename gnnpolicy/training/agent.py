@@ -89,7 +89,7 @@ def centipede_mix(legs: Sequence[int], disabled: bool | Sequence[bool] = False) 
 
 #: The recipes' config keys behind the agent spec's entries that a resume refuses to change.
 SPEC_KEYS = {"env_kwargs.num_legs": "env.legs", "env_kwargs.disabled_legs": "env.disabled",
-             "normalize": "env.normalize", "bodies": "env.legs"}
+             "normalize": "env.normalize", "bodies": "env.legs, env.disabled"}
 
 
 def check_resumable(checkpoint: dict, agent_now: dict, total_frames: int, *, finished: bool = True) -> None:
@@ -108,8 +108,11 @@ def check_resumable(checkpoint: dict, agent_now: dict, total_frames: int, *, fin
             if value != saved.get(key):
                 changed.append(f"{named(key)}: {saved.get(key)!r}, now {value!r}")
             continue
-        old = saved.get(key) or {}  # a section (actor_kwargs): the entries that differ, by name
-        changed += [f"{named(f'{key}.{k}')}: {old.get(k)!r}, now {v!r}" for k, v in value.items() if v != old.get(k)]
+        old = saved.get(key) or {}  # a section (actor_kwargs): the entries it gives that differ, by name;
+        # the robot's either way (Centipede-6 has no disabled_legs, CpCentipede-6 has its two)
+        entries = [*value, *(k for k in old if k not in value and old[k] and key == "env_kwargs")]
+        changed += [f"{named(f'{key}.{k}')}: {old.get(k)!r}, now {value.get(k)!r}" for k in entries
+                    if value.get(k) != old.get(k)]
     if changed:
         raise ValueError("the run's robot and networks cannot change on resume: " + "; ".join(changed))
     if checkpoint["frames"] > total_frames or (checkpoint["frames"] == total_frames and finished):

@@ -20,9 +20,11 @@ from gnnpolicy.training.guard import NonFiniteError
 __all__ = ["refusing", "is_refusal", "check_extra", "EvalConfig", "LoggerConfig", "PPOLossConfig", "exit_if_checked", "check_all", "check_counts", "ppo_checks", "parse_overrides", "flat_keys", "config_help", "field_docs"]
 
 HELP_FLAGS = ("-h", "--help")
-#: Spellings that OmegaConf's YAML reads as a boolean: refused, so that ``env.disabled=yes`` is
-#: not taken for ``true`` without a word (and ``true``/``false`` stay the one way to write one).
+#: Spellings that OmegaConf's YAML reads as a boolean: refused unquoted, so that
+#: ``env.disabled=yes`` is not taken for ``true`` nor ``logger.backend=on`` for ``'True'`` without
+#: a word (``true``/``false`` write a boolean, ``key='on'`` the string).
 YAML_BOOLEANS = ("yes", "no", "on", "off")
+_ABSENT = object()
 #: Run every check of the overrides, print the config that would run, write nothing, exit 0.
 CHECK_FLAG = "--check"
 
@@ -165,8 +167,12 @@ def parse_overrides(defaults, argv: Sequence[str]) -> DictConfig:
         if "=" not in arg or arg.startswith("="):
             raise ValueError(f"overrides are key=value, got {arg!r}; keys: {', '.join(flat_keys(cfg))}")
         key, value = arg.split("=", 1)
-        if value.lower() in YAML_BOOLEANS and not isinstance(OmegaConf.select(cfg, key, default=None), str):
-            raise ValueError(f"{arg}: write true or false")  # YAML 1.1 would read it as one
+        items = value.strip("[]").split(",") if value.startswith("[") else [value]
+        known = OmegaConf.select(cfg, key, default=_ABSENT)  # unknown keys and sections get their own message
+        read = [item.strip() for item in items if item.strip().lower() in YAML_BOOLEANS]
+        if read and known is not _ABSENT and not isinstance(known, DictConfig):
+            raise ValueError(f"{arg}: YAML reads {', '.join(read)} as a boolean; write true or false" +
+                             (f", or quote a string ({key}='{value}')" if not value.startswith("[") else ""))
     given: dict[str, list[str]] = {}
     for arg in argv:
         given.setdefault(arg.split("=", 1)[0], []).append(arg)

@@ -16,10 +16,18 @@ from pathlib import Path
 from gnnpolicy.training.checkpoint import BEFORE_FIRST_CHECKPOINT
 from gnnpolicy.training.config import CHECK_FLAG
 
-__all__ = ["RecipeFailed", "all_finished", "check_recipe", "run_recipe", "keep_or_resume"]
+__all__ = ["RecipeFailed", "RecipeRefused", "all_finished", "check_recipe", "run_recipe", "keep_or_resume"]
 
 #: Exit statuses of a run stopped by a signal after its checkpoint (``exit_status``).
 STOPPED_STATUSES = (128 + signal.SIGINT, 128 + signal.SIGTERM)
+
+
+class RecipeRefused(ValueError):
+    """A recipe's ``--check`` refused the overrides; ``message`` is the recipe's own words."""
+
+    def __init__(self, text: str, message: str) -> None:
+        super().__init__(text)
+        self.message = message
 
 
 class RecipeFailed(RuntimeError):
@@ -27,9 +35,9 @@ class RecipeFailed(RuntimeError):
 
 
 def check_recipe(script: str | os.PathLike, overrides: Sequence[str]) -> None:
-    """Run ``script``'s checks of ``overrides`` (its ``--check``: nothing is written) and raise a
-    ``ValueError`` with the recipe's own message when it refuses them (the overrides themselves
-    only when short)."""
+    """Run ``script``'s checks of ``overrides`` (its ``--check``: nothing is written) and raise
+    :class:`RecipeRefused` (a ``ValueError``) with the recipe's own message when it refuses them
+    (the overrides themselves only when short)."""
     done = subprocess.run([sys.executable, str(script), *overrides, CHECK_FLAG], capture_output=True, text=True)
     if done.returncode != 0:
         lines = [line for line in done.stderr.strip().splitlines() if line.strip()]
@@ -38,8 +46,8 @@ def check_recipe(script: str | os.PathLike, overrides: Sequence[str]) -> None:
         # the overrides when short, without the folder a check is given (a temporary one); a long
         # list (a fine-tuning's every key) would bury the message
         given = " ".join(arg for arg in overrides if not arg.startswith("logger.dir="))
-        raise ValueError(f"{Path(script).name} refuses {given}: {message}" if len(given) <= 200
-                         else f"{Path(script).name} refuses: {message}")
+        raise RecipeRefused(f"{Path(script).name} refuses {given}: {message}" if len(given) <= 200
+                            else f"{Path(script).name} refuses: {message}", message)
 
 
 def all_finished(run_dirs: Iterable[str | os.PathLike]) -> bool:
