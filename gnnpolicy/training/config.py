@@ -156,6 +156,7 @@ def parse_overrides(defaults, argv: Sequence[str]) -> DictConfig:
     OmegaConf.set_struct(cfg, True)
     for section in open_sections(cfg):
         OmegaConf.set_struct(section, False)
+    given: dict[str, list[str]] = {}  # each key's overrides, to refuse a key given twice
     for arg in argv:
         if arg.startswith("-") and "=" not in arg:  # a flag: --help and --check are the only ones
             flag = difflib.get_close_matches(arg, [*HELP_FLAGS, CHECK_FLAG], n=1, cutoff=0.6)
@@ -167,15 +168,13 @@ def parse_overrides(defaults, argv: Sequence[str]) -> DictConfig:
         if "=" not in arg or arg.startswith("="):
             raise ValueError(f"overrides are key=value, got {arg!r}; keys: {', '.join(flat_keys(cfg))}")
         key, value = arg.split("=", 1)
+        given.setdefault(key, []).append(arg)
         items = value.strip("[]").split(",") if value.startswith("[") else [value]
         known = OmegaConf.select(cfg, key, default=_ABSENT)  # unknown keys and sections get their own message
         read = [item.strip() for item in items if item.strip().lower() in YAML_BOOLEANS]
         if read and known is not _ABSENT and not isinstance(known, DictConfig):
             raise ValueError(f"{arg}: YAML reads {', '.join(read)} as a boolean; write true or false" +
                              (f", or quote a string ({key}='{value}')" if not value.startswith("[") else ""))
-    given: dict[str, list[str]] = {}
-    for arg in argv:
-        given.setdefault(arg.split("=", 1)[0], []).append(arg)
     twice = next((args for args in given.values() if len(args) > 1), None)
     if twice is not None:  # OmegaConf would keep the last without a word
         raise ValueError(f"{twice[0].split('=', 1)[0]} given {len(twice)} times ({' '.join(twice)}): give each key once")
